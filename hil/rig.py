@@ -1,0 +1,163 @@
+"""The rig file: one TOML that feeds every room. One loader, one embedded default.
+
+`load_rig()` returns the embedded default (`hil/default_rig.toml`); `load_rig(path)` reads a
+rig file. A rig file may be partial: its tables are merged key by key over the default, so a
+bench only writes what differs. Unknown keys, wrong types and out-of-range values raise
+`RigError` naming the file and the key (for example `rig.toml: drives.hoist.gear_ratio: ...`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from fmu.params import FmuParams
+from logs.limits import Comparison
+from planner.errors import UserError
+from planner.params import (
+    Bounds,
+    Dig,
+    Drives,
+    Limits,
+    Material,
+    Objective,
+    Optimizer,
+    Section,
+    Signal,
+    Structure,
+    SurfaceParams,
+)
+from plc_interface.registers import Plc, RegisterMap
+
+DEFAULT_NAME = "default_rig.toml"
+
+
+class RigError(UserError, ValueError):
+    """A rig file that cannot be used; the message names the file and the key."""
+
+
+class Rig(Section):
+    structure: Structure
+    limits: Limits
+    bounds: Bounds
+    objective: Objective
+    optimizer: Optimizer
+    material: Material
+    dig: Dig
+    surface: SurfaceParams
+    drives: Drives
+    signal: Signal
+    plc: Plc
+    registers: RegisterMap
+    fmu: FmuParams
+    comparison: Comparison
+
+    # Where it came from, for recordings and messages (not part of the TOML).
+    source: str = "<embedded default>"
+    sha256: str = ""
+
+    def to_toml(self) -> str:
+        """The effective rig as TOML (the `hil rig show` output)."""
+        data = self.model_dump(mode="json", exclude={"source", "sha256"})
+        return dump_toml(data)
+
+    def toml_dict(self) -> dict[str, Any]:
+        return self.model_dump(mode="json", exclude={"source", "sha256"})
+
+
+def default_rig_text() -> str:
+    return resources.files("hil").joinpath(DEFAULT_NAME).read_text(encoding="utf-8")
+
+
+def _merge(base: dict, over: dict, where: str, label: str) -> dict:
+    out = dict(base)
+    for key, value in over.items():
+        path = f"{where}.{key}" if where else key
+        if key not in base:
+            raise RigError(f"{label}: {path}: unknown key")
+        if isinstance(base[key], dict):
+            if not isinstance(value, dict):
+                raise RigError(f"{label}: {path}: expected a table, got {value!r}")
+            out[key] = _merge(base[key], value, path, label)
+        else:
+            out[key] = value
+    return out
+
+
+def _format_errors(label: str, err: ValidationError) -> str:
+    lines = []
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"])
+        msg = e["msg"]
+        if e["type"] == "missing":
+            msg = "missing value"
+        elif e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        got = e.get("input")
+        detail = "" if e["type"] in ("missing", "extra_forbidden") or isinstance(got, dict) else f" (got {got!r})"
+        lines.append(f"{label}: {key}: {msg}{detail}")
+    return "\n".join(lines)
+
+
+def parse_rig(text: str, label: str = "<rig>", *, merge_default: bool = True) -> Rig:
+    """Validate rig TOML text. With merge_default, keys missing from it come from the default."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RigError(f"{label}: not valid TOML: {exc}") from None
+    if merge_default:
+        base = tomllib.loads(default_rig_text())
+        data = _merge(base, data, "", label)
+    try:
+        rig = Rig.model_validate(data)
+    except ValidationError as exc:
+        raise RigError(_format_errors(label, exc)) from None
+    return rig.model_copy(
+        update={"source": label, "sha256": hashlib.sha256(text.encode()).hexdigest()}
+    )
+
+
+def load_rig(path: str | Path | None = None, *, merge_default: bool = True) -> Rig:
+    """Load the rig file at `path`, or the embedded default when `path` is None."""
+    if path is None:
+        return parse_rig(default_rig_text(), "<embedded default>", merge_default=False)
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise RigError(f"{p}: rig file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RigError(f"{p}: cannot read rig file: {exc}") from None
+    return parse_rig(text, str(p), merge_default=merge_default)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def dump_toml(data: dict[str, Any], prefix: str = "") -> str:
+    """Write nested tables of scalars and arrays (all a rig holds) as TOML."""
+    scalars = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    out = []
+    if scalars:
+        if prefix:
+            out.append(f"[{prefix}]")
+        out.extend(scalars)
+        out.append("")
+    for k, v in data.items():
+        if isinstance(v, dict):
+            out.append(dump_toml(v, f"{prefix}.{k}" if prefix else k))
+    return "\n".join(out)

@@ -1,0 +1,189 @@
+"""Rig-file sections the planner reads (validated by pydantic; composed by `hil.rig`).
+
+Each model forbids unknown keys and checks ranges, so a typo or a wrong unit in a rig file is an
+error naming the key. Units are in the key names; SI inside.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Pos = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+Fraction = Annotated[float, Field(ge=0, le=1)]
+
+
+class Section(BaseModel):
+    """Base of every rig section: frozen values, unknown keys rejected."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+def _ordered(name: str, pair: tuple[float, float]) -> None:
+    if not pair[0] < pair[1]:
+        raise ValueError(f"{name}: lower bound {pair[0]} must be below upper bound {pair[1]}")
+
+
+class Range(Section):
+    """Mixin check for [lower, upper] pairs."""
+
+    @model_validator(mode="after")
+    def _check_pairs(self):
+        for name, value in self:
+            if isinstance(value, tuple) and len(value) == 2 and all(
+                isinstance(v, (int, float)) for v in value
+            ):
+                _ordered(name, value)
+        return self
+
+
+class Structure(Section):
+    """Table 1 and the frame that places it (notes: docs/geometry.md)."""
+
+    L_m1_m: Pos
+    L_m2_m: Pos
+    sheave_radius_m: Pos
+    L_h_m: Pos
+    L_d_m: Pos
+    H_m: Pos
+    m_h_kg: Pos
+    m_0_kg: Pos
+    boom_angle_deg: Annotated[float, Field(gt=0, lt=90)]
+    EF_m: NonNeg
+    ED_m: NonNeg
+    PF_m: NonNeg
+    boom_foot_y_m: float
+    dipper_bottom_offset_m: NonNeg = 0.0
+    gravity_m_s2: Pos = 9.81
+
+
+class Limits(Section):
+    """Table 2: the values of constraints C1-C13."""
+
+    h_e_m: NonNeg
+    V_n_m3: Pos
+    fill_min: Pos
+    fill_max: Pos
+    r_a_m: Pos
+    v_ra_m_s: Pos
+    v_ha_m_s: Pos
+    F_ha_N: Pos
+    F_ca_N: Pos
+    P_ha_W: Pos
+    P_ca_W: Pos
+
+    @model_validator(mode="after")
+    def _fill(self):
+        _ordered("fill_min/fill_max", (self.fill_min, self.fill_max))
+        return self
+
+
+class Bounds(Range):
+    """Table 3: bounds of the PTP decision vector [c_y6, c_z6, p_y(t_f), p_z(t_f), t_f]."""
+
+    c_y6: tuple[float, float]
+    c_z6: tuple[float, float]
+    p_y_tf_m: tuple[float, float]
+    p_z_tf_m: tuple[float, float]
+    t_f_s: tuple[Pos, Pos]
+
+
+class Objective(Range):
+    """Eq. 17 weights and the Table 4 min-max normalisation bounds (Eq. 27)."""
+
+    weights: tuple[NonNeg, NonNeg, NonNeg]
+    J1_s: tuple[NonNeg, NonNeg]
+    J2: tuple[NonNeg, NonNeg]
+    J3_kWh_m3: tuple[NonNeg, NonNeg]
+
+    @model_validator(mode="after")
+    def _weights(self):
+        if sum(self.weights) <= 0:
+            raise ValueError("weights: at least one weight must be positive")
+        return self
+
+
+class Optimizer(Section):
+    """COBYLA settings (Section 5.2)."""
+
+    max_evaluations: Annotated[int, Field(ge=10, le=100000)]
+    constraint_tolerance: Annotated[float, Field(gt=0, lt=1)]
+    rhobeg: Annotated[float, Field(gt=0, le=1)]
+    samples: Annotated[int, Field(ge=20, le=100000)]
+
+
+class Material(Section):
+    """Material, cutting resistance and the plant's resistance field."""
+
+    density_kg_m3: Pos
+    K1_Pa: NonNeg
+    psi: NonNeg
+    dipper_width_m: Pos
+    v_smooth_m_s: Pos
+    resistance_field_amplitude: Fraction
+    resistance_field_enabled: bool
+    resistance_field_seed: Annotated[int, Field(ge=0)]
+
+
+class Dig(Section):
+    """Where the dig is planned and where it starts."""
+
+    plane_x_m: float
+    start: Literal["toe", "fixed"]
+    start_y_m: float
+    start_z_m: float
+    toe_tolerance_m: Pos
+
+
+class SurfaceParams(Range):
+    """PRS fit settings (Eq. 1-5, 26)."""
+
+    crop_x_m: tuple[float, float]
+    crop_y_m: tuple[float, float]
+    crop_z_m: tuple[float, float]
+    k_grid: tuple[Annotated[int, Field(ge=1, le=16)], ...]
+    holdout_fraction: Annotated[float, Field(gt=0, lt=1)]
+    r2_gain_min: NonNeg
+    default_k: Annotated[int, Field(ge=1, le=16)]
+
+
+class Drive(Section):
+    """One drive train: motor, inverter speed loop, gear and drum or pinion."""
+
+    rated_power_W: Pos
+    rated_speed_rpm: Pos
+    rated_torque_Nm: Pos
+    overload: Annotated[float, Field(ge=1, le=5)]
+    gear_ratio: Pos
+    efficiency: Annotated[float, Field(gt=0, le=1)]
+    radius_m: Pos
+    inertia_kgm2: Pos
+    speed_loop_bandwidth_rad_s: Pos
+    ramp_rpm_s: Pos
+    current_lag_s: Pos
+    analog_filter_s: NonNeg
+    theta_coupling: Annotated[float, Field(ge=-1, le=1)]
+
+
+class Drives(Section):
+    hoist: Drive
+    crowd: Drive
+
+
+class Signal(Range):
+    """PLC analog output -> inverter analog input: range, deadband, full scale, NE43 bands."""
+
+    range: Literal["0-20mA", "4-20mA"]
+    deadband_rpm: NonNeg
+    hoist_full_scale_rpm: Pos
+    crowd_full_scale_rpm: Pos
+    counts_full_scale: Annotated[int, Field(gt=0, le=65535)]
+    ne43_valid_mA: tuple[NonNeg, NonNeg]
+    ne43_fault_mA: tuple[NonNeg, NonNeg]
+
+    @property
+    def zero_mA(self) -> float:
+        """Current at zero speed: 0 mA or 4 mA."""
+        return 4.0 if self.range == "4-20mA" else 0.0
