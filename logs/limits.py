@@ -1,4 +1,9 @@
-"""The `[comparison]` section: pass/fail limits of a planned-versus-actual comparison."""
+"""The `[comparison]` section: pass/fail limits of a planned-versus-actual comparison.
+
+Each limit bounds one metric of `logs.compare` (the metric names are listed in
+docs/recording.md). A scenario may override any of them; the runner then passes the merged
+`Comparison` to `compare_run`.
+"""
 
 from __future__ import annotations
 
@@ -10,9 +15,12 @@ from planner.params import Pos, Section
 
 
 class Comparison(Section):
-    speed_rmse_pct_max: Pos
-    force_rmse_pct_max: Pos
-    speed_lag_s_max: Pos
-    fill_factor_error_max: Pos
-    timing_p99_lateness_s_max: Pos
-    overruns_max: Annotated[int, Field(ge=0)]
+    speed_rmse_pct_max: Pos  # RMSE of each motor speed, % of its planned peak
+    force_rmse_pct_max: Pos  # RMSE of each force, % of its planned peak
+    speed_lag_s_max: Pos  # |lag| of actual behind planned motor speed (cross-correlation)
+    fill_factor_error_max: Pos  # |actual - planned| fill factor (a fraction)
+    timing_p99_lateness_s_max: Pos  # p99 of the cycle lateness
+    overruns_max: Annotated[int, Field(ge=0)]  # cycles whose work exceeded the cycle
+    # Defaults keep partial rig files written before these keys existed usable.
+    energy_error_pct_max: Pos = 25.0  # |actual - planned| total mechanical energy, % of planned
+    error_events_max: Annotated[int, Field(ge=0)] = 0  # /events at level "error" (faults, trips)
