@@ -72,7 +72,7 @@ class SetpointProfile:
         return path
 
     @classmethod
-    def read_csv(cls, path: str | Path, meta: dict | None = None) -> "SetpointProfile":
+    def read_csv(cls, path: str | Path, meta: dict | None = None) -> SetpointProfile:
         path = Path(path)
         try:
             with path.open(newline="") as f:

@@ -47,6 +47,6 @@ class Surface:
                 "y_c": self.y_c, "y_s": self.y_s}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Surface":
+    def from_dict(cls, d: dict) -> Surface:
         return cls(np.asarray(d["beta"], dtype=float), float(d["x_c"]), float(d["x_s"]),
                    float(d["y_c"]), float(d["y_s"]))

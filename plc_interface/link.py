@@ -9,8 +9,9 @@ drives. Every link measures its own round trip (`last_write_rtt_s`, `last_read_r
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 from urllib.parse import urlsplit
 
 from planner.errors import UserError
@@ -88,7 +89,7 @@ class Link(abc.ABC):
     def close(self) -> None:
         """Release the connection. Safe to call twice."""
 
-    def __enter__(self) -> "Link":
+    def __enter__(self) -> Link:
         self.open()
         return self
 
@@ -116,7 +117,7 @@ class Link(abc.ABC):
         self._send_heartbeat(self._heartbeat)
         return self._heartbeat
 
-    def _send_heartbeat(self, value: int) -> None:  # pragma: no cover - overridden where needed
+    def _send_heartbeat(self, value: int) -> None:  # noqa: B027 - optional hook
         pass
 
     def stop(self) -> None:
@@ -160,7 +161,7 @@ def link_schemes() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def open_link(url: str, rig: "Rig", **kwargs) -> Link:
+def open_link(url: str, rig: Rig, **kwargs) -> Link:
     """Build (not yet open) the link for `url`. Unknown schemes raise LinkError listing the known ones."""
     _load_builtin_links()
     scheme = urlsplit(url).scheme if "://" in url else url.split(":", 1)[0]
