@@ -1,0 +1,435 @@
+"""Planned against actual: metrics of one run, limits -> PASS/FAIL, and runs against each other.
+
+Alignment: the plan and the feedback share the run clock (`t_s` from the run start); the plan
+is interpolated onto the feedback times over the span both cover. Nothing shifts the actual to
+hide latency: a co-simulation answers one step late (outputs after a step reflect inputs set
+before it), and the lag metric reports that as about one cycle.
+
+Metrics per signal (hoist/crowd motor speed, hoist/crowd force): RMSE, RMSE in % of the planned
+peak, largest error, lag by cross-correlation, R². Then fill factor and mechanical energy
+E_h + E_c (Eq. 15-16) planned against actual, energy per volume (J₃, Eq. 14), timing (lateness
+p50/p99/max, overruns), error events and completeness. A metric with a limit in `Comparison`
+passes or fails; a limited metric whose data the recording lacks is reported as not evaluated
+(`passed=None`), never as a pass.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal as sps
+
+from logs.limits import Comparison
+from logs.reader import Recording
+
+SPEEDS = ("hoist_speed_rpm", "crowd_speed_rpm")
+FORCES = ("hoist_force_N", "crowd_force_N")
+SIGNALS = SPEEDS + FORCES
+J_PER_KWH = 3.6e6
+
+
+@dataclass(frozen=True)
+class Metric:
+    name: str
+    value: float | None
+    unit: str
+    limit: float | None = None  # upper bound (every limit here bounds from above)
+    passed: bool | None = None  # None: no limit, or the recording lacks the data
+    note: str = ""
+
+    @property
+    def checked(self) -> bool:
+        return self.limit is not None
+
+    @property
+    def status(self) -> str:
+        if self.limit is None:
+            return "-"
+        return {True: "PASS", False: "FAIL", None: "N/A"}[self.passed]
+
+    def value_text(self) -> str:
+        if self.value is None or (isinstance(self.value, float) and not math.isfinite(self.value)):
+            return "n/a"
+        v = float(self.value)
+        return f"{v:.4g}" if abs(v) < 1e5 else f"{v:.6g}"
+
+
+@dataclass(frozen=True)
+class RunComparison:
+    metrics: list[Metric]
+    passed: bool
+    label: str = ""
+    truncated: bool = False
+    notes: list[str] = field(default_factory=list)
+
+    def __getitem__(self, name: str) -> Metric:
+        for m in self.metrics:
+            if m.name == name:
+                return m
+        raise KeyError(name)
+
+    def get(self, name: str) -> Metric | None:
+        try:
+            return self[name]
+        except KeyError:
+            return None
+
+    @property
+    def failures(self) -> list[Metric]:
+        return [m for m in self.metrics if m.passed is False]
+
+    def to_dict(self) -> dict:
+        return {
+            "label": self.label,
+            "passed": self.passed,
+            "truncated": self.truncated,
+            "notes": list(self.notes),
+            "metrics": [
+                {"name": m.name, "value": _finite(m.value), "unit": m.unit, "limit": m.limit, "status": m.status,
+                 "passed": m.passed, "note": m.note}
+                for m in self.metrics
+            ],
+        }
+
+
+def _finite(v):
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _check(name: str, value: float | None, unit: str, limit: float | None, note: str = "", *, absolute=False) -> Metric:
+    if value is None or not math.isfinite(value):
+        return Metric(name, None, unit, limit, None, note or "not in the recording")
+    v = float(value)
+    if limit is None:
+        return Metric(name, v, unit, None, None, note)
+    return Metric(name, v, unit, float(limit), bool((abs(v) if absolute else v) <= limit), note)
+
+
+# -- signal metrics (arrays in, numbers out) ----------------------------------------------------
+def align(t_plan: np.ndarray, y_plan: np.ndarray, t_act: np.ndarray, y_act: np.ndarray):
+    """(t, planned, actual) at the feedback times that lie within the plan's span, the plan
+    linearly interpolated onto them. Non-finite samples are dropped."""
+    t_plan, y_plan = np.asarray(t_plan, float), np.asarray(y_plan, float)
+    t_act, y_act = np.asarray(t_act, float), np.asarray(y_act, float)
+    ok_p = np.isfinite(t_plan) & np.isfinite(y_plan)
+    t_plan, y_plan = t_plan[ok_p], y_plan[ok_p]
+    if len(t_plan) < 2:
+        return np.empty(0), np.empty(0), np.empty(0)
+    order = np.argsort(t_plan, kind="stable")
+    t_plan, y_plan = t_plan[order], y_plan[order]
+    ok = np.isfinite(t_act) & np.isfinite(y_act) & (t_act >= t_plan[0]) & (t_act <= t_plan[-1])
+    t = t_act[ok]
+    return t, np.interp(t, t_plan, y_plan), y_act[ok]
+
+
+def rmse(planned: np.ndarray, actual: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((actual - planned) ** 2))) if len(planned) else math.nan
+
+
+def r_squared(planned: np.ndarray, actual: np.ndarray) -> float:
+    """R² of the plan as a prediction of the actual: 1 - Σ(a-p)² / Σ(a-ā)² (Eq. 5's form)."""
+    if len(actual) < 2:
+        return math.nan
+    ss_tot = float(np.sum((actual - actual.mean()) ** 2))
+    if ss_tot == 0.0:
+        return math.nan
+    return 1.0 - float(np.sum((actual - planned) ** 2)) / ss_tot
+
+
+def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: float = 2.0) -> float:
+    """Delay of `actual` behind `planned` (s, positive = actual later) by cross-correlation,
+    searched within ±max_lag_s (at most a quarter of the run)
+    and refined to a fraction of a sample by a parabola through the peak.
+
+    Both are resampled onto a uniform grid at the median step. The planned series is trimmed by
+    the largest lag at both ends and slid over the actual one (zero padding would bias the peak
+    towards zero lag for signals that do not start and end at zero, such as forces); the
+    correlation at each lag gives the residual of the best fit actual ≈ gain·planned + offset,
+    and the lag with the smallest residual wins (robust to a gain error of the drive)."""
+    if len(t) < 8:
+        return math.nan
+    dt = float(np.median(np.diff(t)))
+    if not dt > 0:
+        return math.nan
+    grid = np.arange(t[0], t[-1] + dt / 2, dt)
+    p = np.interp(grid, t, planned)
+    a = np.interp(grid, t, actual)
+    n = len(grid)
+    k = max(1, min(int(round(max_lag_s / dt)), n // 4))
+    core = p[k : n - k] - p[k : n - k].mean()
+    m = len(core)
+    norm_p = float(np.sqrt(np.dot(core, core)))
+    if m < 4 or norm_p == 0.0:
+        return math.nan
+    # Σ a[j+i]·core[i] for j = 0..2k (lag j - k); the mean of a cancels because Σcore = 0.
+    num = sps.correlate(a, core, mode="valid", method="auto")
+    c1 = np.concatenate([[0.0], np.cumsum(a)])
+    c2 = np.concatenate([[0.0], np.cumsum(a * a)])
+    j = np.arange(2 * k + 1)
+    s1 = c1[j + m] - c1[j]
+    s2 = c2[j + m] - c2[j]
+    # Residual of the best affine fit a ≈ g·core + b over each window, with g > 0. Its noise
+    # part is the same at every lag; maximising the Pearson r instead would favour windows
+    # that hold more signal variance.
+    resid = (s2 - s1 * s1 / m) - num * num / (norm_p * norm_p)
+    score = np.where(num > 0, -resid, -np.inf)
+    i = int(np.argmax(score))
+    if not np.isfinite(score[i]):
+        return math.nan
+    frac = 0.0
+    if 0 < i < len(score) - 1 and np.isfinite(score[i - 1]) and np.isfinite(score[i + 1]):
+        y0, y1, y2 = score[i - 1], score[i], score[i + 1]
+        den = y0 - 2 * y1 + y2
+        if den < 0:
+            frac = 0.5 * (y0 - y2) / den
+    return float((i - k + frac) * dt)
+
+
+@dataclass(frozen=True)
+class SignalStats:
+    rmse: float
+    rmse_pct: float  # of the planned peak |value|
+    max_error: float
+    lag_s: float
+    r2: float
+    samples: int
+
+
+def signal_stats(t_plan, y_plan, t_act, y_act, max_lag_s: float = 2.0) -> SignalStats:
+    t, p, a = align(t_plan, y_plan, t_act, y_act)
+    if len(t) == 0:
+        return SignalStats(math.nan, math.nan, math.nan, math.nan, math.nan, 0)
+    e = rmse(p, a)
+    peak = float(np.max(np.abs(y_plan[np.isfinite(y_plan)]))) if np.any(np.isfinite(y_plan)) else 0.0
+    return SignalStats(
+        rmse=e,
+        rmse_pct=100.0 * e / peak if peak > 0 else math.nan,
+        max_error=float(np.max(np.abs(a - p))),
+        lag_s=lag_s(t, p, a, max_lag_s),
+        r2=r_squared(p, a),
+        samples=len(t),
+    )
+
+
+# -- recording helpers ------------------------------------------------------------------------
+def _float(text) -> float | None:
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def nominal_volume_m3(rec: Recording) -> float | None:
+    """V_n from the run or plan metadata, else from an attached rig TOML ([limits] V_n_m3)."""
+    for meta in (rec.metadata, rec.plan_meta):
+        v = _float(meta.get("V_n_m3"))
+        if v:
+            return v
+    for name, data in rec.attachments.items():
+        if name.endswith(".toml"):
+            try:
+                v = _float(tomllib.loads(data.decode()).get("limits", {}).get("V_n_m3"))
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError, AttributeError):
+                continue
+            if v:
+                return v
+    return None
+
+
+def _last_finite(x: np.ndarray | None) -> tuple[int, float] | None:
+    if x is None or not len(x):
+        return None
+    idx = np.flatnonzero(np.isfinite(x))
+    return (int(idx[-1]), float(x[idx[-1]])) if len(idx) else None
+
+
+def _actual_at_end(rec: Recording, name: str) -> tuple[float, float] | None:
+    """(t_s, value) of the last finite feedback value of extra.NAME."""
+    fb = rec.feedback
+    hit = _last_finite(fb.get(f"extra.{name}"))
+    if hit is None or "t_s" not in fb:
+        return None
+    return float(fb["t_s"][hit[0]]), hit[1]
+
+
+def _planned_at(rec: Recording, name: str, t_s: float) -> float | None:
+    plan = rec.plan
+    if name in plan and "t_s" in plan:
+        ok = np.isfinite(plan[name]) & np.isfinite(plan["t_s"])
+        if np.count_nonzero(ok) >= 2:
+            return float(np.interp(t_s, plan["t_s"][ok], plan[name][ok]))
+    return None
+
+
+def fill_factors(rec: Recording) -> tuple[float | None, float | None]:
+    """(planned, actual) fill factor V/V_n at the end of the recorded feedback."""
+    vn = nominal_volume_m3(rec)
+    end = _actual_at_end(rec, "fill_factor")
+    actual = end[1] if end else None
+    if end is None:
+        vol = _actual_at_end(rec, "volume_m3")
+        if vol and vn:
+            end, actual = vol, vol[1] / vn
+    planned = None
+    if end is not None:
+        planned = _planned_at(rec, "fill_factor", end[0])
+        if planned is None and vn:
+            v = _planned_at(rec, "volume_m3", end[0])
+            planned = v / vn if v is not None else None
+    if planned is None:
+        planned = _float(rec.plan_meta.get("fill_factor"))
+    return planned, actual
+
+
+def energies_J(rec: Recording) -> tuple[float | None, float | None]:
+    """(planned, actual) E_h + E_c (Eq. 15-16) up to the last feedback with both energies; the
+    plan's cumulative energies are read at that same time, so a cut-off run compares like
+    with like."""
+    h = _actual_at_end(rec, "hoist_energy_J")
+    c = _actual_at_end(rec, "crowd_energy_J")
+    if h is None or c is None:
+        return None, None
+    t_end = min(h[0], c[0])
+    ph = _planned_at(rec, "hoist_energy_J", t_end)
+    pc = _planned_at(rec, "crowd_energy_J", t_end)
+    planned = ph + pc if ph is not None and pc is not None else None
+    return planned, h[1] + c[1]
+
+
+def actual_volume_m3(rec: Recording) -> float | None:
+    end = _actual_at_end(rec, "volume_m3")
+    if end:
+        return end[1]
+    ff = _actual_at_end(rec, "fill_factor")
+    vn = nominal_volume_m3(rec)
+    return ff[1] * vn if ff and vn else None
+
+
+def cycle_s(rec: Recording) -> float | None:
+    v = _float(rec.plan_meta.get("cycle_s")) or _float(rec.metadata.get("cycle_s"))
+    if v:
+        return v
+    t = rec.feedback.get("t_s")
+    if t is not None and len(t) > 2:
+        return float(np.median(np.diff(t)))
+    return None
+
+
+# -- one run ----------------------------------------------------------------------------------
+def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> RunComparison:
+    """All metrics of one recording against its own plan, checked against `limits`."""
+    metrics: list[Metric] = []
+    notes: list[str] = []
+    plan, fb = rec.plan, rec.feedback
+    cyc = cycle_s(rec)
+    for name in SIGNALS:
+        speed = name in SPEEDS
+        unit = "rpm" if speed else "N"
+        sig = name.rsplit("_", 1)[0]  # hoist_speed, crowd_force, ...
+        if name not in plan or name not in fb:
+            missing = "plan" if name not in plan else "feedback"
+            metrics.append(_check(f"{sig}.rmse_pct", None, "%", limits.speed_rmse_pct_max if speed else limits.force_rmse_pct_max,
+                                  f"no {name} in the {missing}"))
+            if speed:
+                metrics.append(_check(f"{sig}.lag_s", None, "s", limits.speed_lag_s_max, f"no {name} in the {missing}"))
+            continue
+        st = signal_stats(plan["t_s"], plan[name], fb["t_s"], fb[name], max_lag_s)
+        metrics.append(_check(f"{sig}.rmse", st.rmse, unit, None, f"{st.samples} samples"))
+        metrics.append(_check(f"{sig}.rmse_pct", st.rmse_pct, "%", limits.speed_rmse_pct_max if speed else limits.force_rmse_pct_max,
+                              "RMSE in % of the planned peak"))
+        metrics.append(_check(f"{sig}.max_error", st.max_error, unit, None))
+        lag_note = f"{st.lag_s / cyc:.2f} cycles of {cyc * 1e3:g} ms" if cyc and math.isfinite(st.lag_s) else ""
+        metrics.append(_check(f"{sig}.lag_s", st.lag_s, "s", limits.speed_lag_s_max if speed else None, lag_note, absolute=True))
+        metrics.append(_check(f"{sig}.r2", st.r2, "", None))
+
+    ff_p, ff_a = fill_factors(rec)
+    metrics.append(_check("fill_factor.planned", ff_p, "", None))
+    metrics.append(_check("fill_factor.actual", ff_a, "", None))
+    err = abs(ff_a - ff_p) if ff_a is not None and ff_p is not None else None
+    metrics.append(_check("fill_factor.error", err, "", limits.fill_factor_error_max, "" if err is not None else
+                          "fill factor (or volume and V_n) missing from plan or feedback"))
+
+    e_p, e_a = energies_J(rec)
+    metrics.append(_check("energy.planned_J", e_p, "J", None))
+    metrics.append(_check("energy.actual_J", e_a, "J", None))
+    e_err = 100.0 * abs(e_a - e_p) / e_p if e_a is not None and e_p else None
+    metrics.append(_check("energy.error_pct", e_err, "%", limits.energy_error_pct_max, "" if e_err is not None else
+                          "hoist/crowd energy missing from plan or feedback"))
+    vol = actual_volume_m3(rec)
+    if e_a is not None and vol:
+        metrics.append(_check("energy.per_volume_kWh_m3", e_a / J_PER_KWH / vol, "kWh/m3", None, "J3, Eq. 14, actual"))
+
+    tm = rec.timing
+    late = tm.get("lateness_s")
+    if late is not None and np.any(np.isfinite(late)):
+        lt = late[np.isfinite(late)]
+        metrics.append(_check("timing.lateness_p50_s", float(np.percentile(lt, 50)), "s", None))
+        metrics.append(_check("timing.lateness_p99_s", float(np.percentile(lt, 99)), "s", limits.timing_p99_lateness_s_max))
+        metrics.append(_check("timing.lateness_max_s", float(np.max(lt)), "s", None))
+    else:
+        metrics.append(_check("timing.lateness_p99_s", None, "s", limits.timing_p99_lateness_s_max, "no /timing messages"))
+    for rtt in ("write_rtt_s", "read_rtt_s"):
+        x = tm.get(rtt)
+        if x is not None and np.any(np.isfinite(x)):
+            metrics.append(_check(f"timing.{rtt[:-2]}_p99_s", float(np.nanpercentile(x, 99)), "s", None))
+    over = tm.get("overrun")
+    metrics.append(_check("timing.overruns", float(np.count_nonzero(over)) if over is not None else None, "cycles",
+                          limits.overruns_max, "" if over is not None else "no /timing messages"))
+
+    levels = [e.get("level") for e in rec.events]
+    n_err = sum(1 for lv in levels if lv == "error")
+    kinds = sorted({str(e.get("kind")) for e in rec.events if e.get("level") == "error"})
+    metrics.append(_check("events.errors", float(n_err), "events", limits.error_events_max, ", ".join(kinds)))
+    # A run cut off by a crash did not do what it was asked, whatever its partial metrics say.
+    metrics.append(Metric("recording.complete", 0.0 if rec.truncated else 1.0, "", 1.0, not rec.truncated,
+                          rec.cut_reason if rec.truncated else ""))
+    if rec.truncated:
+        notes.append(rec.status_line())
+    if not fb:
+        notes.append("no /feedback messages: nothing to compare")
+    passed = all(m.passed is not False for m in metrics)
+    return RunComparison(metrics, passed, rec.label, rec.truncated, notes)
+
+
+# -- several runs (Fig. 16, Table 5) ----------------------------------------------------------
+@dataclass(frozen=True)
+class RunSummary:
+    label: str
+    J: float | None
+    V_m3: float | None
+    fill_factor: float | None
+    t_f_s: float | None
+    energy_per_volume_kWh_m3: float | None
+    rmse_vs_reference: dict[str, float]  # actual vs the reference run's actual, per signal
+    truncated: bool
+
+
+def summarise_runs(recs: list[Recording]) -> list[RunSummary]:
+    """The Table 5 columns per run (J from the metadata when the planner put it there, actual V,
+    fill factor, t_f, energy per volume) and each run's RMSE against the first run's actual."""
+    out = []
+    ref = recs[0].feedback if recs else {}
+    for rec in recs:
+        meta = {**rec.plan_meta, **rec.metadata}
+        vol = actual_volume_m3(rec)
+        _, ff = fill_factors(rec)
+        _, e_a = energies_J(rec)
+        t_f = _float(meta.get("t_f_s"))
+        if t_f is None and rec.plan.get("t_s") is not None and len(rec.plan["t_s"]):
+            t_f = float(np.nanmax(rec.plan["t_s"]))
+        rm = {}
+        fb = rec.feedback
+        for name in SIGNALS:
+            if name in fb and name in ref and "t_s" in fb and "t_s" in ref:
+                t, p, a = align(ref["t_s"], ref[name], fb["t_s"], fb[name])
+                rm[name] = rmse(p, a)
+        out.append(RunSummary(rec.label, _float(meta.get("J")), vol, ff, t_f,
+                              e_a / J_PER_KWH / vol if e_a is not None and vol else None, rm, rec.truncated))
+    return out

@@ -1,0 +1,181 @@
+"""The one recorder: a run as one MCAP file of JSON-schema channels (DESIGN.md "Recording").
+
+    with Recorder("run.mcap", {"link": url, "planner": "ptp", ...}) as rec:
+        rec.attach("rig.toml", rig_text.encode(), "application/toml")
+        rec.plan(profile, start_ns)
+        ... per cycle: rec.setpoint(ns, ...), rec.feedback(ns, ...), rec.timing(ns, ...)
+        rec.event(ns, "fault", "hoist inverter fault 7", level="error", t_s=3.2)
+
+Crash tolerance: run metadata and attachments are written outside chunks at once; messages go
+into zstd chunks that are closed and flushed to the OS about once a second, so a run killed
+with SIGKILL loses at most the last second (`logs.reader` recovers the rest). `finish()` (in
+`__exit__`, also on an exception) writes the summary and footer that make the file complete.
+One writer, one thread: the MCAP writer has no locking.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+from logs.schemas import LEVELS, SCHEMAS, encode, sanitise, timestamp
+from planner.errors import UserError
+
+log = logging.getLogger(__name__)
+
+PROFILE = "shovel-hil"
+# Chunks are closed by the once-a-second flush long before they reach this size.
+_CHUNK_SIZE = 4 * 1024 * 1024
+
+
+class RecorderError(UserError, OSError):
+    """The recording file cannot be written (the message names the file)."""
+
+
+class Recorder:
+    """Writes one run to `path`. `metadata` (str -> str) is stored as the MCAP metadata `run`."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, flush_interval_s: float = 1.0):
+        self.path = Path(path)
+        self.flush_interval_s = float(flush_interval_s)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file: io.BufferedWriter = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        except OSError as exc:
+            raise RecorderError(f"{self.path}: cannot write recording: {exc}") from None
+        self._writer = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library="shovel-hil logs.recorder")
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        for topic, schema in SCHEMAS.items():
+            sid = self._writer.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
+            self._channels[topic] = self._writer.register_channel(topic, "json", sid)
+            self._sequence[topic] = 0
+        self._writer.add_metadata("run", {str(k): str(v) for k, v in (metadata or {}).items()})
+        self._finished = False
+        self._interrupted_logged = False
+        self.messages_written = 0
+        self.flushes = 0
+        # Schemas, channels and the run metadata reach the disk before the first cycle.
+        self._file.flush()
+        self._last_flush = time.monotonic()
+
+    # -- context manager -------------------------------------------------------------------
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            if exc_type is not None and not self._finished and not self._interrupted_logged:
+                # Say in the file why it ends early; the runner may already have said so.
+                self.event(time.time_ns(), "interrupted", f"recording closed by {exc_type.__name__}: {exc}", level="error")
+        finally:
+            self.finish()
+
+    # -- writing ---------------------------------------------------------------------------
+    def attach(self, name: str, data: bytes, media_type: str) -> None:
+        """Store a file (the rig TOML, the scenario, the plan) in the recording."""
+        now = time.time_ns()
+        self._writer.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type, data=bytes(data))
+        self._file.flush()
+
+    def add_metadata(self, name: str, data: dict[str, Any]) -> None:
+        """A further MCAP metadata record (values are written as strings)."""
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self._file.flush()
+
+    def plan(self, profile, start_ns: int, attach: bool = True) -> None:
+        """Write the planned reference: one `/plan` message per sample of `profile`
+        (a `planner.profile.SetpointProfile`) at log time `start_ns` + t_s; its meta as the
+        metadata `plan`; with `attach`, the profile itself as the attachment `setpoints.csv`."""
+        cols = {name: profile.columns[name] for name in profile.columns}
+        t = cols.pop("time_s")
+        names = list(cols)
+        rows = zip(*(cols[n].tolist() for n in names))
+        channel = self._channels["/plan"]
+        start_ns = int(start_ns)
+        for t_s, row in zip(t.tolist(), rows):
+            ns = start_ns + round(t_s * 1e9)
+            msg = {"timestamp": timestamp(ns), "t_s": t_s}
+            msg.update(zip(names, row))
+            self._add(channel, "/plan", ns, msg)
+        meta = {"cycle_s": profile.cycle_s, "samples": len(profile), **sanitise(dict(profile.meta))}
+        self.add_metadata("plan", {k: json.dumps(v) if isinstance(v, (dict, list)) else v for k, v in meta.items()})
+        if attach:
+            buf = io.StringIO()
+            _write_profile_csv(profile, buf)
+            self.attach("setpoints.csv", buf.getvalue().encode(), "text/csv")
+        self.flush()
+
+    def setpoint(self, log_time_ns: int, **fields) -> None:
+        """One `/setpoint` message: cycle, t_s, hoist/crowd_setpoint_mA, control_word, heartbeat."""
+        fields["timestamp"] = timestamp(log_time_ns)
+        self._add(self._channels["/setpoint"], "/setpoint", log_time_ns, fields)
+
+    def feedback(self, log_time_ns: int, **fields) -> None:
+        """One `/feedback` message: cycle, t_s, speeds, forces, status_word, fault_code,
+        heartbeat_echo, cycle_counter, extra {name: number}."""
+        fields["timestamp"] = timestamp(log_time_ns)
+        fields.setdefault("extra", {})
+        self._add(self._channels["/feedback"], "/feedback", log_time_ns, fields)
+
+    def timing(self, log_time_ns: int, **fields) -> None:
+        """One `/timing` message: cycle, scheduled_s, lateness_s, write_rtt_s, read_rtt_s,
+        work_s, overrun."""
+        fields["timestamp"] = timestamp(log_time_ns)
+        self._add(self._channels["/timing"], "/timing", log_time_ns, fields)
+
+    def event(self, log_time_ns: int, kind: str, message: str, level: str = "info", t_s: float | None = None) -> None:
+        """One `/events` message (start, enabled, stop, fault, watchdog, link_lost, interrupted,
+        finished, ...). Events are flushed at once: they are what a post-mortem looks for."""
+        if level not in LEVELS:
+            raise ValueError(f"event level must be one of {', '.join(LEVELS)}, got {level!r}")
+        if kind == "interrupted":
+            self._interrupted_logged = True
+        msg = {"timestamp": timestamp(log_time_ns), "t_s": t_s, "level": level, "kind": str(kind), "message": str(message)}
+        self._add(self._channels["/events"], "/events", log_time_ns, msg)
+        self.flush()
+
+    def _add(self, channel: int, topic: str, log_time_ns: int, msg: dict) -> None:
+        if self._finished:
+            raise RecorderError(f"{self.path}: recording already finished")
+        seq = self._sequence[topic] = self._sequence[topic] + 1
+        ns = int(log_time_ns)
+        self._writer.add_message(channel, log_time=ns, data=encode(msg), publish_time=ns, sequence=seq)
+        self.messages_written += 1
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the open chunk and hand everything to the OS (survives a killed process)."""
+        if self._finished:
+            return
+        self._writer.flush()
+        self.flushes += 1
+        self._last_flush = time.monotonic()
+
+    def finish(self) -> None:
+        """Write the summary and footer and close the file. Safe to call twice."""
+        if self._finished:
+            return
+        self._finished = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+        log.info("recorded %d messages to %s", self.messages_written, self.path)
+
+
+def _write_profile_csv(profile, stream) -> None:
+    """The profile in the `setpoints.csv` layout (the profile writes files only)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        p = profile.write_csv(Path(tmp) / "setpoints.csv")
+        stream.write(p.read_text())
