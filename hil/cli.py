@@ -14,6 +14,8 @@ from planner.errors import UserError
 # Modules under hil.commands, each with register(subparsers). Keep one line per module.
 COMMANDS = [
     "rig",
+    "run",
+    "demo",
 ]
 
 

@@ -1,0 +1,63 @@
+"""`hil run [SCENARIO] [--link URL] [--out DIR] [--fast]`: one recorded, compared run."""
+
+from __future__ import annotations
+
+import signal
+import sys
+from pathlib import Path
+
+from hil.scenario import load_scenario
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run a scenario through a link, record it and compare planned against actual")
+    p.add_argument("scenario", nargs="?", metavar="SCENARIO",
+                   help="scenario TOML (default: the embedded scenario: sample pile, PTP, fmu:)")
+    p.add_argument("--link", metavar="URL", help="override the scenario's link (fmu:, modbus-tcp://host:port, ...)")
+    p.add_argument("--rig", metavar="FILE", help="override the scenario's rig file")
+    p.add_argument("--out", metavar="DIR", default="out/run", help="output folder (default: out/run)")
+    p.add_argument("--fast", action="store_true", help="as fast as possible (simulated plant only)")
+    p.set_defaults(func=_run)
+
+
+class _Terminate(KeyboardInterrupt):
+    """SIGTERM handled like Ctrl-C: the runner stops the drives safely and finishes the recording."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminate()
+
+
+def print_session(result, stream=sys.stdout) -> None:
+    r = result.run
+    t = r.timing_summary()
+    print(f"run: {r.outcome} after {r.cycles} cycles: {r.message}", file=stream)
+    print(f"timing: lateness p50 {t['lateness_p50_s'] * 1e3:.3f} ms, p99 {t['lateness_p99_s'] * 1e3:.3f} ms, "
+          f"max {t['lateness_max_s'] * 1e3:.3f} ms, overruns {t['overruns']}", file=stream)
+    comp = result.report.get("comparison")
+    if comp is not None:
+        for m in comp.metrics:
+            limit = "" if m.limit is None else f" (limit {m.limit:g})"
+            verdict = "    " if m.passed is None else ("PASS" if m.passed else "FAIL")
+            print(f"  {verdict}  {m.name:<32} {m.value:12.4g} {m.unit}{limit}", file=stream)
+    verdict = {None: "NOT COMPARED (run did not finish)", True: "PASS", False: "FAIL"}[result.passed]
+    print(f"result: {verdict}", file=stream)
+    print(f"recording: {result.recording}", file=stream)
+    if result.plan_json:
+        print(f"plan: {result.plan_json}", file=stream)
+    for name, path in sorted((k, v) for k, v in result.report.items() if isinstance(v, (str, Path))):
+        print(f"{name}: {path}", file=stream)
+
+
+def _run(args) -> int:
+    from hil.session import run_session
+
+    scenario = load_scenario(args.scenario, link=args.link, realtime=False if args.fast else None,
+                             rig_path=args.rig)
+    old = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        result = run_session(scenario, Path(args.out))
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    print_session(result)
+    return result.exit_code

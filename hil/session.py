@@ -1,0 +1,171 @@
+"""One run from a scenario: plan (or load a setpoint table), open the link, record, compare.
+
+This is what `hil run` and `hil demo` do; every file a run produces goes to one output folder:
+plan.json, setpoints.csv, run.mcap and the report. The recording is finished whatever happens
+(the recorder's context manager), and the comparison is made from the recording read back, so
+a report always shows what was recorded, not what the runner believed.
+"""
+
+from __future__ import annotations
+
+import datetime
+import getpass
+import hashlib
+import json
+import logging
+import platform
+import socket
+import subprocess
+import time
+from dataclasses import dataclass
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+
+from hil.runner import FINISHED, Runner, RunResult
+from hil.scenario import Scenario
+from planner.profile import SetpointProfile
+from plc_interface.link import open_link
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SessionResult:
+    run: RunResult
+    out_dir: Path
+    recording: Path
+    plan_json: Path | None
+    report: dict
+    passed: bool | None  # None when the run did not finish (no comparison)
+
+    @property
+    def exit_code(self) -> int:
+        if self.run.outcome != FINISHED:
+            return self.run.exit_code
+        return 0 if self.passed else 1
+
+
+def git_revision() -> str:
+    try:
+        root = Path(__file__).resolve().parents[1]
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
+                             capture_output=True, text=True, timeout=5)
+        rev = out.stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return (rev + ("-dirty" if dirty else "")) if rev else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def project_version() -> str:
+    try:
+        return importlib_metadata.version("shovel-hil")
+    except importlib_metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def sha256_file(path: Path | None) -> str:
+    if path is None or not Path(path).exists():
+        return ""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def make_plan(scenario: Scenario, out_dir: Path):
+    """Plan the dig of the scenario (or load its setpoint table). Returns (plan or None, profile,
+    plan.json path or None). Nothing is written when planning fails."""
+    if scenario.setpoints is not None:
+        profile = SetpointProfile.read_csv(scenario.setpoints)
+        return None, profile, None
+    from planner.cloud import load_sample_pile, read_cloud
+    from planner.plan import plan_dig
+
+    points = read_cloud(scenario.cloud) if scenario.cloud else load_sample_pile()
+    t0 = time.perf_counter()
+    plan = plan_dig(points, scenario.rig, method=scenario.method)
+    log.info("planned %s dig in %.3f s", scenario.method, time.perf_counter() - t0)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plan_json = out_dir / "plan.json"
+    plan_json.write_text(json.dumps(plan.to_json_dict(), indent=2, allow_nan=False) + "\n")
+    plan.profile.write_csv(out_dir / "setpoints.csv")
+    return plan, plan.profile, plan_json
+
+
+def run_metadata(scenario: Scenario, link_url: str, plan, fmu_path: Path | None) -> dict[str, str]:
+    return {
+        "project": "shovel-hil",
+        "project_version": project_version(),
+        "git_revision": git_revision(),
+        "scenario": scenario.name,
+        "scenario_source": scenario.source,
+        "scenario_sha256": hashlib.sha256(scenario.text.encode()).hexdigest(),
+        "rig_source": scenario.rig.source,
+        "rig_sha256": scenario.rig.sha256,
+        "fmu_sha256": sha256_file(fmu_path),
+        "link": link_url,
+        "planner": scenario.method if plan is not None else f"setpoints:{scenario.setpoints}",
+        "cycle_s": repr(scenario.cycle_s),
+        "realtime": str(scenario.realtime).lower(),
+        "host": socket.gethostname(),
+        "user": getpass.getuser(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "started_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        **({"plan_J": repr(plan.J), "plan_V_m3": repr(plan.V_m3), "plan_fill_factor": repr(plan.fill_factor),
+            "plan_t_f_s": repr(plan.t_f_s), "plan_E_per_kWh_m3": repr(plan.E_per_kWh_m3)} if plan is not None else {}),
+    }
+
+
+def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | None = None,
+                progress: bool = True, plan=None, profile: SetpointProfile | None = None,
+                plan_json: Path | None = None) -> SessionResult:
+    """Run `scenario` and write everything to `out_dir`. `plan`/`profile` skip planning."""
+    from logs.compare import compare_run
+    from logs.reader import read_recording
+    from logs.recorder import Recorder
+    from logs.report import write_report
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if profile is None:
+        plan, profile, plan_json = make_plan(scenario, out)
+    rig = scenario.rig
+    kwargs = dict(link_kwargs or {})
+    if plan is not None:
+        kwargs.setdefault("surface", plan.surface)
+        kwargs.setdefault("start_yz_m", plan.start_yz_m)
+    fmu_path = None
+    if scenario.link.startswith("fmu"):
+        from fmu.plant import ensure_fmu
+
+        fmu_path = ensure_fmu()
+    link = open_link(scenario.link, rig, **kwargs)
+    recording = out / "run.mcap"
+    meta = run_metadata(scenario, scenario.link, plan, fmu_path)
+    with Recorder(recording, meta) as rec:
+        rec.attach("rig.toml", rig.to_toml().encode(), "application/toml")
+        rec.attach("scenario.toml", scenario.text.encode(), "application/toml")
+        if plan_json is not None:
+            rec.attach("plan.json", plan_json.read_bytes(), "application/json")
+        rec.plan(profile, time.time_ns())
+        try:
+            link.open()
+        except Exception as exc:
+            rec.event(time.time_ns(), "link_open_failed", f"{scenario.link}: {exc}", level="error", t_s=0.0)
+            raise
+        try:
+            runner = Runner(link, profile, cycle_s=scenario.cycle_s, realtime=scenario.realtime,
+                            settle_s=scenario.settle_s, duration_s=scenario.duration_s, recorder=rec,
+                            watchdog_s=rig.plc.watchdog_s, zero_mA=rig.signal.zero_mA, progress=progress)
+            result = runner.run()
+        finally:
+            link.close()
+    recorded = read_recording(recording)
+    passed = None
+    report: dict = {}
+    comparison = compare_run(recorded, scenario.limits)
+    report = dict(write_report(recorded, comparison, out))
+    report["comparison"] = comparison
+    if result.outcome == FINISHED:
+        passed = comparison.passed
+    return SessionResult(result, out, recording, plan_json, report, passed)
