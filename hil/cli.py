@@ -16,6 +16,8 @@ COMMANDS = [
     "rig",
     "run",
     "demo",
+    "report",
+    "compare",
 ]
 
 

@@ -188,5 +188,5 @@ def read_recording(path: str | Path) -> Recording:
         cut_reason="" if complete else cut_reason,
     )
     if rec.truncated:
-        log.warning("%s", rec.status_line())
+        log.info("%s", rec.status_line())
     return rec

@@ -1,0 +1,54 @@
+"""`hil compare A.mcap B.mcap ... [--label NAME ...] [--rig FILE] [--out DIR]`: runs side by side.
+
+A bench run against an FMU run, or PTP against TVP and LS on one pile: overlays the actual
+speeds and forces (Fig. 16), prints the Table 5 columns (J when the planner recorded it, V,
+fill factor, t_f, energy per volume) and each run's speed/force RMSE against the first run, and
+writes compare.html, compare.json, fig16_overlay.png and junit.xml (each run against its own
+plan and the limits). Exit 0 when every run meets its limits, 1 otherwise, 2 if a recording
+cannot be read.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hil.commands.report import limits_for
+from logs.compare import compare_run, summarise_runs
+from logs.reader import read_recording
+from logs.report import SUMMARY_HEAD, summary_rows, write_compare_report
+from planner.errors import UserError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("compare", help="overlay several recorded runs (Fig. 16) and tabulate them (Table 5)")
+    p.add_argument("recordings", nargs="+", metavar="RUN.mcap")
+    p.add_argument("--label", action="append", metavar="NAME", help="a label per run, in order (default: planner or file name)")
+    p.add_argument("--rig", metavar="FILE", help="rig file whose [comparison] limits apply to every run")
+    p.add_argument("--out", metavar="DIR", default="compare_report", help="output folder (default: %(default)s)")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    recs = [read_recording(p) for p in args.recordings]
+    if args.label and len(args.label) != len(recs):
+        raise UserError(f"{len(args.label)} --label given for {len(recs)} recordings")
+    labels = args.label or [r.label for r in recs]
+    comps = []
+    for rec in recs:
+        limits, _ = limits_for(rec, args.rig)
+        comps.append(compare_run(rec, limits))
+    paths = write_compare_report(recs, Path(args.out), labels, comps)
+    for rec in recs:
+        print(rec.status_line())
+    rows = summary_rows(summarise_runs(recs))
+    for row, lab in zip(rows, labels):
+        row[0] = lab + (" (cut off)" if row[0].endswith("(cut off)") else "")
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(SUMMARY_HEAD)]
+    print("  ".join(h.ljust(w) for h, w in zip(SUMMARY_HEAD, widths)))
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths)))
+    for lab, c in zip(labels, comps):
+        failed = ", ".join(m.name for m in c.failures)
+        print(f"{lab}: {'PASS' if c.passed else 'FAIL'}" + (f" ({failed})" if failed else ""))
+    print(f"report: {paths['html']}")
+    return 0 if all(c.passed for c in comps) else 1

@@ -1,0 +1,64 @@
+"""`hil report RUN.mcap [--rig FILE] [--out DIR]`: planned against actual for one recorded run.
+
+Writes the HTML report, the Fig. 14/15 figures, a timing histogram, junit.xml and metrics.json,
+prints PASS/FAIL per limited metric and where the files went. Exit 0 when every limit is met,
+1 when one is exceeded (or the recording was cut off), 2 when the recording cannot be read.
+Limits come from --rig, else from the rig file attached to the recording, else the default rig.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from hil.rig import RigError, load_rig, parse_rig
+from logs.compare import compare_run
+from logs.reader import Recording, read_recording
+from logs.report import write_report
+
+log = logging.getLogger(__name__)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("report", help="report one recorded run: metrics, limits, figures, JUnit XML")
+    p.add_argument("recording", metavar="RUN.mcap")
+    p.add_argument("--rig", metavar="FILE", help="rig file whose [comparison] limits apply "
+                   "(default: the rig attached to the recording, else the embedded rig)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: RUN_report beside the recording)")
+    p.set_defaults(func=_run)
+
+
+def limits_for(rec: Recording, rig_path: str | None):
+    """(Comparison, where it came from)."""
+    if rig_path:
+        rig = load_rig(rig_path)
+        return rig.comparison, rig.source
+    for name, data in rec.attachments.items():
+        if name.endswith(".toml") and name.startswith("rig"):
+            label = f"{rec.path}:{name}"
+            try:
+                return parse_rig(data.decode("utf-8"), label).comparison, label
+            except (RigError, UnicodeDecodeError) as exc:
+                log.warning("attached rig not usable, using the embedded default: %s", exc)
+    rig = load_rig()
+    return rig.comparison, rig.source
+
+
+def _run(args) -> int:
+    rec = read_recording(args.recording)
+    limits, source = limits_for(rec, args.rig)
+    comp = compare_run(rec, limits)
+    out = Path(args.out) if args.out else rec.path.with_name(rec.path.stem + "_report")
+    paths = write_report(rec, comp, out)
+    print(rec.status_line())
+    print(f"limits from {source}")
+    for m in comp.metrics:
+        if m.checked:
+            note = f"  ({m.note})" if m.note else ""
+            print(f"  {m.status:4}  {m.name:28} {m.value_text():>12} {m.unit:7} limit {m.limit:g}{note}")
+    print(f"{'PASS' if comp.passed else 'FAIL'}: {len(comp.failures)} of "
+          f"{sum(m.checked for m in comp.metrics)} limits exceeded")
+    print(f"report: {paths['html']}")
+    print(f"junit:  {paths['junit']}")
+    print(f"files in {out}")
+    return 0 if comp.passed else 1

@@ -1,0 +1,102 @@
+"""Figures of a run in the style of the paper: Fig. 14 (planned against actual motor speeds),
+Fig. 15 (planned against actual hoist and crowd forces), Fig. 16 (several runs or planners
+overlaid) and a histogram of the cycle lateness. PNG files via matplotlib's Agg backend."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from logs.reader import Recording  # noqa: E402
+
+_PANELS_SPEED = (("hoist_speed_rpm", "(a) hoist motor speed", "speed / rpm"),
+                 ("crowd_speed_rpm", "(b) crowd motor speed", "speed / rpm"))
+_PANELS_FORCE = (("hoist_force_N", "(a) hoist force", "force / N"),
+                 ("crowd_force_N", "(b) crowd force", "force / N"))
+
+
+def _planned_vs_actual(rec: Recording, panels, title: str, path: Path) -> Path:
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 6), sharex=True)
+    plan, fb = rec.plan, rec.feedback
+    for ax, (name, sub, ylabel) in zip(axes, panels):
+        if name in plan:
+            ax.plot(plan["t_s"], plan[name], "--", color="tab:blue", lw=1.4, label="planned")
+        if name in fb:
+            ax.plot(fb["t_s"], fb[name], "-", color="tab:red", lw=1.0, label="actual")
+        ax.set_title(sub, loc="left", fontsize=10)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time / s")
+    fig.suptitle(title + (" (recording cut off)" if rec.truncated else ""), fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def fig14_speeds(rec: Recording, path: str | Path) -> Path:
+    """Fig. 14: planned against actual hoist and crowd motor speeds."""
+    return _planned_vs_actual(rec, _PANELS_SPEED, "Planned and actual motor speeds", Path(path))
+
+
+def fig15_forces(rec: Recording, path: str | Path) -> Path:
+    """Fig. 15: theoretical (planned, Eq. 10) against actual hoist and crowd forces."""
+    return _planned_vs_actual(rec, _PANELS_FORCE, "Planned and actual digging forces", Path(path))
+
+
+def fig16_overlay(recs: list[Recording], path: str | Path, labels: list[str] | None = None) -> Path:
+    """Fig. 16: actual (a) hoist and (b) crowd motor speed, (c) hoist and (d) crowd force of
+    several runs on one time axis; each run's plan is drawn thin and dashed in the same colour."""
+    labels = labels or [r.label for r in recs]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    panels = (("hoist_speed_rpm", "(a) hoist motor speed / rpm"), ("crowd_speed_rpm", "(b) crowd motor speed / rpm"),
+              ("hoist_force_N", "(c) hoist force / N"), ("crowd_force_N", "(d) crowd force / N"))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, (name, sub) in zip(axes.flat, panels):
+        for i, (rec, label) in enumerate(zip(recs, labels)):
+            c = colours[i % len(colours)]
+            if name in rec.feedback:
+                ax.plot(rec.feedback["t_s"], rec.feedback[name], "-", color=c, lw=1.1,
+                        label=label + (" (cut off)" if rec.truncated else ""))
+            if name in rec.plan:
+                ax.plot(rec.plan["t_s"], rec.plan[name], "--", color=c, lw=0.7, alpha=0.6)
+        ax.set_title(sub, loc="left", fontsize=10)
+        ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time / s")
+    axes[0, 0].legend(loc="best", fontsize=8)
+    fig.suptitle("Actual motor speeds and forces (dashed: planned)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(Path(path), dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def timing_histogram(rec: Recording, path: str | Path, cycle_s: float | None = None) -> Path:
+    """Histogram of the cycle lateness (ms), log count axis, with p50/p99 and the cycle marked."""
+    late = rec.timing.get("lateness_s")
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    if late is not None and np.any(np.isfinite(late)):
+        ms = late[np.isfinite(late)] * 1e3
+        ax.hist(ms, bins=60, color="tab:gray", log=True)
+        for q, style in ((50, ":"), (99, "--")):
+            v = float(np.percentile(ms, q))
+            ax.axvline(v, color="black", ls=style, lw=1, label=f"p{q} = {v:.3f} ms")
+        if cycle_s:
+            ax.axvline(cycle_s * 1e3, color="tab:red", lw=1, label=f"cycle {cycle_s * 1e3:g} ms")
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no /timing messages", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel("lateness / ms")
+    ax.set_ylabel("cycles")
+    ax.set_title("Cycle lateness", loc="left", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(Path(path), dpi=110)
+    plt.close(fig)
+    return Path(path)

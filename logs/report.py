@@ -1,0 +1,173 @@
+"""Reports of runs: a self-contained HTML page (figures embedded), the figures as PNG files,
+JUnit XML for CI and the metrics as JSON.
+
+    paths = write_report(rec, compare_run(rec, rig.comparison), "out/run1")
+    paths = write_compare_report([rec_a, rec_b, rec_c], "out/ptp-tvp-ls")
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime
+import html
+import json
+import math
+from pathlib import Path
+
+from logs import plots
+from logs.compare import SIGNALS, RunComparison, RunSummary, cycle_s, summarise_runs
+from logs.junit import write_junit
+from logs.reader import Recording
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;color:#222}
+table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:3px 8px;font-size:0.9em}
+th{background:#f3f3f3;text-align:left}td.num{text-align:right;font-variant-numeric:tabular-nums}
+.PASS{background:#dff5df}.FAIL{background:#f9d6d6;font-weight:bold}.NA{background:#f6f0d0}
+.banner{padding:0.6em 1em;margin:1em 0;border-radius:4px}.cut{background:#f9d6d6}.ok{background:#dff5df}
+.bad{background:#f9d6d6}img{max-width:100%}code{font-size:0.9em}
+"""
+
+
+def _img(path: Path) -> str:
+    data = base64.b64encode(path.read_bytes()).decode()
+    return f'<p><img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}"></p>'
+
+
+def _table(head: list[str], rows: list[list[str]], classes: list[str] | None = None) -> str:
+    out = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>"]
+    for i, row in enumerate(rows):
+        cls = f' class="{classes[i]}"' if classes and classes[i] else ""
+        out.append(f"<tr{cls}>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>")
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def metric_rows(comp: RunComparison) -> list[list[str]]:
+    return [[m.name, m.value_text(), m.unit, "" if m.limit is None else f"≤ {m.limit:g}", m.status, m.note]
+            for m in comp.metrics]
+
+
+def _page(title: str, body: list[str]) -> str:
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    return (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
+            f"<style>{_CSS}</style></head><body>\n<h1>{html.escape(title)}</h1>\n"
+            + "\n".join(body) + f"\n<p><small>written {stamp} by hil report</small></p></body></html>\n")
+
+
+def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path) -> dict[str, Path]:
+    """Write report.html, fig14_speeds.png, fig15_forces.png, timing_hist.png, junit.xml and
+    metrics.json into out_dir; return their paths by kind."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {
+        "fig14": plots.fig14_speeds(rec, out / "fig14_speeds.png"),
+        "fig15": plots.fig15_forces(rec, out / "fig15_forces.png"),
+        "timing": plots.timing_histogram(rec, out / "timing_hist.png", cycle_s(rec)),
+    }
+    paths["junit"] = write_junit([comparison], out / "junit.xml")
+    doc = {"recording": str(rec.path), "status": rec.status_line(), "metadata": rec.metadata,
+           "plan_meta": rec.plan_meta, **comparison.to_dict()}
+    paths["metrics"] = out / "metrics.json"
+    paths["metrics"].write_text(json.dumps(doc, indent=2, allow_nan=False))
+
+    verdict = "PASS" if comparison.passed else "FAIL"
+    body = [
+        f'<div class="banner {"cut" if rec.truncated else "ok"}">{html.escape(rec.status_line())}</div>',
+        f'<div class="banner {"ok" if comparison.passed else "bad"}"><b>{verdict}</b>: '
+        f"{sum(m.passed is True for m in comparison.metrics)} limits met, {len(comparison.failures)} exceeded, "
+        f"{sum(m.checked and m.passed is None for m in comparison.metrics)} not evaluated</div>",
+        "<h2>Metrics</h2>",
+        _table(["metric", "value", "unit", "limit", "status", "note"], metric_rows(comparison),
+               [m.status.replace("N/A", "NA") if m.checked else "" for m in comparison.metrics]),
+        "<h2>Motor speeds, planned and actual (Fig. 14)</h2>", _img(paths["fig14"]),
+        "<h2>Forces, planned and actual (Fig. 15)</h2>", _img(paths["fig15"]),
+        "<h2>Cycle timing</h2>", _img(paths["timing"]),
+        "<h2>Events</h2>",
+        _table(["t / s", "level", "kind", "message"],
+               [[_fmt(e.get("t_s")), str(e.get("level", "")), str(e.get("kind", "")), str(e.get("message", ""))]
+                for e in rec.events]),
+        "<h2>Run metadata</h2>",
+        _table(["key", "value"], [[k, v] for k, v in sorted(rec.metadata.items())]),
+        "<h2>Plan metadata</h2>",
+        _table(["key", "value"], [[k, v] for k, v in sorted(rec.plan_meta.items())]),
+        "<h2>Attachments</h2>",
+        _table(["name", "bytes"], [[k, str(len(v))] for k, v in sorted(rec.attachments.items())]),
+    ]
+    paths["html"] = out / "report.html"
+    paths["html"].write_text(_page(f"Run report: {rec.label}", body), encoding="utf-8")
+    return paths
+
+
+def _fmt(v, digits: int = 4) -> str:
+    if v is None:
+        return ""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    return "" if not math.isfinite(f) else f"{f:.{digits}g}"
+
+
+SUMMARY_HEAD = ["run", "J", "V / m3", "fill factor", "t_f / s", "E_per / kWh m-3"] + [
+    f"RMSE {s} vs first" for s in SIGNALS
+]
+
+
+def summary_rows(summaries: list[RunSummary]) -> list[list[str]]:
+    rows = []
+    for s in summaries:
+        rows.append([s.label + (" (cut off)" if s.truncated else ""), _fmt(s.J), _fmt(s.V_m3), _fmt(s.fill_factor),
+                     _fmt(s.t_f_s), _fmt(s.energy_per_volume_kWh_m3)]
+                    + [_fmt(s.rmse_vs_reference.get(n)) for n in SIGNALS])
+    return rows
+
+
+def write_compare_report(recs: list[Recording], out_dir: str | Path, labels: list[str] | None = None,
+                         comparisons: list[RunComparison] | None = None) -> dict[str, Path]:
+    """Fig. 16 overlay, the Table 5 style summary (compare.html, compare.json) and, given the
+    per-run comparisons, their JUnit XML."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    labels = _unique(labels or [r.label for r in recs])
+    summaries = [s.__class__(**{**s.__dict__, "label": lab}) for s, lab in zip(summarise_runs(recs), labels)]
+    paths = {"fig16": plots.fig16_overlay(recs, out / "fig16_overlay.png", labels)}
+    doc = {"runs": [{"recording": str(r.path), **_clean(s.__dict__)} for r, s in zip(recs, summaries)]}
+    if comparisons:
+        doc["comparisons"] = [c.to_dict() for c in comparisons]
+        paths["junit"] = write_junit(comparisons, out / "junit.xml")
+    paths["json"] = out / "compare.json"
+    paths["json"].write_text(json.dumps(doc, indent=2, allow_nan=False))
+    body = [
+        "<h2>Runs (Table 5 columns; RMSE of each run's actual against the first run's actual)</h2>",
+        _table(SUMMARY_HEAD, summary_rows(summaries)),
+        "<h2>Actual motor speeds and forces overlaid (Fig. 16)</h2>", _img(paths["fig16"]),
+        "<h2>Recordings</h2>",
+        _table(["run", "status"], [[lab, r.status_line()] for lab, r in zip(labels, recs)]),
+    ]
+    if comparisons:
+        for lab, c in zip(labels, comparisons):
+            body += [f"<h3>{html.escape(lab)}: planned against actual ({'PASS' if c.passed else 'FAIL'})</h3>",
+                     _table(["metric", "value", "unit", "limit", "status", "note"], metric_rows(c))]
+    paths["html"] = out / "compare.html"
+    paths["html"].write_text(_page("Run comparison: " + ", ".join(labels), body), encoding="utf-8")
+    return paths
+
+
+def _unique(labels: list[str]) -> list[str]:
+    seen: dict[str, int] = {}
+    out = []
+    for lab in labels:
+        seen[lab] = seen.get(lab, 0) + 1
+        out.append(lab if seen[lab] == 1 else f"{lab} #{seen[lab]}")
+    return out
+
+
+def _clean(d: dict) -> dict:
+    def fix(v):
+        if isinstance(v, dict):
+            return {k: fix(x) for k, x in v.items()}
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        return v
+    return {k: fix(v) for k, v in d.items()}
