@@ -1,7 +1,11 @@
 """The PLC section and the Modbus register map of the rig file (documented in docs/registers.md).
 
 Addresses are 0-based PDU addresses. Holding registers go bench -> PLC, input registers PLC ->
-bench; float32 values take two consecutive registers in the stated word order.
+bench. The four measured values (speeds, forces) are float32 by default, two consecutive
+registers in the stated word order; a PLC that publishes scaled integers instead is described by
+`feedback_type` and `feedback_scale`. Setpoints are written in microamps (uint16) or in the
+analog-output counts of the PLC (`setpoint_unit = "counts"`, scaled by planner/signal.py).
+Optional extra input registers carry further plant outputs (teeth pose, volume) as float32.
 """
 
 from __future__ import annotations
@@ -15,8 +19,25 @@ from planner.params import Section
 Addr = Annotated[int, Field(ge=0, le=65535)]
 
 HOLDING = ("hoist_setpoint_uA", "crowd_setpoint_uA", "control_word", "heartbeat")
-INPUT_FLOAT32 = ("hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N")
+INPUT_MEASURED = ("hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N")
+INPUT_FLOAT32 = INPUT_MEASURED  # the default type of the measured values
 INPUT_UINT16 = ("status_word", "fault_code", "heartbeat_echo", "cycle_counter")
+
+# Width in registers of each feedback type.
+TYPE_WIDTH = {"float32": 2, "int32": 2, "int16": 1}
+
+# Names a register map may list in `extra_inputs` (outputs of the plant an emulated PLC can
+# publish; a real PLC publishes whatever its program maps there).
+EXTRA_INPUT_NAMES = (
+    "teeth_y_m",
+    "teeth_z_m",
+    "volume_m3",
+    "fill_factor",
+    "hoist_torque_Nm",
+    "crowd_torque_Nm",
+    "hoist_energy_J",
+    "crowd_energy_J",
+)
 
 
 class Plc(Section):
@@ -27,12 +48,16 @@ class Plc(Section):
     unit_id: Annotated[int, Field(ge=0, le=247)]
     timeout_s: Annotated[float, Field(gt=0, le=60)]
     retries: Annotated[int, Field(ge=0, le=10)]
+    setpoint_max_mA: Annotated[float, Field(gt=0, le=65.535)] = 24.0
 
 
 class RegisterMap(Section):
-    """Register addresses; overlapping or out-of-range registers are rejected at load."""
+    """Register addresses and types; overlapping or out-of-range registers are rejected at load."""
 
     word_order: Literal["big", "little"]
+    setpoint_unit: Literal["uA", "counts"] = "uA"
+    feedback_type: Literal["float32", "int32", "int16"] = "float32"
+    feedback_scale: Annotated[float, Field(gt=0)] = 1.0
     hoist_setpoint_uA: Addr
     crowd_setpoint_uA: Addr
     control_word: Addr
@@ -45,20 +70,39 @@ class RegisterMap(Section):
     fault_code: Addr
     heartbeat_echo: Addr
     cycle_counter: Addr
+    extra_inputs: tuple[str, ...] = ()
+    extra_inputs_start: Addr = 12
+
+    def holding_layout(self) -> list[tuple[str, int, int]]:
+        """(name, address, width) of every holding register, by address."""
+        return sorted(((n, getattr(self, n), 1) for n in HOLDING), key=lambda t: t[1])
+
+    def input_layout(self) -> list[tuple[str, int, int]]:
+        """(name, address, width) of every input register value, by address."""
+        w = TYPE_WIDTH[self.feedback_type]
+        out = [(n, getattr(self, n), w) for n in INPUT_MEASURED]
+        out += [(n, getattr(self, n), 1) for n in INPUT_UINT16]
+        out += [(n, self.extra_inputs_start + 2 * i, 2) for i, n in enumerate(self.extra_inputs)]
+        return sorted(out, key=lambda t: t[1])
 
     @model_validator(mode="after")
     def _no_overlap(self):
-        def check(names_widths):
+        unknown = [n for n in self.extra_inputs if n not in EXTRA_INPUT_NAMES]
+        if unknown:
+            raise ValueError(f"extra_inputs: unknown {unknown}; known: {', '.join(EXTRA_INPUT_NAMES)}")
+        if len(set(self.extra_inputs)) != len(self.extra_inputs):
+            raise ValueError("extra_inputs: a name is listed twice")
+
+        def check(kind, layout):
             used: dict[int, str] = {}
-            for name, width in names_widths:
-                start = getattr(self, name)
+            for name, start, width in layout:
                 if start + width - 1 > 65535:
-                    raise ValueError(f"{name}: register {start} + {width} runs past 65535")
+                    raise ValueError(f"{kind} {name}: register {start} + {width} runs past 65535")
                 for a in range(start, start + width):
                     if a in used:
-                        raise ValueError(f"{name}: register {a} overlaps {used[a]}")
+                        raise ValueError(f"{kind} {name}: register {a} overlaps {used[a]}")
                     used[a] = name
 
-        check([(n, 1) for n in HOLDING])
-        check([(n, 2) for n in INPUT_FLOAT32] + [(n, 1) for n in INPUT_UINT16])
+        check("holding register", self.holding_layout())
+        check("input register", self.input_layout())
         return self

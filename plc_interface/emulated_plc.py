@@ -1,0 +1,262 @@
+"""The emulated PLC: the register map served over Modbus TCP (and optionally RTU on a serial
+port or pty) in front of plc_logic and a plant, with a fixed scan cycle.
+
+Layers as pymodbus has them: the pymodbus server owns the wire; a `SimDevice` holds the register
+image (holding and input registers in separate blocks, like a PLC's %MW/%IW areas); its write
+action refuses out-of-range setpoints with exception 3; a scan task on the server's event loop
+reads the holding registers, runs `PlcLogic.scan()` and writes the input registers every
+`plc.cycle_s`. The scan and the request handlers share one event loop, so a client never reads
+half of a scan's outputs (a float32's two words always belong together).
+
+Requests for any other unit id get exception 11 (gateway target device failed to respond), as a
+Modbus TCP gateway answers for an absent unit.
+
+    plc = EmulatedPLC(rig, plant_factory)
+    plc.start()            # serves on 127.0.0.1, a free port unless one is given
+    print(plc.url)         # modbus-tcp://127.0.0.1:PORT?unit=1
+    plc.stop()
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from pymodbus.constants import ExcCodes
+from pymodbus.framer import FramerType
+from pymodbus.server import ModbusSerialServer, ModbusTcpServer
+from pymodbus.simulator import DataType, SimData, SimDevice
+
+from planner.errors import UserError
+from plc_interface.modbus_link import quiet_pymodbus
+from plc_interface.plc_logic import PlcLogic, ScanResult
+from plc_interface.regmap import RegisterCodec
+
+if TYPE_CHECKING:
+    from hil.rig import Rig
+
+log = logging.getLogger(__name__)
+quiet_pymodbus()
+
+FC_READ_HOLDING = 3
+FC_READ_INPUT = 4
+WRITE_FCS = (6, 16, 23)
+
+
+class EmulatedPlcError(UserError, RuntimeError):
+    """The emulated PLC cannot start (port in use, serial port missing, plant failed)."""
+
+
+class EmulatedPLC:
+    """A Modbus TCP (+ optional RTU) server around PlcLogic and a plant, scanning every cycle_s.
+
+    plant_factory() is called in the server's thread and returns the plant (or a context manager
+    yielding it: it is entered there and exited on stop), so an FMU instance lives in one thread.
+    """
+
+    def __init__(
+        self,
+        rig: Rig,
+        plant_factory: Callable[[], Any],
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        rtu_port: str | None = None,
+        rtu_baudrate: int = 19200,
+        rtu_parity: str = "N",
+        cycle_s: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        self.rig = rig
+        self.codec = RegisterCodec.from_rig(rig)
+        self.unit_id = rig.plc.unit_id
+        self.cycle_s = cycle_s if cycle_s is not None else rig.plc.cycle_s
+        self._plant_factory = plant_factory
+        self._host = host
+        self._port = port
+        self._rtu = (rtu_port, rtu_baudrate, rtu_parity)
+        self._clock = clock
+        self._thread: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._ready = threading.Event()
+        self._stop_event: asyncio.Event | None = None
+        self._error: BaseException | None = None
+        self.address: tuple[str, int] | None = None
+        self.logic: PlcLogic | None = None
+        self.last_scan: ScanResult | None = None
+        self.scans = 0
+        self.overruns = 0
+        self.max_scan_s = 0.0
+
+    # -- public ---------------------------------------------------------------------------------
+    @property
+    def url(self) -> str:
+        if self.address is None:
+            raise EmulatedPlcError("the emulated PLC is not started")
+        host, port = self.address
+        return f"modbus-tcp://{host}:{port}?unit={self.unit_id}"
+
+    def start(self, timeout_s: float = 20.0) -> EmulatedPLC:
+        """Start serving in a background thread; returns once the port listens."""
+        if self._thread is not None:
+            raise EmulatedPlcError("the emulated PLC is already started")
+        self._thread = threading.Thread(target=self._thread_main, name="emulated-plc", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout_s):
+            raise EmulatedPlcError(f"the emulated PLC did not start within {timeout_s} s")
+        if self._error is not None:
+            self._thread.join(5)
+            self._thread = None
+            err = self._error
+            if isinstance(err, UserError):
+                raise err
+            raise EmulatedPlcError(f"the emulated PLC did not start: {err}") from err
+        return self
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Stop scanning, close the servers and the plant. Safe to call twice."""
+        if self._thread is None:
+            return
+        if self._loop is not None and self._stop_event is not None and not self._loop.is_closed():
+            try:
+                self._loop.call_soon_threadsafe(self._stop_event.set)
+            except RuntimeError:
+                pass  # loop already closed
+        self._thread.join(timeout_s)
+        self._thread = None
+
+    def wait(self) -> None:
+        """Block until the server stops (after stop() from another thread or a failure)."""
+        if self._thread is not None:
+            while self._thread.is_alive():
+                self._thread.join(0.2)
+
+    def __enter__(self) -> EmulatedPLC:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # -- register image ---------------------------------------------------------------------------
+    def _device(self) -> SimDevice:
+        holding = [SimData(a, count=w, values=0, datatype=DataType.REGISTERS) for _n, a, w in self.codec.registers.holding_layout()]
+        inputs = [SimData(a, count=w, values=0, datatype=DataType.REGISTERS) for _n, a, w in self.codec.registers.input_layout()]
+        coils = [SimData(0, values=0, datatype=DataType.BITS)]  # pymodbus needs one; unused
+        return SimDevice(
+            id=self.unit_id,
+            simdata=(coils, list(coils), holding, inputs),
+            action=self._on_access,
+        )
+
+    @staticmethod
+    def _absent_unit() -> SimDevice:
+        async def refuse(*_args) -> ExcCodes:
+            return ExcCodes.GATEWAY_NO_RESPONSE
+
+        # id 0 catches every unit id not defined; it covers the whole address range so the
+        # refusal does not depend on the address asked for.
+        return SimDevice(id=0, simdata=[SimData(0, count=65535, values=0, datatype=DataType.REGISTERS)], action=refuse)
+
+    async def _on_access(self, function_code, start_address, address, count, registers, set_values):
+        """Write hook: refuse setpoint values above plc.setpoint_max_mA (exception 3)."""
+        if function_code not in WRITE_FCS or not set_values:
+            return None
+        r = self.codec.registers
+        limit = self.codec.setpoint_register_max()
+        for i, value in enumerate(set_values):
+            if address + i in (r.hoist_setpoint_uA, r.crowd_setpoint_uA) and int(value) > limit:
+                log.warning("refused setpoint write %d at register %d (max %d)", value, address + i, limit)
+                return ExcCodes.ILLEGAL_VALUE
+        return None
+
+    # -- the thread and its loop --------------------------------------------------------------------
+    def _thread_main(self) -> None:
+        try:
+            asyncio.run(self._main())
+        except BaseException as exc:  # reported to start() or logged
+            if not self._ready.is_set():
+                self._error = exc
+                self._ready.set()
+            else:
+                log.error("emulated PLC stopped on an error: %s", exc)
+
+    async def _main(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._stop_event = asyncio.Event()
+        try:
+            plant_obj = self._plant_factory()
+        except UserError:
+            raise
+        except Exception as exc:
+            raise EmulatedPlcError(f"the plant did not start: {exc}") from exc
+        entered = hasattr(plant_obj, "__enter__")
+        plant = plant_obj.__enter__() if entered else plant_obj
+        servers = []
+        try:
+            self.logic = PlcLogic(self.rig, plant)
+            devices = [self._device(), self._absent_unit()]
+            tcp = ModbusTcpServer(devices, address=(self._host, self._port))
+            if not await tcp.listen():
+                raise EmulatedPlcError(f"cannot listen on {self._host}:{self._port} (port in use?)")
+            servers.append(tcp)
+            sock = tcp.transport.sockets[0]
+            self.address = (self._host, sock.getsockname()[1])
+            rtu_port, baud, parity = self._rtu
+            if rtu_port:
+                rtu = ModbusSerialServer(devices, framer=FramerType.RTU, port=rtu_port, baudrate=baud, parity=parity)
+                rtu.context = tcp.context  # one register image behind both transports
+                if not await rtu.listen():
+                    raise EmulatedPlcError(f"cannot open serial port {rtu_port}")
+                servers.append(rtu)
+            self._server = tcp
+            await self._publish(await self._scan_once())
+            self._ready.set()
+            log.info("emulated PLC serving %s", self.url)
+            await self._scan_loop()
+        finally:
+            for s in servers:
+                await s.shutdown()
+            if entered:
+                plant_obj.__exit__(None, None, None)
+
+    async def _read_holding(self) -> dict[int, int]:
+        image: dict[int, int] = {}
+        for start, count in self.codec.holding_runs:
+            values = await self._server.async_getValues(self.unit_id, FC_READ_HOLDING, start, count)
+            image.update({start + i: int(v) for i, v in enumerate(values)})
+        return image
+
+    async def _scan_once(self) -> ScanResult:
+        command, heartbeat = self.codec.decode_setpoints(await self._read_holding())
+        result = self.logic.scan(command, heartbeat, self._clock())
+        self.scans += 1
+        return result
+
+    async def _publish(self, result: ScanResult) -> None:
+        self.last_scan = result
+        image = self.codec.encode_feedback(result.feedback)
+        for start, values in self.codec.image_to_blocks(image, self.codec.input_runs):
+            await self._server.async_setValues(self.unit_id, FC_READ_INPUT, start, values)
+
+    async def _scan_loop(self) -> None:
+        """Fixed-rate scans on an absolute schedule; a late scan is counted, not made up for."""
+        next_s = self._clock() + self.cycle_s
+        while not self._stop_event.is_set():
+            delay = next_s - self._clock()
+            if delay > 0:
+                try:
+                    await asyncio.wait_for(self._stop_event.wait(), delay)
+                    break
+                except TimeoutError:
+                    pass
+            t0 = self._clock()
+            await self._publish(await self._scan_once())
+            self.max_scan_s = max(self.max_scan_s, self._clock() - t0)
+            next_s += self.cycle_s
+            if self._clock() > next_s:
+                self.overruns += 1
+                next_s = self._clock() + self.cycle_s

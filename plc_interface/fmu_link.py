@@ -1,0 +1,120 @@
+"""The `fmu:` link: the plant in-process behind the same PLC logic as the emulated PLC.
+
+Lock-step: `write()` fills the holding-register image, `heartbeat()` puts the counter in it,
+`read()` runs one PLC scan, which steps the plant once (one PLC cycle of simulated time). The
+setpoints pass through the register codec, so they are quantised to the register's resolution
+exactly as over Modbus; the feedback comes back as float64 with every plant output in
+`Feedback.extra` (teeth pose, volume, fill factor, torques, energies).
+
+URLs: `fmu:` (the project's FMU, built on first use) or `fmu:PATH/TO/ShovelDrive.fmu`.
+open_link() passes the plan's `surface=` (planner.surface.Surface) and `start_yz_m=(y, z)`;
+without them the plant uses its defaults (the sample pile).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from plc_interface.link import CTRL_STOP, Feedback, Link, LinkError, Setpoints, register_link
+from plc_interface.plc_logic import PlcLogic
+from plc_interface.regmap import RegisterCodec
+
+if TYPE_CHECKING:
+    from hil.rig import Rig
+
+
+def _fmu_plant_factory(rig: Rig, fmu_path: str | None, surface, start_yz_m) -> Callable[[], Any]:
+    """A factory of the FMU plant (fmu.plant.ShovelPlant), imported only when needed."""
+
+    def make():
+        from fmu.plant import ShovelPlant, ensure_fmu
+
+        path = fmu_path or ensure_fmu()
+        return ShovelPlant(path, rig, surface=surface, start_yz_m=start_yz_m, step_s=rig.plc.cycle_s)
+
+    return make
+
+
+@register_link("fmu")
+class FmuLink(Link):
+    """The FMU plant in-process, behind PlcLogic; one write+read = one scan = one plant step."""
+
+    def __init__(self, rig: Rig, plant_factory: Callable[[], Any], *, url: str = "fmu:"):
+        super().__init__()
+        self.rig = rig
+        self.url = url
+        self.codec = RegisterCodec.from_rig(rig)
+        self.cycle_s = rig.plc.cycle_s
+        self._plant_factory = plant_factory
+        self._plant_cm = None
+        self.plant = None
+        self.logic: PlcLogic | None = None
+        z = rig.signal.zero_mA
+        self._command = Setpoints(z, z, CTRL_STOP)
+        self.scans = 0
+
+    @classmethod
+    def from_url(cls, url: str, rig: Rig, *, surface=None, start_yz_m=None, plant_factory=None, **_other) -> FmuLink:
+        rest = url.split(":", 1)[1] if ":" in url else ""
+        if rest.startswith("//"):
+            rest = rest[2:]
+        fmu_path = rest or None
+        if plant_factory is None:
+            plant_factory = _fmu_plant_factory(rig, fmu_path, surface, start_yz_m)
+        return cls(rig, plant_factory, url=url)
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def open(self) -> None:
+        if self.logic is not None:
+            return
+        try:
+            made = self._plant_factory()
+        except LinkError:
+            raise
+        except FileNotFoundError as exc:
+            raise LinkError(f"{self.url}: FMU not found: {exc}") from None
+        if hasattr(made, "__enter__"):
+            self._plant_cm = made
+            self.plant = made.__enter__()
+        else:
+            self.plant = made
+        self.logic = PlcLogic(self.rig, self.plant)
+
+    def close(self) -> None:
+        if self._plant_cm is not None:
+            cm, self._plant_cm = self._plant_cm, None
+            cm.__exit__(None, None, None)
+        self.plant = None
+        self.logic = None
+
+    # -- per cycle ------------------------------------------------------------------------------
+    def write(self, setpoints: Setpoints) -> None:
+        t0 = time.perf_counter()
+        # Through the register codec: the same range check and quantisation as over Modbus.
+        image = self.codec.encode_setpoints(setpoints, self._heartbeat)
+        self._command, _ = self.codec.decode_setpoints(image)
+        self.last_write_rtt_s = time.perf_counter() - t0
+
+    def _send_heartbeat(self, value: int) -> None:
+        pass  # read() hands self._heartbeat to the scan
+
+    def read(self) -> Feedback:
+        if self.logic is None:
+            raise LinkError(f"{self.url}: link is not open")
+        t0 = time.perf_counter()
+        result = self.logic.scan(self._command, self._heartbeat, self.scans * self.cycle_s)
+        self.scans += 1
+        self.last_read_rtt_s = time.perf_counter() - t0
+        return result.feedback
+
+    def stop(self) -> None:
+        z = self.rig.signal.zero_mA
+        self.write(Setpoints(z, z, CTRL_STOP))
+        if self.logic is not None:
+            self.read()  # the stop takes effect in a scan, as it would on a PLC
+
+    @property
+    def lockstep(self) -> bool:
+        return True

@@ -1,0 +1,350 @@
+"""Modbus TCP and RTU links: `modbus-tcp://host:port?unit=1&timeout=0.5` and
+`modbus-rtu:///dev/ttyUSB0?baud=19200&parity=N&unit=1`.
+
+A thin adapter over pymodbus's synchronous clients (pymodbus stays behind this file). Per cycle:
+`write()` sends setpoints, control word and heartbeat in one request per contiguous block of
+holding registers (one request with the default map); `read()` reads the input registers in one
+request per contiguous block (one with the default map). Each measures its own round trip.
+
+Errors, each a LinkError a bench engineer can act on:
+- unreachable at open (refused, no route, no such serial port): LinkUnreachable (a LinkLost);
+- no answer in time: LinkTimeout (the connection is then dropped, so a late answer cannot be
+  taken for the next request's);
+- an exception response: ModbusExceptionError naming the code; exceptions 10/11 (gateway) as
+  WrongUnitId;
+- a setpoint outside 0..plc.setpoint_max_mA: SetpointOutOfRange, before anything is sent.
+
+Reconnect policy: a request that finds the connection gone (reset, closed by the peer) closes
+the socket, reconnects once (connect timeout = the link timeout) and repeats the request once;
+if that fails too the link raises LinkLost and the runner stops the run. Timeouts are not
+repeated beyond `retries` (the PLC cycle decides, not the client); meanwhile the PLC's watchdog
+stops the drives if the heartbeat stops.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import time
+from typing import TYPE_CHECKING
+from urllib.parse import parse_qsl, urlsplit
+
+from pymodbus.client import ModbusSerialClient, ModbusTcpClient
+from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
+from pymodbus.framer import FramerType
+
+from plc_interface.link import (
+    CTRL_STOP,
+    Feedback,
+    Link,
+    LinkError,
+    LinkLost,
+    LinkTimeout,
+    Setpoints,
+    register_link,
+)
+from plc_interface.regmap import RegisterCodec
+
+if TYPE_CHECKING:
+    from hil.rig import Rig
+
+log = logging.getLogger(__name__)
+
+
+def quiet_pymodbus() -> None:
+    """pymodbus logs each failed request at ERROR with a frame dump; the links raise one
+    LinkError saying the same, so its logger stays quiet unless the user configured it."""
+    pm = logging.getLogger("pymodbus.logging")
+    if pm.level == logging.NOTSET:
+        pm.setLevel(logging.CRITICAL)
+
+
+quiet_pymodbus()
+
+# Modbus exception codes (Modbus Application Protocol v1.1b3, section 7).
+EXCEPTION_NAMES = {
+    1: "illegal function",
+    2: "illegal data address",
+    3: "illegal data value",
+    4: "server device failure",
+    5: "acknowledge",
+    6: "server device busy",
+    8: "memory parity error",
+    10: "gateway path unavailable",
+    11: "gateway target device failed to respond",
+}
+EXCEPTION_HINTS = {
+    2: "the device does not serve these registers: check the [registers] map (and extra_inputs)",
+    3: "the device refused the value: out of its range",
+    10: "no such unit behind the gateway: check plc.unit_id or ?unit=",
+    11: "no such unit behind the gateway: check plc.unit_id or ?unit=",
+}
+PARITY = {"n": "N", "none": "N", "e": "E", "even": "E", "o": "O", "odd": "O"}
+
+
+class LinkUnreachable(LinkLost):
+    """The device could not be reached at all when the link opened."""
+
+
+class ModbusExceptionError(LinkError):
+    """The device answered with a Modbus exception response."""
+
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
+class WrongUnitId(ModbusExceptionError):
+    """The gateway/PLC says the unit id asked for is not there."""
+
+
+def _float(q: dict, key: str, default: float, url: str) -> float:
+    try:
+        return float(q.pop(key, default))
+    except ValueError:
+        raise LinkError(f"link {url!r}: {key}={q.get(key)!r} is not a number") from None
+
+
+class ModbusLink(Link):
+    """Shared part of the TCP and RTU links (the client differs, the requests do not)."""
+
+    def __init__(self, url: str, rig: Rig, *, unit_id: int, timeout_s: float, retries: int):
+        super().__init__()
+        self.url = url
+        self.rig = rig
+        self.codec = RegisterCodec.from_rig(rig)
+        self.unit_id = unit_id
+        self.timeout_s = timeout_s
+        self.retries = retries
+        self.client = None
+        self._wrote_since_heartbeat = False
+        self.reconnects = 0
+
+    # -- to be provided by TCP/RTU --------------------------------------------------------------
+    def _make_client(self):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _unreachable_reason(self) -> str:  # pragma: no cover - abstract
+        return "no connection"
+
+    @property
+    def device(self) -> str:
+        return f"{self.url.split('?', 1)[0]} unit {self.unit_id}"
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def open(self) -> None:
+        """Connect within the timeout and read the input registers once (proves the unit answers)."""
+        self.client = self._make_client()
+        if not self.client.connect():
+            reason = self._unreachable_reason()
+            self.close()
+            raise LinkUnreachable(f"{self.device}: cannot connect: {reason}")
+        self.read()
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+
+    def _reconnect(self) -> bool:
+        self.reconnects += 1
+        log.warning("%s: connection lost, reconnecting once", self.device)
+        self.client.close()
+        return self.client.connect()
+
+    # -- requests -------------------------------------------------------------------------------
+    def _exception(self, what: str, rr) -> ModbusExceptionError:
+        code = int(getattr(rr, "exception_code", 0))
+        name = EXCEPTION_NAMES.get(code, "unknown exception")
+        hint = EXCEPTION_HINTS.get(code)
+        msg = f"{self.device}: {what}: exception {code} ({name})" + (f"; {hint}" if hint else "")
+        cls = WrongUnitId if code in (10, 11) else ModbusExceptionError
+        return cls(msg, code)
+
+    def _request(self, what: str, fn, *args, **kwargs):
+        if self.client is None:
+            raise LinkLost(f"{self.device}: link is not open")
+        for attempt in (0, 1):
+            try:
+                rr = fn(*args, device_id=self.unit_id, **kwargs)
+            except ModbusIOException:
+                # Drop the connection: a late answer must not be read as the next request's.
+                self.client.close()
+                hint = " (wrong unit id, baud rate or parity?)" if isinstance(self, ModbusRtuLink) else ""
+                raise LinkTimeout(f"{self.device}: {what}: no answer within {self.timeout_s} s{hint}") from None
+            except ConnectionException:
+                if attempt == 0 and self._reconnect():
+                    continue
+                self.client.close()
+                raise LinkLost(f"{self.device}: {what}: connection lost and one reconnect failed") from None
+            except ModbusException as exc:
+                raise LinkError(f"{self.device}: {what}: {exc}") from None
+            if rr.isError():
+                raise self._exception(what, rr)
+            return rr
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def _write_image(self, image: dict[int, int]) -> None:
+        for start, values in self.codec.image_to_blocks(image, self.codec.holding_runs):
+            self._request(
+                f"writing holding registers {start}..{start + len(values) - 1}",
+                self.client.write_registers,
+                start,
+                values,
+            )
+
+    def write(self, setpoints: Setpoints) -> None:
+        image = self.codec.encode_setpoints(setpoints, self._heartbeat)
+        t0 = time.perf_counter()
+        self._write_image(image)
+        self.last_write_rtt_s = time.perf_counter() - t0
+        self._wrote_since_heartbeat = True
+        self._last_setpoints = setpoints
+
+    def _send_heartbeat(self, value: int) -> None:
+        # The heartbeat rides in the next write (one request per cycle); only a heartbeat with
+        # no write since the previous one goes out on its own.
+        if not self._wrote_since_heartbeat:
+            addr = self.codec.registers.heartbeat
+            self._request(f"writing heartbeat register {addr}", self.client.write_register, addr, value)
+        self._wrote_since_heartbeat = False
+
+    def read(self) -> Feedback:
+        blocks = []
+        t0 = time.perf_counter()
+        for start, count in self.codec.input_runs:
+            rr = self._request(
+                f"reading input registers {start}..{start + count - 1}",
+                self.client.read_input_registers,
+                start,
+                count=count,
+            )
+            if len(rr.registers) < count:
+                raise LinkError(f"{self.device}: asked for {count} input registers at {start}, got {len(rr.registers)}")
+            blocks.append((start, rr.registers[:count]))
+        self.last_read_rtt_s = time.perf_counter() - t0
+        return self.codec.decode_feedback(self.codec.blocks_to_image(blocks))
+
+    def read_holding(self) -> tuple[Setpoints, int]:
+        """Read back what the PLC holds (setpoints, control word, heartbeat) - for `hil link check`."""
+        blocks = []
+        for start, count in self.codec.holding_runs:
+            rr = self._request(
+                f"reading holding registers {start}..{start + count - 1}",
+                self.client.read_holding_registers,
+                start,
+                count=count,
+            )
+            blocks.append((start, rr.registers[:count]))
+        return self.codec.decode_setpoints(self.codec.blocks_to_image(blocks))
+
+    def stop(self) -> None:
+        """Zero the setpoints (the range's zero: 4 mA with 4-20 mA) and set the stop bit."""
+        z = self.rig.signal.zero_mA
+        self.write(Setpoints(z, z, CTRL_STOP))
+
+    # -- URL ------------------------------------------------------------------------------------
+    @staticmethod
+    def _common_query(url: str, rig: Rig) -> tuple[dict, int, float, int]:
+        q = dict(parse_qsl(urlsplit(url).query, keep_blank_values=True))
+        try:
+            unit = int(q.pop("unit", rig.plc.unit_id))
+            retries = int(q.pop("retries", rig.plc.retries))
+        except ValueError:
+            raise LinkError(f"link {url!r}: unit and retries must be integers") from None
+        if not 0 <= unit <= 247:
+            raise LinkError(f"link {url!r}: unit {unit} outside 0..247")
+        timeout = _float(q, "timeout", rig.plc.timeout_s, url)
+        if timeout <= 0:
+            raise LinkError(f"link {url!r}: timeout must be > 0 s")
+        return q, unit, timeout, retries
+
+    @staticmethod
+    def _reject_extra(url: str, q: dict) -> None:
+        if q:
+            raise LinkError(f"link {url!r}: unknown option(s) {', '.join(sorted(q))}")
+
+
+@register_link("modbus-tcp")
+class ModbusTcpLink(ModbusLink):
+    """Modbus TCP client link (default port 502)."""
+
+    def __init__(self, url: str, rig: Rig, *, host: str, port: int, unit_id: int, timeout_s: float, retries: int):
+        super().__init__(url, rig, unit_id=unit_id, timeout_s=timeout_s, retries=retries)
+        self.host = host
+        self.port = port
+
+    @classmethod
+    def from_url(cls, url: str, rig: Rig, **_plan) -> ModbusTcpLink:
+        # Plan keywords (surface=, start_yz_m=) are for in-process plants; a PLC does not take them.
+        parts = urlsplit(url)
+        q, unit, timeout, retries = cls._common_query(url, rig)
+        cls._reject_extra(url, q)
+        if not parts.hostname:
+            raise LinkError(f"link {url!r}: no host (modbus-tcp://HOST:PORT)")
+        try:
+            port = parts.port or 502
+        except ValueError:
+            raise LinkError(f"link {url!r}: bad port") from None
+        return cls(url, rig, host=parts.hostname, port=port, unit_id=unit, timeout_s=timeout, retries=retries)
+
+    def _make_client(self):
+        return ModbusTcpClient(self.host, port=self.port, timeout=self.timeout_s, retries=self.retries)
+
+    def _unreachable_reason(self) -> str:
+        try:
+            with socket.create_connection((self.host, self.port), timeout=self.timeout_s):
+                return "connection closed at once"
+        except TimeoutError:
+            return f"no answer within {self.timeout_s} s (host down or port filtered?)"
+        except OSError as exc:
+            return f"{exc.strerror or exc} (is the PLC on, and is {self.host}:{self.port} right?)"
+
+
+@register_link("modbus-rtu")
+class ModbusRtuLink(ModbusLink):
+    """Modbus RTU client link on a serial port (`modbus-rtu:///dev/ttyUSB0?baud=19200&parity=E`)."""
+
+    def __init__(self, url: str, rig: Rig, *, port: str, baudrate: int, parity: str, stopbits: int,
+                 unit_id: int, timeout_s: float, retries: int):
+        super().__init__(url, rig, unit_id=unit_id, timeout_s=timeout_s, retries=retries)
+        self.port = port
+        self.baudrate = baudrate
+        self.parity = parity
+        self.stopbits = stopbits
+
+    @classmethod
+    def from_url(cls, url: str, rig: Rig, **_plan) -> ModbusRtuLink:
+        parts = urlsplit(url)
+        q, unit, timeout, retries = cls._common_query(url, rig)
+        port = parts.path
+        if not port:
+            raise LinkError(f"link {url!r}: no serial port (modbus-rtu:///dev/ttyX?baud=...)")
+        try:
+            baud = int(q.pop("baud", 19200))
+            stopbits = int(q.pop("stopbits", 1))
+        except ValueError:
+            raise LinkError(f"link {url!r}: baud and stopbits must be integers") from None
+        parity_in = q.pop("parity", "N")
+        parity = PARITY.get(parity_in.lower())
+        if parity is None:
+            raise LinkError(f"link {url!r}: parity {parity_in!r}: use N, E or O")
+        cls._reject_extra(url, q)
+        return cls(url, rig, port=port, baudrate=baud, parity=parity, stopbits=stopbits,
+                   unit_id=unit, timeout_s=timeout, retries=retries)
+
+    @property
+    def device(self) -> str:
+        return f"{self.port} ({self.baudrate} {self.parity}{self.stopbits}) unit {self.unit_id}"
+
+    def _make_client(self):
+        return ModbusSerialClient(self.port, framer=FramerType.RTU, baudrate=self.baudrate, parity=self.parity,
+                                  stopbits=self.stopbits, timeout=self.timeout_s, retries=self.retries)
+
+    def _unreachable_reason(self) -> str:
+        if not os.path.exists(self.port):
+            return "no such serial port"
+        if not os.access(self.port, os.R_OK | os.W_OK):
+            return "permission denied (is the user in the dialout group?)"
+        return "the serial port cannot be opened"

@@ -1,0 +1,235 @@
+"""The PLC's scan logic, independent of the transport (Modbus server or in-process `fmu:` link).
+
+One `scan()` is one PLC cycle: take the holding registers the bench wrote (setpoints, control
+word, heartbeat), run the control/status state machine and the heartbeat watchdog, check the
+analog outputs (NAMUR NE43 with 4-20 mA), hand the currents to the plant, step it once and
+publish its outputs as Feedback. The same object sits behind the emulated PLC and the `fmu:`
+link, so a dig behaves the same whichever of the two carries it.
+
+State machine (docs/registers.md):
+- STOPPED: stop bit set or enable bit clear; analog outputs at the range's zero, drives disabled.
+- READY (enabled): enable set, run clear; drives enabled at zero speed.
+- RUNNING: enable and run set, stop clear; the setpoints go to the inverters.
+- FAULT (latched): watchdog, wire break/short of an analog output, or a plant error. Outputs at
+  zero, drives disabled, until a rising edge of the fault-reset bit (and the cause gone).
+
+The watchdog is armed while the bench asks for enable; a heartbeat that does not change for
+longer than plc.watchdog_s trips it. Arming restarts its timer, so a bench that enables after a
+long idle does not trip at once.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
+
+from planner import signal as sig
+from plc_interface.link import (
+    CTRL_ENABLE,
+    CTRL_FAULT_RESET,
+    CTRL_RUN,
+    CTRL_STOP,
+    STATUS_FAULT,
+    STATUS_READY,
+    STATUS_RUNNING,
+    STATUS_STOPPED,
+    STATUS_WATCHDOG,
+    STATUS_WIRE_BREAK,
+    Feedback,
+    Setpoints,
+)
+
+if TYPE_CHECKING:
+    from hil.rig import Rig
+
+log = logging.getLogger(__name__)
+
+
+class FaultCode(enum.IntEnum):
+    """Fault codes in the fault-code input register (docs/registers.md)."""
+
+    NONE = 0
+    WATCHDOG = 1  # heartbeat unchanged for longer than plc.watchdog_s
+    HOIST_WIRE_BREAK = 2  # NE43: hoist analog output below the fault band (4-20 mA only)
+    CROWD_WIRE_BREAK = 3
+    HOIST_SHORT = 4  # NE43: hoist analog output above the fault band
+    CROWD_SHORT = 5
+    PLANT = 6  # the plant (inverter/FMU) raised an error while stepping
+
+
+WIRE_FAULTS = {FaultCode.HOIST_WIRE_BREAK, FaultCode.CROWD_WIRE_BREAK, FaultCode.HOIST_SHORT, FaultCode.CROWD_SHORT}
+
+
+class Plant(Protocol):
+    """What the PLC drives: the FMU plant wrapper (fmu.plant.ShovelPlant) or a real I/O image."""
+
+    def set_inputs(self, hoist_setpoint_mA: float, crowd_setpoint_mA: float, enable: bool = True) -> None: ...
+
+    def step(self) -> Mapping[str, float]: ...
+
+
+class PlcState(enum.Enum):
+    STOPPED = "stopped"
+    READY = "ready"
+    RUNNING = "running"
+    FAULT = "fault"
+
+
+@dataclass(frozen=True)
+class ScanResult:
+    """One scan's outcome: what went to the inverters and what the bench will read."""
+
+    state: PlcState
+    hoist_output_mA: float
+    crowd_output_mA: float
+    feedback: Feedback
+
+
+class PlcLogic:
+    """The scan logic of the PLC around one plant. Call `scan()` once per PLC cycle."""
+
+    def __init__(self, rig: Rig, plant: Plant):
+        self.rig = rig
+        self.plant = plant
+        self.signal = rig.signal
+        self.watchdog_s = rig.plc.watchdog_s
+        self.cycle_counter = 0
+        self.fault = FaultCode.NONE
+        self.state = PlcState.STOPPED
+        self._last_heartbeat: int | None = None
+        self._heartbeat_change_s = 0.0
+        self._armed = False
+        self._prev_control = 0
+        self._last_outputs: Mapping[str, float] = {}
+
+    # -- pieces of the scan --------------------------------------------------------------------
+    def _analog_fault(self, hoist_mA: float, crowd_mA: float) -> FaultCode:
+        """NE43 diagnosis of the two analog outputs the PLC is asked to drive (4-20 mA only)."""
+        for mA, brk, short in (
+            (hoist_mA, FaultCode.HOIST_WIRE_BREAK, FaultCode.HOIST_SHORT),
+            (crowd_mA, FaultCode.CROWD_WIRE_BREAK, FaultCode.CROWD_SHORT),
+        ):
+            state = sig.ne43_state(mA, self.signal)
+            if state == sig.NE43_WIRE_BREAK:
+                return brk
+            if state == sig.NE43_SHORT:
+                return short
+        return FaultCode.NONE
+
+    def _latch(self, code: FaultCode, now_s: float) -> None:
+        if self.fault == FaultCode.NONE:
+            log.warning("PLC fault %s (%d) at %.3f s", code.name, int(code), now_s)
+            self.fault = code
+
+    def _watchdog(self, enable_requested: bool, heartbeat: int, now_s: float) -> None:
+        if heartbeat != self._last_heartbeat:
+            self._last_heartbeat = heartbeat
+            self._heartbeat_change_s = now_s
+        if enable_requested and not self._armed:
+            self._heartbeat_change_s = now_s  # arming restarts the timer
+        self._armed = enable_requested
+        if self._armed and now_s - self._heartbeat_change_s > self.watchdog_s:
+            self._latch(FaultCode.WATCHDOG, now_s)
+
+    def status_word(self) -> int:
+        word = 0
+        if self.fault == FaultCode.NONE:
+            word |= STATUS_READY
+        else:
+            word |= STATUS_FAULT
+            if self.fault == FaultCode.WATCHDOG:
+                word |= STATUS_WATCHDOG
+            if self.fault in WIRE_FAULTS:
+                word |= STATUS_WIRE_BREAK
+        if self.state == PlcState.RUNNING:
+            word |= STATUS_RUNNING
+        else:
+            word |= STATUS_STOPPED
+        return word
+
+    # -- the scan -------------------------------------------------------------------------------
+    def scan(self, command: Setpoints, heartbeat: int, now_s: float) -> ScanResult:
+        """One PLC cycle at time now_s (s, monotonic): state machine, watchdog, plant step."""
+        cw = int(command.control_word)
+        reset_edge = bool(cw & CTRL_FAULT_RESET) and not (self._prev_control & CTRL_FAULT_RESET)
+        self._prev_control = cw
+        stop = bool(cw & CTRL_STOP)
+        enable = bool(cw & CTRL_ENABLE) and not stop
+        run = enable and bool(cw & CTRL_RUN)
+
+        if reset_edge and self.fault != FaultCode.NONE:
+            log.info("PLC fault %s reset", self.fault.name)
+            self.fault = FaultCode.NONE
+            self._heartbeat_change_s = now_s  # a reset gives the bench a fresh watchdog period
+
+        self._watchdog(enable, heartbeat, now_s)
+
+        hoist_mA = float(command.hoist_setpoint_mA)
+        crowd_mA = float(command.crowd_setpoint_mA)
+        if run and self.fault == FaultCode.NONE:
+            code = self._analog_fault(hoist_mA, crowd_mA)
+            if code != FaultCode.NONE:
+                self._latch(code, now_s)
+
+        if self.fault != FaultCode.NONE:
+            self.state = PlcState.FAULT
+        elif run:
+            self.state = PlcState.RUNNING
+        elif enable:
+            self.state = PlcState.READY
+        else:
+            self.state = PlcState.STOPPED
+
+        zero = self.signal.zero_mA
+        if self.state == PlcState.RUNNING:
+            out_h, out_c, drives_on = hoist_mA, crowd_mA, True
+        else:
+            # Stopped, ready or faulted: analog outputs at the range's zero; drives enabled only
+            # when READY (holding at zero speed), disabled when stopped or faulted.
+            out_h, out_c, drives_on = zero, zero, self.state == PlcState.READY
+
+        try:
+            self.plant.set_inputs(out_h, out_c, enable=drives_on)
+            outputs = self.plant.step()
+        except Exception as exc:  # the plant is foreign code: any failure is a PLANT fault
+            log.error("plant step failed: %s", exc)
+            self._latch(FaultCode.PLANT, now_s)
+            self.state = PlcState.FAULT
+            outputs = self._last_outputs
+        self._last_outputs = outputs
+        self.cycle_counter = (self.cycle_counter + 1) & 0xFFFF
+        fb = self.feedback(outputs, heartbeat)
+        return ScanResult(self.state, out_h, out_c, fb)
+
+    def feedback(self, outputs: Mapping[str, float], heartbeat: int) -> Feedback:
+        """Plant outputs + PLC words -> Feedback; every other numeric plant output goes to extra."""
+
+        def get(name: str) -> float:
+            v = outputs.get(name, 0.0) if outputs else 0.0
+            v = float(v)
+            return v if math.isfinite(v) else 0.0
+
+        main = ("hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N")
+        extra = {}
+        for k, v in (outputs or {}).items():
+            if k in main:
+                continue
+            try:
+                extra[k if k != "status_word" else "plant_status_word"] = float(v)
+            except (TypeError, ValueError):
+                continue
+        return Feedback(
+            hoist_speed_rpm=get("hoist_speed_rpm"),
+            crowd_speed_rpm=get("crowd_speed_rpm"),
+            hoist_force_N=get("hoist_force_N"),
+            crowd_force_N=get("crowd_force_N"),
+            status_word=self.status_word(),
+            fault_code=int(self.fault),
+            heartbeat_echo=int(heartbeat) & 0xFFFF,
+            cycle_counter=self.cycle_counter,
+            extra=extra,
+        )
