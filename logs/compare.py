@@ -226,6 +226,15 @@ def _float(text) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def _meta_float(rec: Recording, key: str) -> float | None:
+    """A number from the plan metadata (`key`) or the run metadata (`key` or `plan_key`)."""
+    for meta, k in ((rec.plan_meta, key), (rec.metadata, key), (rec.metadata, f"plan_{key}")):
+        v = _float(meta.get(k))
+        if v is not None:
+            return v
+    return None
+
+
 def nominal_volume_m3(rec: Recording) -> float | None:
     """V_n from the run or plan metadata, else from an attached rig TOML ([limits] V_n_m3)."""
     for meta in (rec.metadata, rec.plan_meta):
@@ -284,7 +293,7 @@ def fill_factors(rec: Recording) -> tuple[float | None, float | None]:
             v = _planned_at(rec, "volume_m3", end[0])
             planned = v / vn if v is not None else None
     if planned is None:
-        planned = _float(rec.plan_meta.get("fill_factor"))
+        planned = _meta_float(rec, "fill_factor")
     return planned, actual
 
 
@@ -313,7 +322,8 @@ def actual_volume_m3(rec: Recording) -> float | None:
 
 
 def cycle_s(rec: Recording) -> float | None:
-    v = _float(rec.plan_meta.get("cycle_s")) or _float(rec.metadata.get("cycle_s"))
+    # The runner's cycle first: a profile may be sampled finer than it is played.
+    v = _float(rec.metadata.get("cycle_s")) or _float(rec.plan_meta.get("cycle_s"))
     if v:
         return v
     t = rec.feedback.get("t_s")
@@ -417,11 +427,10 @@ def summarise_runs(recs: list[Recording]) -> list[RunSummary]:
     out = []
     ref = recs[0].feedback if recs else {}
     for rec in recs:
-        meta = {**rec.plan_meta, **rec.metadata}
         vol = actual_volume_m3(rec)
         _, ff = fill_factors(rec)
         _, e_a = energies_J(rec)
-        t_f = _float(meta.get("t_f_s"))
+        t_f = _meta_float(rec, "t_f_s")
         if t_f is None and rec.plan.get("t_s") is not None and len(rec.plan["t_s"]):
             t_f = float(np.nanmax(rec.plan["t_s"]))
         rm = {}
@@ -430,6 +439,6 @@ def summarise_runs(recs: list[Recording]) -> list[RunSummary]:
             if name in fb and name in ref and "t_s" in fb and "t_s" in ref:
                 t, p, a = align(ref["t_s"], ref[name], fb["t_s"], fb[name])
                 rm[name] = rmse(p, a)
-        out.append(RunSummary(rec.label, _float(meta.get("J")), vol, ff, t_f,
+        out.append(RunSummary(rec.label, _meta_float(rec, "J"), vol, ff, t_f,
                               e_a / J_PER_KWH / vol if e_a is not None and vol else None, rm, rec.truncated))
     return out

@@ -61,6 +61,7 @@ class Recorder:
         self._finished = False
         self._interrupted_logged = False
         self.messages_written = 0
+        self.flushed_messages = 0  # messages on disk (handed to the OS) at the last flush
         self.flushes = 0
         # Schemas, channels and the run metadata reach the disk before the first cycle.
         self._file.flush()
@@ -158,6 +159,7 @@ class Recorder:
             return
         self._writer.flush()
         self.flushes += 1
+        self.flushed_messages = self.messages_written
         self._last_flush = time.monotonic()
 
     def finish(self) -> None:

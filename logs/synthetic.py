@@ -57,7 +57,8 @@ class Response:
     """How the synthetic "actual" differs from the plan."""
 
     delay_cycles: int = 1  # a co-simulation answers one step late
-    gain: float = 1.0  # actual = gain * delayed plan (+ offset) + noise
+    speed_gain: float = 1.0  # actual = gain * delayed plan + noise
+    force_gain: float = 1.0
     speed_noise_rpm: float = 5.0
     force_noise_N: float = 200.0
     fill_factor_offset: float = 0.0
@@ -73,9 +74,11 @@ def actual_columns(profile: SetpointProfile, resp: Response) -> dict[str, np.nda
     n = len(profile)
     idx = np.clip(np.arange(n) - resp.delay_cycles, 0, n - 1)
     out = {}
-    for name, noise in (("hoist_speed_rpm", resp.speed_noise_rpm), ("crowd_speed_rpm", resp.speed_noise_rpm),
-                        ("hoist_force_N", resp.force_noise_N), ("crowd_force_N", resp.force_noise_N)):
-        out[name] = resp.gain * profile[name][idx] + rng.normal(0.0, noise, n)
+    for name, gain, noise in (("hoist_speed_rpm", resp.speed_gain, resp.speed_noise_rpm),
+                              ("crowd_speed_rpm", resp.speed_gain, resp.speed_noise_rpm),
+                              ("hoist_force_N", resp.force_gain, resp.force_noise_N),
+                              ("crowd_force_N", resp.force_gain, resp.force_noise_N)):
+        out[name] = gain * profile[name][idx] + rng.normal(0.0, noise, n)
     out["fill_factor"] = profile["fill_factor"][idx] + resp.fill_factor_offset * np.linspace(0, 1, n)
     out["volume_m3"] = out["fill_factor"] * 0.16
     out["hoist_energy_J"] = resp.energy_gain * profile["hoist_energy_J"][idx]
@@ -135,7 +138,7 @@ def record_synthetic_run(
             if progress_path is not None and rec.flushes != flushes:
                 flushes = rec.flushes
                 with open(progress_path, "a") as f:
-                    f.write(f"{rec.messages_written} {t_s}\n")
+                    f.write(f"{rec.flushed_messages} {t_s}\n")
             if realtime_factor > 0:
                 delay = wall0 + (i + 1) * profile.cycle_s * realtime_factor - time.monotonic()
                 if delay > 0:

@@ -3,16 +3,21 @@
 Writes the HTML report, the Fig. 14/15 figures, a timing histogram, junit.xml and metrics.json,
 prints PASS/FAIL per limited metric and where the files went. Exit 0 when every limit is met,
 1 when one is exceeded (or the recording was cut off), 2 when the recording cannot be read.
-Limits come from --rig, else from the rig file attached to the recording, else the default rig.
+Limits come from --rig, else from the rig file attached to the recording, else the default rig;
+the [limits] of the scenario attached to the recording override them, as they did in the run.
 """
 
 from __future__ import annotations
 
 import logging
+import tomllib
 from pathlib import Path
+
+from pydantic import ValidationError
 
 from hil.rig import RigError, load_rig, parse_rig
 from logs.compare import compare_run
+from logs.limits import Comparison
 from logs.reader import Recording, read_recording
 from logs.report import write_report
 
@@ -28,8 +33,7 @@ def register(sub) -> None:
     p.set_defaults(func=_run)
 
 
-def limits_for(rec: Recording, rig_path: str | None):
-    """(Comparison, where it came from)."""
+def _base_limits(rec: Recording, rig_path: str | None) -> tuple[Comparison, str]:
     if rig_path:
         rig = load_rig(rig_path)
         return rig.comparison, rig.source
@@ -42,6 +46,24 @@ def limits_for(rec: Recording, rig_path: str | None):
                 log.warning("attached rig not usable, using the embedded default: %s", exc)
     rig = load_rig()
     return rig.comparison, rig.source
+
+
+def limits_for(rec: Recording, rig_path: str | None) -> tuple[Comparison, str]:
+    """(Comparison, where it came from): the rig's [comparison], overridden by the [limits] of
+    the scenario attached to the recording (as the run itself applied them)."""
+    limits, source = _base_limits(rec, rig_path)
+    data = rec.attachments.get("scenario.toml")
+    if data is None:
+        return limits, source
+    label = f"{rec.path}:scenario.toml"
+    try:
+        over = tomllib.loads(data.decode("utf-8")).get("limits", {})
+        if over:
+            limits = Comparison.model_validate({**limits.model_dump(), **over})
+            source += f" with the [limits] of {label}"
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValidationError, AttributeError) as exc:
+        raise RigError(f"{label}: [limits] not usable: {exc}") from None
+    return limits, source
 
 
 def _run(args) -> int:
