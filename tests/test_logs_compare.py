@@ -1,0 +1,151 @@
+"""Comparison metrics and PASS/FAIL limits on recordings crafted to pass and to fail each one."""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from hil.rig import load_rig
+from logs.compare import align, compare_run, lag_s, r_squared, rmse, signal_stats, summarise_runs
+from logs.junit import write_junit
+from logs.limits import Comparison
+from logs.reader import read_recording
+from logs.synthetic import Response, record_synthetic_run, synthetic_profile
+
+LIMITS = Comparison(speed_rmse_pct_max=5.0, force_rmse_pct_max=8.0, speed_lag_s_max=0.3, fill_factor_error_max=0.05,
+                    timing_p99_lateness_s_max=0.004, overruns_max=0, energy_error_pct_max=10.0, error_events_max=0)
+PROFILE = synthetic_profile(4.0)
+
+
+def _run(tmp_path, name, **kw):
+    events = kw.pop("events", ())
+    path = record_synthetic_run(tmp_path / f"{name}.mcap", PROFILE, Response(**kw), events=events)
+    return read_recording(path)
+
+
+# -- the math ---------------------------------------------------------------------------------
+def test_lag_finds_a_known_delay_with_gain_offset_and_noise():
+    t = np.arange(0.0, 12.0, 0.01)
+    planned = 1200 * np.sin(np.pi * t / 12) ** 2 + 50
+    rng = np.random.default_rng(0)
+    for delay in (0.0, 0.01, 0.137, 0.42):
+        actual = 0.9 * (1200 * np.sin(np.pi * (t - delay) / 12) ** 2 + 50) - 30 + rng.normal(0, 3, len(t))
+        assert lag_s(t, planned, actual) == pytest.approx(delay, abs=0.004)
+    # Actual ahead of the plan gives a negative lag.
+    assert lag_s(t, planned, np.interp(t + 0.2, t, planned)) == pytest.approx(-0.2, abs=1e-3)
+    assert math.isnan(lag_s(t, np.full_like(t, 3.0), planned))  # a flat plan has no lag
+
+
+def test_rmse_r2_and_alignment_on_the_run_clock():
+    t_plan = np.array([0.0, 1.0, 2.0])
+    y_plan = np.array([0.0, 10.0, 20.0])
+    t_act = np.array([-0.5, 0.5, 1.5, 2.5])  # samples outside the plan's span are not compared
+    t, p, a = align(t_plan, y_plan, t_act, np.array([9.0, 6.0, 14.0, 9.0]))
+    np.testing.assert_allclose(t, [0.5, 1.5])
+    np.testing.assert_allclose(p, [5.0, 15.0])
+    assert rmse(p, a) == pytest.approx(1.0)
+    assert r_squared(p, p) == 1.0
+    assert r_squared(np.array([1.0, 2, 3]), np.array([3.0, 2, 1])) == pytest.approx(1 - 8 / 2)
+    st = signal_stats(t_plan, y_plan, t_act, np.array([9.0, 6.0, 14.0, 9.0]))
+    assert st.rmse_pct == pytest.approx(100 * 1.0 / 20.0) and st.max_error == pytest.approx(1.0) and st.samples == 2
+
+
+# -- crafted recordings -----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def good(tmp_path_factory):
+    return _run(tmp_path_factory.mktemp("good"), "good")
+
+
+def test_a_good_run_passes_every_limit_and_reports_the_co_simulation_latency(good):
+    comp = compare_run(good, LIMITS)
+    assert comp.passed, [f"{m.name}={m.value}" for m in comp.failures]
+    checked = {m.name: m for m in comp.metrics if m.checked}
+    assert set(checked) == {
+        "hoist_speed.rmse_pct", "crowd_speed.rmse_pct", "hoist_force.rmse_pct", "crowd_force.rmse_pct",
+        "hoist_speed.lag_s", "crowd_speed.lag_s", "fill_factor.error", "energy.error_pct",
+        "timing.lateness_p99_s", "timing.overruns", "events.errors", "recording.complete"}
+    assert all(m.passed is True for m in checked.values())
+    # One cycle of latency (the actual answers one 10 ms step late) is reported, not hidden.
+    assert comp["crowd_speed.lag_s"].value == pytest.approx(0.01, abs=0.003)
+    assert "cycles" in comp["crowd_speed.lag_s"].note
+    assert comp["hoist_speed.r2"].value > 0.99
+    assert comp["fill_factor.planned"].value == pytest.approx(PROFILE["fill_factor"][-1], rel=1e-3)
+    assert comp["energy.per_volume_kWh_m3"].value > 0
+
+
+@pytest.mark.parametrize(
+    ("name", "response", "failing"),
+    [
+        ("slow_speed", {"speed_gain": 0.8}, {"hoist_speed.rmse_pct", "crowd_speed.rmse_pct"}),
+        ("weak_force", {"force_gain": 0.8}, {"hoist_force.rmse_pct", "crowd_force.rmse_pct"}),
+        ("lagging", {"delay_cycles": 40, "speed_noise_rpm": 0.0}, {"hoist_speed.lag_s", "crowd_speed.lag_s"}),
+        ("underfilled", {"fill_factor_offset": -0.1}, {"fill_factor.error"}),
+        ("hungry", {"energy_gain": 1.3}, {"energy.error_pct"}),
+        ("late", {"lateness_s": 0.006}, {"timing.lateness_p99_s"}),
+        ("overrun", {"late_cycles": (120,)}, {"timing.overruns"}),
+        ("faulted", {"events": ((2.0, "error", "fault", "crowd inverter fault 7"),)}, {"events.errors"}),
+    ],
+)
+def test_each_limit_fails_on_a_run_crafted_to_exceed_it(tmp_path, name, response, failing):
+    rec = _run(tmp_path, name, **response)
+    limits = LIMITS
+    if name == "lagging":
+        # A 0.4 s delay also raises the RMSE; this case is about the lag alone.
+        limits = LIMITS.model_copy(update={"speed_rmse_pct_max": 100.0, "force_rmse_pct_max": 100.0,
+                                           "fill_factor_error_max": 1.0, "energy_error_pct_max": 100.0})
+    comp = compare_run(rec, limits)
+    assert not comp.passed
+    assert {m.name for m in comp.failures} == failing
+    if name == "lagging":
+        assert comp["hoist_speed.lag_s"].value == pytest.approx(0.40, abs=0.01)
+    if name == "faulted":
+        assert comp["events.errors"].note == "fault"
+
+
+def test_limits_of_the_rig_and_a_scenario_override(good):
+    rig_limits = load_rig().comparison
+    assert compare_run(good, rig_limits).passed
+    strict = rig_limits.model_copy(update={"speed_rmse_pct_max": 0.01})
+    comp = compare_run(good, strict)
+    assert {m.name for m in comp.failures} == {"hoist_speed.rmse_pct", "crowd_speed.rmse_pct"}
+
+
+def test_missing_data_is_not_evaluated_rather_than_passed(tmp_path, good):
+    # A recording with a plan but no feedback (killed right after the start).
+    data = good.path.read_bytes()
+    cut = tmp_path / "early.mcap"
+    cut.write_bytes(data[:2000])
+    rec = read_recording(cut)
+    comp = compare_run(rec, LIMITS)
+    assert comp["hoist_speed.rmse_pct"].passed is None and comp["hoist_speed.rmse_pct"].status == "N/A"
+    assert comp["fill_factor.error"].passed is None
+    assert {m.name for m in comp.failures} == {"recording.complete"}
+    assert not comp.passed
+
+
+def test_junit_xml_names_the_failures(tmp_path, good):
+    bad = _run(tmp_path, "bad", speed_gain=0.8, late_cycles=(10,))
+    path = write_junit([compare_run(good, LIMITS), compare_run(bad, LIMITS)], tmp_path / "junit.xml")
+    root = ET.parse(path).getroot()
+    assert root.tag == "testsuites" and root.get("failures") == "3" and root.get("tests") == "24"
+    suites = root.findall("testsuite")
+    assert [s.get("failures") for s in suites] == ["0", "3"]
+    failed = {c.get("name") for c in suites[1].findall("testcase") if c.find("failure") is not None}
+    assert failed == {"hoist_speed.rmse_pct", "crowd_speed.rmse_pct", "timing.overruns"}
+    msg = suites[1].find("testcase[@name='timing.overruns']/failure").get("message")
+    assert "limit 0" in msg
+    props = {p.get("name") for p in suites[0].find("properties")}
+    assert "hoist_speed.rmse" in props  # unlimited metrics travel as properties
+
+
+def test_summary_of_several_runs_against_the_first(tmp_path, good):
+    other = _run(tmp_path, "other", speed_gain=0.9, fill_factor_offset=-0.05)
+    s = summarise_runs([good, other])
+    assert s[0].rmse_vs_reference["hoist_speed_rpm"] == 0.0
+    assert s[1].rmse_vs_reference["hoist_speed_rpm"] > 10.0
+    assert s[0].J == pytest.approx(0.61) and s[0].t_f_s == pytest.approx(4.0)
+    assert s[1].fill_factor == pytest.approx(s[0].fill_factor - 0.05, abs=0.002)
+    assert s[0].energy_per_volume_kWh_m3 > 0
