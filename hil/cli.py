@@ -18,6 +18,8 @@ COMMANDS = [
     "demo",
     "report",
     "compare",
+    "emulate_plc",
+    "link",
 ]
 
 

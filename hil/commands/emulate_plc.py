@@ -1,0 +1,105 @@
+"""`hil emulate-plc [--port 5020] [--rig FILE] [--rtu /dev/ttyX] [--surface surface.json]
+[--start-y Y --start-z Z]`: serve the register map on 127.0.0.1 in front of the FMU plant.
+
+Prints the address it serves and runs until SIGINT or SIGTERM, then stops cleanly (plant
+closed, port released). The plan's surface and start pose come from `--surface`/`--start-y/-z`
+or `--plan DIR/plan.json`; without them the plant uses the sample pile's defaults.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from hil.rig import load_rig
+from planner.errors import UserError
+
+
+class EmulateArgsError(UserError, ValueError):
+    """Bad options of `hil emulate-plc` (surface or plan file unreadable, pose incomplete)."""
+
+
+def register(sub) -> None:
+    p = sub.add_parser("emulate-plc", help="serve the register map over Modbus TCP (and RTU) in front of the FMU plant")
+    p.add_argument("--port", type=int, default=5020, help="TCP port on 127.0.0.1 (default 5020; 0 = a free port)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--rig", metavar="FILE", help="rig file (default: the embedded rig)")
+    p.add_argument("--rtu", metavar="TTY", help="also serve Modbus RTU on this serial port or pty")
+    p.add_argument("--baud", type=int, default=19200, help="RTU baud rate (default 19200)")
+    p.add_argument("--parity", default="N", choices=["N", "E", "O"], help="RTU parity (default N)")
+    p.add_argument("--surface", metavar="JSON", help="pile surface (Surface.to_dict JSON) the plant digs")
+    p.add_argument("--plan", metavar="PLAN_JSON", help="take surface and start pose from a plan.json")
+    p.add_argument("--start-y", type=float, help="start pose of the teeth, y (m)")
+    p.add_argument("--start-z", type=float, help="start pose of the teeth, z (m)")
+    p.add_argument("--fmu", metavar="FMU", help="plant FMU (default: the project's, built if needed)")
+    p.add_argument("--cycle-ms", type=float, help="scan cycle in ms (default: the rig's plc.cycle_s)")
+    p.set_defaults(func=_run)
+
+
+def _read_json(path: str, what: str) -> dict:
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise EmulateArgsError(f"{what} {path}: not found") from None
+    except (OSError, ValueError) as exc:
+        raise EmulateArgsError(f"{what} {path}: cannot read: {exc}") from None
+
+
+def plan_inputs(args):
+    """(surface, start_yz_m) from the options; either may be None (the plant's default)."""
+    from planner.surface import Surface
+
+    surface, start = None, None
+    if args.plan:
+        plan = _read_json(args.plan, "plan")
+        if "surface" in plan:
+            surface = Surface.from_dict(plan["surface"])
+        if "start_yz_m" in plan:
+            start = tuple(float(v) for v in plan["start_yz_m"])
+    if args.surface:
+        try:
+            surface = Surface.from_dict(_read_json(args.surface, "surface"))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise EmulateArgsError(f"surface {args.surface}: not a Surface.to_dict JSON ({exc})") from None
+    if (args.start_y is None) != (args.start_z is None):
+        raise EmulateArgsError("give both --start-y and --start-z, or neither")
+    if args.start_y is not None:
+        start = (args.start_y, args.start_z)
+    return surface, start
+
+
+def _run(args) -> int:
+    from plc_interface.emulated_plc import EmulatedPLC
+    from plc_interface.fmu_link import _fmu_plant_factory
+
+    rig = load_rig(args.rig)
+    surface, start = plan_inputs(args)
+    factory = _fmu_plant_factory(rig, args.fmu, surface, start)
+    cycle_s = args.cycle_ms / 1000.0 if args.cycle_ms else None
+    plc = EmulatedPLC(rig, factory, host=args.host, port=args.port, rtu_port=args.rtu,
+                      rtu_baudrate=args.baud, rtu_parity=args.parity, cycle_s=cycle_s)
+    done = threading.Event()
+
+    def on_signal(signum, _frame):
+        done.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        plc.start()
+        rtu = f" and Modbus RTU on {args.rtu} ({args.baud} {args.parity}81)" if args.rtu else ""
+        print(f"emulated PLC serving {plc.url}{rtu}; scan {plc.cycle_s * 1e3:g} ms, "
+              f"watchdog {rig.plc.watchdog_s * 1e3:g} ms; SIGINT/SIGTERM stops", flush=True)
+        while not done.is_set():
+            if plc._thread is None or not plc._thread.is_alive():
+                print("emulated PLC stopped on an error (see the log)", file=sys.stderr)
+                return 1
+            done.wait(0.2)
+    finally:
+        plc.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    print(f"emulated PLC stopped after {plc.scans} scans ({plc.overruns} overruns)", flush=True)
+    return 0
