@@ -1,0 +1,105 @@
+"""Constraints C1-C13 (Eq. 19-25) with Table 2's values.
+
+Each constraint compares one quantity of the dig with its limit. For the optimiser every C_i is
+scaled by a reference of its own unit (mostly the limit itself), so COBYLA's constraint tolerance
+0.01 means 1 % of the limit; `scaled_constraints` returns them in the C_i <= 0 form of Eq. 18.
+
+Forces and powers (C10-C13) are taken in magnitude: the drive must also hold a braking force
+(the crowd brakes early in the dig, F_c < 0), and the inverter's torque and power limits apply in
+both directions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.dynamics import DigState
+from planner.params import Limits
+from planner.resistance import Section
+
+NAMES = tuple(f"C{i}" for i in range(1, 14))
+
+DESCRIPTION = {
+    "C1": "lowest point of the dipper bottom above ground (m)",
+    "C2": "clearance of the teeth above the pile at t_f (m)",
+    "C3": "largest handle extension r_max (m)",
+    "C4": "loaded volume V, at least fill_min * V_n (m^3)",
+    "C5": "loaded volume V, at most fill_max * V_n (m^3)",
+    "C6": "largest rope speed v_r,max (m/s)",
+    "C7": "largest handle speed r_dot,max (m/s)",
+    "C8": "smallest rope speed v_r,min (m/s)",
+    "C9": "smallest handle speed r_dot,min (m/s)",
+    "C10": "largest hoist force |F_h|max (N)",
+    "C11": "largest crowd force |F_c|max (N)",
+    "C12": "largest hoist power |P_h|max (W)",
+    "C13": "largest crowd power |P_c|max (W)",
+}
+
+# +1: quantity <= limit; -1: quantity >= limit
+SENSE = np.array([-1, -1, +1, -1, +1, +1, +1, -1, -1, +1, +1, +1, +1], dtype=float)
+
+
+@dataclass(frozen=True)
+class ConstraintSet:
+    """Quantities, limits and reference scales of C1-C13 (arrays of 13, in NAMES order)."""
+
+    values: np.ndarray
+    limits: np.ndarray
+    scales: np.ndarray
+
+    @property
+    def scaled(self) -> np.ndarray:
+        """C_i / scale_i in the C_i <= 0 form (positive = violated)."""
+        return SENSE * (self.values - self.limits) / self.scales
+
+    def violated(self, tolerance: float) -> list[str]:
+        return [n for n, g in zip(NAMES, self.scaled) if g > tolerance]
+
+    def as_dict(self) -> dict[str, tuple[float, float]]:
+        return {n: (float(v), float(lim)) for n, v, lim in zip(NAMES, self.values, self.limits)}
+
+    def describe(self, names) -> str:
+        parts = []
+        for n in names:
+            i = NAMES.index(n)
+            op = "<=" if SENSE[i] > 0 else ">="
+            parts.append(f"{n} ({DESCRIPTION[n]}): {self.values[i]:.4g} violates {op} {self.limits[i]:.4g}")
+        return "; ".join(parts)
+
+
+def limits_and_scales(limits: Limits) -> tuple[np.ndarray, np.ndarray]:
+    L = limits
+    lim = np.array([0.0, L.h_e_m, L.r_a_m, L.fill_min * L.V_n_m3, L.fill_max * L.V_n_m3,
+                    L.v_ra_m_s, L.v_ha_m_s, 0.0, 0.0, L.F_ha_N, L.F_ca_N, L.P_ha_W, L.P_ca_W])
+    # C1 and C2 are heights: scaled by the margin h_e (0.01 -> 1 mm when h_e = 0.1 m); C8/C9
+    # by the speed limits; the rest by their own limits.
+    h = L.h_e_m if L.h_e_m > 0 else 0.1
+    scale = np.array([h, h, L.r_a_m, L.V_n_m3, L.V_n_m3, L.v_ra_m_s, L.v_ha_m_s, L.v_ra_m_s,
+                      L.v_ha_m_s, L.F_ha_N, L.F_ca_N, L.P_ha_W, L.P_ca_W])
+    return lim, scale
+
+
+def constraint_values(st: DigState, section: Section | None, dipper_bottom_offset_m: float) -> np.ndarray:
+    """The 13 constrained quantities of a dig (Eq. 19-25), in NAMES order."""
+    y_end, z_end = st.y_m[-1], st.z_m[-1]
+    h_mf = float(section.height_m(y_end)) if section is not None else 0.0
+    v_r = st.rope.speed_m_s
+    r_dot = st.joint.r_dot_m_s
+    V = st.volume_m3[-1]
+    return np.array([
+        np.min(st.z_m) - dipper_bottom_offset_m,
+        z_end - h_mf,
+        np.max(st.joint.r_m),
+        V,
+        V,
+        np.max(v_r),
+        np.max(r_dot),
+        np.min(v_r),
+        np.min(r_dot),
+        np.max(np.abs(st.hoist_force_N)),
+        np.max(np.abs(st.crowd_force_N)),
+        np.max(np.abs(st.hoist_force_N * v_r)),
+        np.max(np.abs(st.crowd_force_N * r_dot)),
+    ])
