@@ -31,7 +31,10 @@ def _planned_vs_actual(rec: Recording, panels, title: str, path: Path) -> Path:
         ax.set_title(sub, loc="left", fontsize=10)
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize=8)
+        else:
+            ax.text(0.5, 0.5, f"no {name} recorded", ha="center", va="center", transform=ax.transAxes)
     axes[-1].set_xlabel("time / s")
     fig.suptitle(title + (" (recording cut off)" if rec.truncated else ""), fontsize=11)
     fig.tight_layout()
