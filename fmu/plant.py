@@ -1,0 +1,396 @@
+"""The Python plant: the ShovelDrive FMU stepped in-process.
+
+`ShovelPlant` extracts the FMU, instantiates it through fmpy, sets every parameter from the rig
+file (plus the pile surface and the start pose), and then steps it through the raw `fmi2*`
+functions with preallocated ctypes arrays: one `fmi2SetReal`, one `fmi2DoStep`, one
+`fmi2GetReal` and one `fmi2GetInteger` per communication step. It terminates and frees the
+instance in `close()` (a context manager; `close()` runs in a `finally`).
+
+    with ShovelPlant(ensure_fmu(), load_rig(), surface=surf) as plant:
+        plant.set_inputs(hoist_mA, crowd_mA, enable=True)
+        out = plant.step()
+        out["hoist_speed_rpm"], plant.time_s
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import shutil
+import tempfile
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+
+import numpy as np
+
+from fmu.build import BuildError, build_fmu, ensure_fmu
+from fmu.variables import REAL_OUTPUTS, parameter_values
+from planner.errors import UserError
+
+__all__ = ["ShovelPlant", "PlantError", "PlantOutputs", "build_fmu", "ensure_fmu", "BuildError",
+           "OUTPUT_NAMES", "STATUS_BITS"]
+
+log = logging.getLogger(__name__)
+
+# status_word bits (the C model's ST_* in fmu/c/model.h; docs/fmu.md)
+ENABLED = 1 << 0             # drives enabled and running (brakes open)
+BRAKED = 1 << 1              # brakes applied: disabled, faulted, or before the first step
+HOIST_TORQUE_LIMIT = 1 << 2  # the hoist speed loop hit its torque limit during the step
+CROWD_TORQUE_LIMIT = 1 << 3
+HOIST_POWER_LIMIT = 1 << 4   # ... its power limit
+CROWD_POWER_LIMIT = 1 << 5
+SLACK_ROPE = 1 << 6          # rope tension below zero during the step
+HOIST_WIRE_BREAK = 1 << 7    # NAMUR NE43 fault on the hoist reference (4-20 mA only)
+CROWD_WIRE_BREAK = 1 << 8
+CUTTING = 1 << 9             # teeth below the pile surface
+GEOMETRY_FAULT = 1 << 10     # the motion left the modelled envelope; brakes applied
+HOIST_DEADBAND = 1 << 11     # a non-zero hoist command below the deadband was suppressed
+CROWD_DEADBAND = 1 << 12
+
+STATUS_BITS = {
+    "enabled": ENABLED, "braked": BRAKED, "hoist_torque_limit": HOIST_TORQUE_LIMIT,
+    "crowd_torque_limit": CROWD_TORQUE_LIMIT, "hoist_power_limit": HOIST_POWER_LIMIT,
+    "crowd_power_limit": CROWD_POWER_LIMIT, "slack_rope": SLACK_ROPE,
+    "hoist_wire_break": HOIST_WIRE_BREAK, "crowd_wire_break": CROWD_WIRE_BREAK, "cutting": CUTTING,
+    "geometry_fault": GEOMETRY_FAULT, "hoist_deadband": HOIST_DEADBAND, "crowd_deadband": CROWD_DEADBAND,
+}
+
+# Real outputs in FMU order; the plant contract is the first 18 plus status_word.
+REAL_OUTPUT_NAMES: tuple[str, ...] = tuple(n for n, _u, _d in REAL_OUTPUTS)
+OUTPUT_NAMES: tuple[str, ...] = REAL_OUTPUT_NAMES[:18] + ("status_word",)
+_INDEX = {n: i for i, n in enumerate(REAL_OUTPUT_NAMES)}
+
+
+class PlantError(UserError, RuntimeError):
+    """The plant cannot run: an unusable FMU, rejected parameters, a failed step."""
+
+
+class PlantOutputs(Mapping):
+    """The outputs after one communication step: `out["hoist_speed_rpm"]`, `out.hoist_speed_rpm`.
+
+    Holds its own copy of the values; `status_word` is an int, the rest floats (SI, units in
+    the names). Besides the contract names it carries the FMU's extra outputs (rope length,
+    energies of the front end, resistance, ...), see `REAL_OUTPUT_NAMES`.
+    """
+
+    __slots__ = ("_values", "status_word", "time_s")
+
+    def __init__(self, values: np.ndarray, status_word: int, time_s: float):
+        self._values = values
+        self.status_word = int(status_word)
+        self.time_s = float(time_s)
+
+    def __getitem__(self, name: str):
+        if name == "status_word":
+            return self.status_word
+        try:
+            return float(self._values[_INDEX[name]])
+        except KeyError:
+            raise KeyError(f"no plant output {name!r}") from None
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        try:
+            return self[name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __iter__(self) -> Iterator[str]:
+        yield from REAL_OUTPUT_NAMES
+        yield "status_word"
+
+    def __len__(self) -> int:
+        return len(REAL_OUTPUT_NAMES) + 1
+
+    def array(self) -> np.ndarray:
+        """All Real outputs in `REAL_OUTPUT_NAMES` order (a copy)."""
+        return self._values.copy()
+
+    def __repr__(self) -> str:
+        return (f"PlantOutputs(t={self.time_s:.3f} s, hoist {self['hoist_speed_rpm']:.1f} rpm "
+                f"{self['hoist_force_N']:.0f} N, crowd {self['crowd_speed_rpm']:.1f} rpm "
+                f"{self['crowd_force_N']:.0f} N, status 0x{self.status_word:04x})")
+
+
+_c_double_p = ctypes.POINTER(ctypes.c_double)
+_c_uint_p = ctypes.POINTER(ctypes.c_uint)
+_c_int_p = ctypes.POINTER(ctypes.c_int)
+
+
+class ShovelPlant:
+    """The ShovelDrive FMU with parameters from a rig file, stepped at `step_s`.
+
+    `surface` is a `planner.surface.Surface` (None: no pile, no resistance); `start_yz_m` the
+    teeth position at t = 0 (None: the rig's `dig.start_y_m`, `dig.start_z_m`). `step_s` must be
+    a multiple of the rig's `fmu.internal_step_s`. Raises PlantError if the FMU rejects a
+    parameter; the message carries the FMU's own log lines.
+    """
+
+    def __init__(self, fmu_path, rig, surface=None, start_yz_m=None, step_s: float = 0.01,
+                 instance_name: str = "plant", logging_on: bool = False):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
+        self.fmu_path = Path(fmu_path)
+        if not self.fmu_path.is_file():
+            raise PlantError(f"{self.fmu_path}: FMU not found (build it with `hil fmu build`)")
+        self.rig = rig
+        self.step_s = float(step_s)
+        internal = float(rig.fmu.internal_step_s)
+        n_sub = self.step_s / internal
+        if self.step_s <= 0 or abs(n_sub - round(n_sub)) > 1e-6 or round(n_sub) < 1:
+            raise PlantError(f"step_s = {self.step_s} s is not a positive multiple of the internal step "
+                             f"fmu.internal_step_s = {internal} s")
+        self.messages: list[str] = []
+        self._k = 0
+        self._slave = None
+        self._tmp = None
+        self._initialized = False
+        try:
+            md = read_model_description(str(self.fmu_path))
+        except Exception as exc:  # fmpy raises plain exceptions for unreadable files
+            raise PlantError(f"{self.fmu_path}: not a readable FMU: {exc}") from None
+        self.model_description = md
+        self._vars = {v.name: v for v in md.modelVariables}
+        missing = [n for n in REAL_OUTPUT_NAMES + ("status_word", "hoist_setpoint_mA", "enable") if n not in self._vars]
+        if missing:
+            raise PlantError(f"{self.fmu_path}: not a ShovelDrive FMU of this version (missing {', '.join(missing)})")
+        self._tmp = tempfile.mkdtemp(prefix="shovel-plant-")
+        try:
+            unzipdir = extract(str(self.fmu_path), unzipdir=self._tmp)
+
+            def _log(env, instance, status, category, message):
+                text = message.decode("utf-8", "replace") if message else ""
+                self.messages.append(text)
+                (log.error if status >= 3 else log.info)("%s: %s", instance.decode() if instance else "?", text)
+
+            from fmpy import calloc, free
+
+            self._callbacks = fmi2CallbackFunctions()
+            self._callbacks.logger = fmi2CallbackLoggerTYPE(_log)
+            self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            try:  # fmpy's C proxy formats printf-style messages before they reach Python
+                from fmpy.logging import addLoggerProxy
+
+                addLoggerProxy(ctypes.byref(self._callbacks))
+            except Exception:  # pragma: no cover - the proxy is optional
+                pass
+            self._slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+                                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+            self._slave.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
+            self._bind()
+            self._slave.setupExperiment(startTime=0.0)
+            self._slave.enterInitializationMode()
+            self._set_parameters(parameter_values(rig, surface, start_yz_m))
+            self._set_inputs_now(0.0, 0.0, True)
+            status = self._exit_init()
+            if status > 1:
+                raise PlantError(self._failure("the FMU rejected its parameters"))
+            self._initialized = True
+            self._read()
+        except BaseException:
+            self.close()
+            raise
+
+    # -- raw fmi2 functions with preallocated arguments (the fast path) --------------------------
+
+    def _bind(self) -> None:
+        dll, c = self._slave.dll, self._slave.component
+        self._c = c
+        self._doStep = dll.fmi2DoStep
+        self._doStep.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
+        self._doStep.restype = ctypes.c_int
+        self._setReal = dll.fmi2SetReal
+        self._setReal.argtypes = [ctypes.c_void_p, _c_uint_p, ctypes.c_size_t, _c_double_p]
+        self._setReal.restype = ctypes.c_int
+        self._getReal = dll.fmi2GetReal
+        self._getReal.argtypes = [ctypes.c_void_p, _c_uint_p, ctypes.c_size_t, _c_double_p]
+        self._getReal.restype = ctypes.c_int
+        self._setInteger = dll.fmi2SetInteger
+        self._setInteger.argtypes = [ctypes.c_void_p, _c_uint_p, ctypes.c_size_t, _c_int_p]
+        self._setInteger.restype = ctypes.c_int
+        self._getInteger = dll.fmi2GetInteger
+        self._getInteger.argtypes = [ctypes.c_void_p, _c_uint_p, ctypes.c_size_t, _c_int_p]
+        self._getInteger.restype = ctypes.c_int
+        self._setBoolean = dll.fmi2SetBoolean
+        self._setBoolean.argtypes = [ctypes.c_void_p, _c_uint_p, ctypes.c_size_t, _c_int_p]
+        self._setBoolean.restype = ctypes.c_int
+        self._exitInit = dll.fmi2ExitInitializationMode
+        self._exitInit.argtypes = [ctypes.c_void_p]
+        self._exitInit.restype = ctypes.c_int
+
+        vr = lambda n: self._vars[n].valueReference  # noqa: E731
+        self._in_vr = (ctypes.c_uint * 2)(vr("hoist_setpoint_mA"), vr("crowd_setpoint_mA"))
+        self._in_val = (ctypes.c_double * 2)()
+        self._en_vr = (ctypes.c_uint * 1)(vr("enable"))
+        self._en_val = (ctypes.c_int * 1)(1)
+        n = len(REAL_OUTPUT_NAMES)
+        self._out_vr = (ctypes.c_uint * n)(*(vr(name) for name in REAL_OUTPUT_NAMES))
+        self._out = np.zeros(n)
+        self._out_ptr = self._out.ctypes.data_as(_c_double_p)
+        self._st_vr = (ctypes.c_uint * 1)(vr("status_word"))
+        self._st_val = (ctypes.c_int * 1)()
+        self._enable = True
+        self._enable_dirty = False
+
+    def _failure(self, what: str) -> str:
+        detail = "\n".join(f"  {m}" for m in self.messages if m) or "  (the FMU logged nothing)"
+        return f"{self.fmu_path.name}: {what}:\n{detail}"
+
+    def _set_parameters(self, values: dict) -> None:
+        reals, ints, bools = [], [], []
+        for name, value in values.items():
+            v = self._vars.get(name)
+            if v is None:
+                raise PlantError(f"{self.fmu_path}: the FMU has no parameter {name!r} (rebuild it with `hil fmu build`)")
+            {"Real": reals, "Integer": ints, "Boolean": bools}[v.type].append((v.valueReference, value))
+        for items, arr_t, fn in ((reals, ctypes.c_double, self._setReal), (ints, ctypes.c_int, self._setInteger),
+                                 (bools, ctypes.c_int, self._setBoolean)):
+            if not items:
+                continue
+            vrs = (ctypes.c_uint * len(items))(*(i[0] for i in items))
+            vals = (arr_t * len(items))(*(arr_t(int(i[1]) if arr_t is ctypes.c_int else float(i[1])) for i in items))
+            if fn(self._c, vrs, len(items), vals) > 1:
+                raise PlantError(self._failure("setting parameters failed"))
+
+    def _set_inputs_now(self, hoist_mA: float, crowd_mA: float, enable: bool) -> None:
+        self._in_val[0] = hoist_mA
+        self._in_val[1] = crowd_mA
+        self._setReal(self._c, self._in_vr, 2, self._in_val)
+        self._en_val[0] = 1 if enable else 0
+        self._setBoolean(self._c, self._en_vr, 1, self._en_val)
+        self._enable = bool(enable)
+
+    def _exit_init(self) -> int:
+        return self._exitInit(self._c)
+
+    def _read(self) -> PlantOutputs:
+        if self._getReal(self._c, self._out_vr, len(self._out), self._out_ptr) > 1 or \
+                self._getInteger(self._c, self._st_vr, 1, self._st_val) > 1:
+            raise PlantError(self._failure("reading the outputs failed"))
+        self._outputs = PlantOutputs(self._out.copy(), self._st_val[0], self._k * self.step_s)
+        return self._outputs
+
+    # -- public API --------------------------------------------------------------------------------
+
+    def set_inputs(self, hoist_setpoint_mA: float, crowd_setpoint_mA: float, enable: bool = True) -> None:
+        """The two analog references (mA) and the enable line for the next step."""
+        self._in_val[0] = hoist_setpoint_mA
+        self._in_val[1] = crowd_setpoint_mA
+        if bool(enable) != self._enable:
+            self._enable = bool(enable)
+            self._en_val[0] = 1 if enable else 0
+            self._enable_dirty = True
+
+    def step(self) -> PlantOutputs:
+        """Advance one communication step (k h -> (k+1) h) and return the outputs."""
+        if not self._initialized:
+            raise PlantError("the plant is closed")
+        c = self._c
+        if self._setReal(c, self._in_vr, 2, self._in_val) > 1:
+            raise PlantError(self._failure("fmi2SetReal failed"))
+        if self._enable_dirty:
+            self._setBoolean(c, self._en_vr, 1, self._en_val)
+            self._enable_dirty = False
+        # the communication point is k * h, never a running sum (no drift)
+        if self._doStep(c, self._k * self.step_s, self.step_s, 1) > 1:
+            raise PlantError(self._failure(f"fmi2DoStep failed at t = {self._k * self.step_s:.3f} s"))
+        self._k += 1
+        return self._read()
+
+    def run(self, hoist_setpoint_mA, crowd_setpoint_mA, enable=True,
+            names: tuple[str, ...] = OUTPUT_NAMES) -> dict[str, np.ndarray]:
+        """Step once per element of the setpoint arrays; returns the named outputs as arrays
+        (row i = the outputs after step i). The batch fast path: no per-step Python objects."""
+        h = np.asarray(hoist_setpoint_mA, dtype=float)
+        c_mA = np.asarray(crowd_setpoint_mA, dtype=float)
+        if h.shape != c_mA.shape or h.ndim != 1:
+            raise PlantError("run: hoist and crowd setpoints must be 1-D arrays of one length")
+        en = np.broadcast_to(np.asarray(enable, dtype=bool), h.shape)
+        n = len(h)
+        real = np.empty((n, len(REAL_OUTPUT_NAMES)))
+        status = np.empty(n, dtype=np.int64)
+        cf, inv, inval, doStep, getReal = self._c, self._in_vr, self._in_val, self._doStep, self._getReal
+        outvr, nout, st_vr, st_val, getInt = self._out_vr, len(self._out), self._st_vr, self._st_val, self._getInteger
+        setReal, hstep = self._setReal, self.step_s
+        k0 = self._k
+        for i in range(n):
+            inval[0] = h[i]
+            inval[1] = c_mA[i]
+            setReal(cf, inv, 2, inval)
+            if en[i] != self._enable:
+                self._enable = bool(en[i])
+                self._en_val[0] = int(self._enable)
+                self._setBoolean(cf, self._en_vr, 1, self._en_val)
+            if doStep(cf, (k0 + i) * hstep, hstep, 1) > 1:
+                self._k = k0 + i
+                raise PlantError(self._failure(f"fmi2DoStep failed at t = {(k0 + i) * hstep:.3f} s"))
+            getReal(cf, outvr, nout, real[i].ctypes.data_as(_c_double_p))
+            getInt(cf, st_vr, 1, st_val)
+            status[i] = st_val[0]
+        self._k = k0 + n
+        self._out[:] = real[-1] if n else self._out
+        self._outputs = PlantOutputs(self._out.copy(), int(status[-1]) if n else self._outputs.status_word, self.time_s)
+        out = {"time_s": (k0 + 1 + np.arange(n)) * hstep}
+        for name in names:
+            out[name] = status if name == "status_word" else real[:, _INDEX[name]]
+        return out
+
+    @property
+    def time_s(self) -> float:
+        return self._k * self.step_s
+
+    @property
+    def outputs(self) -> PlantOutputs:
+        """The latest outputs (the initial values before the first step)."""
+        return self._outputs
+
+    def close(self) -> None:
+        """Terminate and free the instance, remove the extracted FMU. Safe to call twice."""
+        slave, self._slave = self._slave, None
+        try:
+            if slave is not None:
+                try:
+                    if self._initialized:
+                        slave.terminate()
+                except Exception as exc:  # the instance is freed regardless
+                    log.warning("fmi2Terminate failed: %s", exc)
+                finally:
+                    slave.freeInstance()
+                    try:
+                        slave.freeLibrary()
+                    except Exception:  # pragma: no cover
+                        pass
+        finally:
+            self._initialized = False
+            if self._tmp:
+                shutil.rmtree(self._tmp, ignore_errors=True)
+                self._tmp = None
+
+    def __enter__(self) -> ShovelPlant:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):  # pragma: no cover - a safety net; close() is the contract
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def __repr__(self) -> str:
+        return f"ShovelPlant({self.fmu_path.name}, t={self.time_s:.3f} s, step {self.step_s} s)"
+
+
+def status_names(status_word: int) -> list[str]:
+    """The names of the bits set in a status word."""
+    return [name for name, bit in STATUS_BITS.items() if status_word & bit]

@@ -1,0 +1,394 @@
+"""The one table of the ShovelDrive FMU's variables.
+
+`modelDescription.xml` and the C header of value references (`shovel_variables.h`, written at
+build time into the FMU's `sources/`) are both generated from `variable_table()`, so the model,
+its description and the Python plant cannot disagree. Parameter defaults come from the rig file
+(`hil.rig.load_rig()`): the FMU's start values are the embedded rig's numbers.
+
+Value references are counted per type (Real, Integer, Boolean) from 0 in table order; the C code
+keeps one array per type indexed by value reference.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from xml.sax.saxutils import quoteattr
+
+from planner.surface import Surface
+
+MODEL_IDENTIFIER = "ShovelDrive"
+MAX_K = 10  # largest PRS order the FMU carries (Eq. 2, k <= 10)
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One FMU variable. `lo`/`hi` are the range the C code enforces at initialisation."""
+
+    name: str
+    type: str  # "Real" | "Integer" | "Boolean"
+    causality: str  # "parameter" | "input" | "output"
+    vr: int
+    unit: str | None
+    start: float | int | bool | None
+    description: str
+    lo: float = -INF
+    hi: float = INF
+    lo_open: bool = False
+    hi_open: bool = False
+
+
+# Units used by the variables: name -> (SI base-unit exponents, factor). FMI 2.0 section 2.2.2.
+UNITS: dict[str, tuple[dict[str, int], float]] = {
+    "1": ({}, 1.0),
+    "m": ({"m": 1}, 1.0),
+    "m2": ({"m": 2}, 1.0),
+    "m3": ({"m": 3}, 1.0),
+    "s": ({"s": 1}, 1.0),
+    "kg": ({"kg": 1}, 1.0),
+    "rad": ({"rad": 1}, 1.0),
+    "deg": ({"rad": 1}, math.pi / 180.0),
+    "N": ({"kg": 1, "m": 1, "s": -2}, 1.0),
+    "N.m": ({"kg": 1, "m": 2, "s": -2}, 1.0),
+    "W": ({"kg": 1, "m": 2, "s": -3}, 1.0),
+    "J": ({"kg": 1, "m": 2, "s": -2}, 1.0),
+    "Pa": ({"kg": 1, "m": -1, "s": -2}, 1.0),
+    "kg/m3": ({"kg": 1, "m": -3}, 1.0),
+    "kg.m2": ({"kg": 1, "m": 2}, 1.0),
+    "m/s": ({"m": 1, "s": -1}, 1.0),
+    "m/s2": ({"m": 1, "s": -2}, 1.0),
+    "rad/s": ({"rad": 1, "s": -1}, 1.0),
+    "rpm": ({"rad": 1, "s": -1}, 2.0 * math.pi / 60.0),
+    "rpm/s": ({"rad": 1, "s": -2}, 2.0 * math.pi / 60.0),
+    "mA": ({"A": 1}, 1e-3),
+}
+
+POS = {"lo": 0.0, "lo_open": True}
+NONNEG = {"lo": 0.0}
+
+
+# Parameters taken from the rig: (name, unit, getter, bounds, description).
+def _drive_params(which: str) -> list[tuple]:
+    def g(attr):
+        return lambda rig: getattr(getattr(rig.drives, which), attr)
+
+    return [
+        (f"{which}_rated_power_W", "W", g("rated_power_W"), POS, f"{which} motor rated power; limit = overload * rated power"),
+        (f"{which}_rated_torque_Nm", "N.m", g("rated_torque_Nm"), POS, f"{which} motor rated torque T_N"),
+        (f"{which}_overload", "1", g("overload"), {"lo": 1.0, "hi": 5.0}, f"{which} inverter overload; torque limit = overload * T_N"),
+        (f"{which}_gear_ratio", "1", g("gear_ratio"), POS, f"{which} gear ratio i (motor / drum or pinion)"),
+        (f"{which}_efficiency", "1", g("efficiency"), {"lo": 0.0, "lo_open": True, "hi": 1.0}, f"{which} gear efficiency (constant torque factor)"),
+        (f"{which}_radius_m", "m", g("radius_m"), POS, "hoist drum radius" if which == "hoist" else "crowd pinion radius"),
+        (f"{which}_inertia_kgm2", "kg.m2", g("inertia_kgm2"), POS, f"{which} motor-side inertia"),
+        (f"{which}_speed_loop_bandwidth_rad_s", "rad/s", g("speed_loop_bandwidth_rad_s"), POS, f"{which} speed-loop crossover w_c (K_p = J w_c, K_i = J w_c^2/4)"),
+        (f"{which}_ramp_rpm_s", "rpm/s", g("ramp_rpm_s"), POS, f"{which} inverter reference ramp"),
+        (f"{which}_current_lag_s", "s", g("current_lag_s"), POS, f"{which} current-loop first-order lag"),
+        (f"{which}_analog_filter_s", "s", g("analog_filter_s"), NONNEG, f"{which} analog-input smoothing time constant (0 = off)"),
+        (f"{which}_theta_coupling", "1", g("theta_coupling"), {"lo": -1.0, "hi": 1.0}, f"{which} motor speed = i (v / radius + coupling * theta_dot)"),
+    ]
+
+
+RIG_REAL_PARAMS: list[tuple] = [
+    ("L_m1_m", "m", lambda r: r.structure.L_m1_m, POS, "boom foot -> crowd shaft O along the boom [T1]"),
+    ("L_m2_m", "m", lambda r: r.structure.L_m2_m, POS, "O -> sheave centre B along the boom [T1]"),
+    ("sheave_radius_m", "m", lambda r: r.structure.sheave_radius_m, POS, "sheave radius r_h [T1]"),
+    ("L_h_m", "m", lambda r: r.structure.L_h_m, POS, "dipper handle length [T1]"),
+    ("L_d_m", "m", lambda r: r.structure.L_d_m, POS, "dipper length E -> teeth [T1]"),
+    ("H_m", "m", lambda r: r.structure.H_m, POS, "height of O above ground [T1]"),
+    ("m_h_kg", "kg", lambda r: r.structure.m_h_kg, POS, "handle mass [T1]"),
+    ("m_0_kg", "kg", lambda r: r.structure.m_0_kg, POS, "empty dipper mass [T1]"),
+    ("boom_angle_deg", "deg", lambda r: r.structure.boom_angle_deg, {"lo": 0.0, "hi": 90.0, "lo_open": True, "hi_open": True}, "boom angle alpha_b [T1]"),
+    ("boom_foot_y_m", "m", lambda r: r.structure.boom_foot_y_m, {}, "boom foot ahead of the slew axis [X]"),
+    ("gravity_m_s2", "m/s2", lambda r: r.structure.gravity_m_s2, POS, "gravity"),
+    ("density_kg_m3", "kg/m3", lambda r: r.material.density_kg_m3, NONNEG, "loose material density rho (0 = no load growth)"),
+    ("K1_Pa", "Pa", lambda r: r.material.K1_Pa, NONNEG, "specific cutting resistance K1"),
+    ("psi", "1", lambda r: r.material.psi, NONNEG, "F_n = psi * F_t"),
+    ("dipper_width_m", "m", lambda r: r.material.dipper_width_m, POS, "cut width b"),
+    ("v_smooth_m_s", "m/s", lambda r: r.material.v_smooth_m_s, POS, "F_t ramps in with tanh(|v_teeth| / v_smooth)"),
+    ("resistance_field_amplitude", "1", lambda r: r.material.resistance_field_amplitude, {"lo": 0.0, "hi": 1.0}, "relative amplitude of the random field on K1"),
+    *_drive_params("hoist"),
+    *_drive_params("crowd"),
+    ("deadband_rpm", "rpm", lambda r: r.signal.deadband_rpm, NONNEG, "speed commands below this do not move the motor [P]"),
+    ("hoist_full_scale_rpm", "rpm", lambda r: r.signal.hoist_full_scale_rpm, POS, "hoist speed at 20 mA"),
+    ("crowd_full_scale_rpm", "rpm", lambda r: r.signal.crowd_full_scale_rpm, POS, "crowd speed at 20 mA"),
+    ("ne43_valid_low_mA", "mA", lambda r: r.signal.ne43_valid_mA[0], NONNEG, "NAMUR NE43 lower end of the valid range (4-20 mA only)"),
+    ("ne43_valid_high_mA", "mA", lambda r: r.signal.ne43_valid_mA[1], NONNEG, "NAMUR NE43 upper end of the valid range"),
+    ("ne43_fault_low_mA", "mA", lambda r: r.signal.ne43_fault_mA[0], NONNEG, "NAMUR NE43: below this is a wire break"),
+    ("ne43_fault_high_mA", "mA", lambda r: r.signal.ne43_fault_mA[1], NONNEG, "NAMUR NE43: above this is a short circuit"),
+    ("internal_step_s", "s", lambda r: r.fmu.internal_step_s, {"lo": 1e-5, "hi": 0.01}, "fixed internal step; communication steps are multiples of it"),
+    ("sensor_noise_rpm", "rpm", lambda r: r.fmu.sensor_noise_rpm, NONNEG, "white noise (std) on the speed outputs"),
+    ("sensor_noise_N", "N", lambda r: r.fmu.sensor_noise_N, NONNEG, "white noise (std) on the force outputs"),
+    ("V_n_m3", "m3", lambda r: r.limits.V_n_m3, POS, "nominal dipper capacity (fill factor = V / V_n) [T2]"),
+    ("plane_x_m", "m", lambda r: r.dig.plane_x_m, {}, "the dig happens in the vertical plane x = plane_x_m"),
+    ("start_teeth_y_m", "m", lambda r: r.dig.start_y_m, {}, "teeth y at t = 0 (start pose)"),
+    ("start_teeth_z_m", "m", lambda r: r.dig.start_z_m, {}, "teeth z at t = 0 (start pose)"),
+]
+
+RIG_INT_PARAMS: list[tuple] = [
+    ("resistance_field_seed", None, lambda r: r.material.resistance_field_seed, NONNEG, "seed of the resistance field"),
+    ("noise_seed", None, lambda r: r.fmu.noise_seed, NONNEG, "seed of the sensor noise"),
+]
+
+RIG_BOOL_PARAMS: list[tuple] = [
+    ("resistance_field_enabled", lambda r: r.material.resistance_field_enabled, "random field on K1 on"),
+    ("signal_4_20mA", lambda r: r.signal.range == "4-20mA", "4-20 mA live zero with NAMUR NE43 wire-break detection (else 0-20 mA)"),
+]
+
+SURFACE_REAL = [
+    ("surface_x_c_m", "m", 0.0, {}, "surface centring x_c (u = (x - x_c) / x_s)"),
+    ("surface_x_s_m", "m", 1.0, POS, "surface scaling x_s"),
+    ("surface_y_c_m", "m", 0.0, {}, "surface centring y_c (w = (y - y_c) / y_s)"),
+    ("surface_y_s_m", "m", 1.0, POS, "surface scaling y_s"),
+]
+
+INPUTS = [
+    ("hoist_setpoint_mA", "Real", "mA", 0.0, "hoist inverter analog speed reference"),
+    ("crowd_setpoint_mA", "Real", "mA", 0.0, "crowd inverter analog speed reference"),
+    ("enable", "Boolean", None, True, "drives enabled; false applies the brakes (motors held at zero speed)"),
+]
+
+# Outputs; the first 18 Reals and status_word are the plant's contract (fmu.plant.OUTPUT_NAMES).
+REAL_OUTPUTS = [
+    ("hoist_speed_rpm", "rpm", "hoist motor speed (reeling in positive)"),
+    ("crowd_speed_rpm", "rpm", "crowd motor speed (crowding out positive)"),
+    ("hoist_force_N", "N", "rope tension at the handle end"),
+    ("crowd_force_N", "N", "rack force along the handle"),
+    ("hoist_torque_Nm", "N.m", "hoist motor torque"),
+    ("crowd_torque_Nm", "N.m", "crowd motor torque"),
+    ("hoist_power_W", "W", "hoist motor shaft power (torque * speed)"),
+    ("crowd_power_W", "W", "crowd motor shaft power (torque * speed)"),
+    ("rope_speed_m_s", "m/s", "rope speed v_r (reeling in positive)"),
+    ("handle_speed_m_s", "m/s", "handle speed r_dot (crowding out positive)"),
+    ("teeth_y_m", "m", "teeth y"),
+    ("teeth_z_m", "m", "teeth z"),
+    ("r_m", "m", "handle extension r (O -> handle end E)"),
+    ("theta_rad", "rad", "handle angle from the downward vertical"),
+    ("volume_m3", "m3", "loaded volume V"),
+    ("fill_factor", "1", "V / V_n"),
+    ("hoist_energy_J", "J", "integral of the hoist motor shaft power"),
+    ("crowd_energy_J", "J", "integral of the crowd motor shaft power"),
+    ("theta_dot_rad_s", "rad/s", "handle angular speed"),
+    ("rope_length_m", "m", "rope length from the sheave reference point to E"),
+    ("rope_angle_rad", "rad", "angle between rope and handle (varpi)"),
+    ("cut_depth_m", "m", "cut depth h = (f_s - z_teeth)+"),
+    ("tangential_resistance_N", "N", "tangential digging resistance F_t"),
+    ("normal_resistance_N", "N", "normal digging resistance F_n"),
+    ("hoist_reference_rpm", "rpm", "hoist inverter speed reference after deadband and ramp"),
+    ("crowd_reference_rpm", "rpm", "crowd inverter speed reference after deadband and ramp"),
+    ("kinetic_energy_J", "J", "kinetic energy of handle and dipper (without the motors)"),
+    ("potential_energy_J", "J", "potential energy of handle and dipper relative to O"),
+    ("resistance_work_J", "J", "work done against the digging resistance"),
+]
+INT_OUTPUTS = [("status_word", "status bits, see docs/fmu.md")]
+
+
+def surface_beta_name(i: int, j: int) -> str:
+    return f"surface_beta_{i}{j}"
+
+
+def variable_table(rig=None) -> tuple[Variable, ...]:
+    """Every variable in ModelVariables order, start values from `rig` (default: embedded)."""
+    if rig is None:
+        from hil.rig import load_rig
+
+        rig = load_rig()
+    out: list[Variable] = []
+    n = {"Real": 0, "Integer": 0, "Boolean": 0}
+
+    def add(name, typ, causality, unit, start, desc, bounds=None):
+        out.append(Variable(name, typ, causality, n[typ], unit, start, desc, **(bounds or {})))
+        n[typ] += 1
+
+    for name, typ, unit, start, desc in INPUTS:
+        add(name, typ, "input", unit, start, desc)
+    for name, unit, get, bounds, desc in RIG_REAL_PARAMS:
+        add(name, "Real", "parameter", unit, float(get(rig)), desc, bounds)
+    for name, unit, get, bounds, desc in SURFACE_REAL:
+        add(name, "Real", "parameter", unit, float(get), desc, bounds)
+    for i in range(MAX_K):
+        for j in range(MAX_K):
+            add(surface_beta_name(i, j), "Real", "parameter", "m", 0.0,
+                f"PRS coefficient beta[{i},{j}] of u^{i} w^{j} (Eq. 2)")
+    add("surface_k", "Integer", "parameter", None, 0, "PRS order k (0 = no pile)", {"lo": 0, "hi": MAX_K})
+    for name, unit, get, bounds, desc in RIG_INT_PARAMS:
+        add(name, "Integer", "parameter", unit, int(get(rig)), desc, bounds)
+    for name, get, desc in RIG_BOOL_PARAMS:
+        add(name, "Boolean", "parameter", None, bool(get(rig)), desc)
+    for name, unit, desc in REAL_OUTPUTS:
+        add(name, "Real", "output", unit, None, desc)
+    for name, desc in INT_OUTPUTS:
+        add(name, "Integer", "output", None, None, desc)
+    return tuple(out)
+
+
+def parameter_values(rig, surface: Surface | None = None,
+                     start_yz_m: tuple[float, float] | None = None) -> dict[str, float | int | bool]:
+    """Values of every parameter for `rig`, `surface` (None = no pile) and the start pose."""
+    vals: dict[str, float | int | bool] = {}
+    for name, _u, get, _b, _d in RIG_REAL_PARAMS:
+        vals[name] = float(get(rig))
+    for name, _u, get, _b, _d in RIG_INT_PARAMS:
+        vals[name] = int(get(rig))
+    for name, get, _d in RIG_BOOL_PARAMS:
+        vals[name] = bool(get(rig))
+    if start_yz_m is not None:
+        vals["start_teeth_y_m"], vals["start_teeth_z_m"] = float(start_yz_m[0]), float(start_yz_m[1])
+    vals.update(surface_values(surface))
+    return vals
+
+
+def surface_values(surface: Surface | None) -> dict[str, float | int]:
+    """The surface parameters of a PRS surface (Eq. 2, centred/scaled coordinates)."""
+    vals: dict[str, float | int] = {surface_beta_name(i, j): 0.0 for i in range(MAX_K) for j in range(MAX_K)}
+    if surface is None:
+        vals.update(surface_k=0, surface_x_c_m=0.0, surface_x_s_m=1.0, surface_y_c_m=0.0, surface_y_s_m=1.0)
+        return vals
+    k = surface.k
+    if k > MAX_K or surface.beta.shape != (k, k):
+        from fmu.plant import PlantError
+
+        raise PlantError(f"surface: the FMU carries PRS orders up to k = {MAX_K}, got beta of shape {surface.beta.shape}")
+    for i in range(k):
+        for j in range(k):
+            vals[surface_beta_name(i, j)] = float(surface.beta[i, j])
+    vals.update(surface_k=k, surface_x_c_m=float(surface.x_c), surface_x_s_m=float(surface.x_s),
+                surface_y_c_m=float(surface.y_c), surface_y_s_m=float(surface.y_s))
+    return vals
+
+
+# ---------------------------------------------------------------------------------------------
+# Generators
+
+
+def _c_double(x: float) -> str:
+    if x == INF:
+        return "HUGE_VAL"
+    if x == -INF:
+        return "(-HUGE_VAL)"
+    return repr(float(x))
+
+
+def _by_type(table: Iterable[Variable], typ: str) -> list[Variable]:
+    return [v for v in table if v.type == typ]
+
+
+CAUSALITY_CODE = {"parameter": 0, "input": 1, "output": 2}
+
+
+def c_header(table: tuple[Variable, ...], guid: str) -> str:
+    """The C header `shovel_variables.h`: value references, start values, names and ranges."""
+    lines = [
+        "/* Generated by fmu/variables.py from the rig file. Do not edit. */",
+        "#ifndef SHOVEL_VARIABLES_H",
+        "#define SHOVEL_VARIABLES_H",
+        "#include <math.h>",
+        f'#define MODEL_GUID "{guid}"',
+        f"#define MAX_K {MAX_K}",
+    ]
+    for typ, prefix, ctype in (("Real", "R", "double"), ("Integer", "I", "int"), ("Boolean", "B", "int")):
+        vs = _by_type(table, typ)
+        lines.append(f"#define N_{prefix} {len(vs)}")
+        for v in vs:
+            lines.append(f"#define {prefix}_{v.name} {v.vr}")
+
+        def start(v, ctype=ctype):
+            if v.start is None:
+                return "0"
+            if ctype == "double":
+                return _c_double(v.start)
+            return str(int(v.start))
+
+        lines.append(f"static const {ctype} {prefix}_START[N_{prefix}] = {{{', '.join(start(v) for v in vs)}}};")
+        lines.append(f"static const char *const {prefix}_NAME[N_{prefix}] = {{{', '.join(chr(34) + v.name + chr(34) for v in vs)}}};")
+        lines.append(f"static const unsigned char {prefix}_CAUSALITY[N_{prefix}] = {{{', '.join(str(CAUSALITY_CODE[v.causality]) for v in vs)}}};")
+        lines.append(f"static const double {prefix}_LO[N_{prefix}] = {{{', '.join(_c_double(v.lo) for v in vs)}}};")
+        lines.append(f"static const double {prefix}_HI[N_{prefix}] = {{{', '.join(_c_double(v.hi) for v in vs)}}};")
+        lines.append(f"static const unsigned char {prefix}_OPEN[N_{prefix}] = {{{', '.join(str(int(v.lo_open) | 2 * int(v.hi_open)) for v in vs)}}};")
+    lines.append("#endif")
+    return "\n".join(lines) + "\n"
+
+
+def _start_attr(v: Variable) -> str:
+    if v.start is None:
+        return ""
+    if v.type == "Boolean":
+        return f' start="{"true" if v.start else "false"}"'
+    if v.type == "Integer":
+        return f' start="{int(v.start)}"'
+    return f' start="{float(v.start)!r}"'
+
+
+def model_description_xml(table: tuple[Variable, ...], guid: str, step_s: float = 0.01,
+                          description: str = "Hoist and crowd drives of an electric rope shovel") -> str:
+    """modelDescription.xml (FMI 2.0 co-simulation) for the variable table."""
+    used_units = sorted({v.unit for v in table if v.unit})
+    out = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        "<fmiModelDescription",
+        '  fmiVersion="2.0"',
+        f'  modelName="{MODEL_IDENTIFIER}"',
+        f'  guid="{guid}"',
+        f"  description={quoteattr(description)}",
+        '  generationTool="shovel-hil fmu/build.py"',
+        '  variableNamingConvention="flat">',
+        f'  <CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" canHandleVariableCommunicationStepSize="true"',
+        '    canInterpolateInputs="false" maxOutputDerivativeOrder="0" canGetAndSetFMUstate="false"',
+        '    canSerializeFMUstate="false" providesDirectionalDerivative="false"',
+        '    canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="false">',
+        "    <SourceFiles>",
+        '      <File name="model.c"/>',
+        '      <File name="fmi2Functions.c"/>',
+        "    </SourceFiles>",
+        "  </CoSimulation>",
+        "  <UnitDefinitions>",
+    ]
+    for u in used_units:
+        exps, factor = UNITS[u]
+        attrs = "".join(f' {k}="{e}"' for k, e in exps.items())
+        if factor != 1.0:
+            attrs += f' factor="{factor!r}"'
+        out.append(f'    <Unit name="{u}"><BaseUnit{attrs}/></Unit>')
+    out += [
+        "  </UnitDefinitions>",
+        "  <LogCategories>",
+        '    <Category name="logStatusError" description="errors: rejected parameters, bad call sequences"/>',
+        '    <Category name="logStatusWarning" description="warnings"/>',
+        '    <Category name="logEvents" description="drive events: faults, brakes"/>',
+        "  </LogCategories>",
+        f'  <DefaultExperiment startTime="0.0" stopTime="14.0" stepSize="{step_s!r}"/>',
+        "  <ModelVariables>",
+    ]
+    outputs = []
+    for idx, v in enumerate(table, start=1):
+        variability = {"parameter": "fixed", "input": "continuous" if v.type == "Real" else "discrete",
+                       "output": "continuous" if v.type == "Real" else "discrete"}[v.causality]
+        if v.causality == "output":
+            outputs.append(idx)
+        unit = f' unit="{v.unit}"' if (v.unit and v.type == "Real") else ""
+        out.append(f'    <ScalarVariable name="{v.name}" valueReference="{v.vr}" causality="{v.causality}" '
+                   f'variability="{variability}" description={quoteattr(v.description)}>')
+        out.append(f"      <{v.type}{unit}{_start_attr(v)}/>")
+        out.append("    </ScalarVariable>")
+    out += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>"]
+    out += [f'      <Unknown index="{i}"/>' for i in outputs]
+    out += ["    </Outputs>", "    <InitialUnknowns>"]
+    out += [f'      <Unknown index="{i}"/>' for i in outputs]
+    out += ["    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>"]
+    return "\n".join(out) + "\n"
+
+
+def table_digest(table: tuple[Variable, ...]) -> str:
+    """A digest of the table (names, types, references, starts) for the GUID."""
+    h = hashlib.sha256()
+    for v in table:
+        h.update(f"{v.name}|{v.type}|{v.causality}|{v.vr}|{v.unit}|{v.start!r}|{v.lo}|{v.hi};".encode())
+    return h.hexdigest()
+
+
+def by_name(table: tuple[Variable, ...]) -> dict[str, Variable]:
+    return {v.name: v for v in table}
+
+
