@@ -1,0 +1,159 @@
+"""The PLC scan logic: state machine, watchdog, NE43 checks, plant faults (transport-free).
+
+The plant here records what the PLC hands it; the Modbus and fmu: tests run the same logic in
+front of the real FMU.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from hil.rig import load_rig, parse_rig
+from plc_interface.link import (
+    CTRL_ENABLE,
+    CTRL_FAULT_RESET,
+    CTRL_RUN,
+    CTRL_STOP,
+    STATUS_FAULT,
+    STATUS_READY,
+    STATUS_RUNNING,
+    STATUS_STOPPED,
+    STATUS_WATCHDOG,
+    STATUS_WIRE_BREAK,
+    Setpoints,
+)
+from plc_interface.plc_logic import FaultCode, PlcLogic, PlcState
+
+RUN = CTRL_ENABLE | CTRL_RUN
+
+
+class RecordingPlant:
+    def __init__(self, fail_at=None):
+        self.inputs = []
+        self.fail_at = fail_at
+
+    def set_inputs(self, hoist_setpoint_mA, crowd_setpoint_mA, enable=True):
+        self.inputs.append((hoist_setpoint_mA, crowd_setpoint_mA, enable))
+
+    def step(self):
+        if self.fail_at is not None and len(self.inputs) >= self.fail_at:
+            raise RuntimeError("fmi2DoStep returned fmi2Error")
+        h, c, en = self.inputs[-1]
+        return {"hoist_speed_rpm": 73.0 * h, "crowd_speed_rpm": 71.5 * c, "hoist_force_N": 1.0,
+                "crowd_force_N": 2.0, "teeth_y_m": 2.5, "status_word": 0}
+
+
+def make(rig=None, **kw):
+    plant = RecordingPlant(**kw)
+    return PlcLogic(rig or load_rig(), plant), plant
+
+
+def test_starts_stopped_with_outputs_at_zero_and_drives_disabled():
+    plc, plant = make()
+    res = plc.scan(Setpoints(10.0, 5.0, 0), 0, 0.0)
+    assert res.state == PlcState.STOPPED
+    assert plant.inputs[-1] == (0.0, 0.0, False)
+    assert res.feedback.status_word == STATUS_READY | STATUS_STOPPED
+    assert res.feedback.fault_code == 0 and res.feedback.cycle_counter == 1
+
+
+def test_enable_then_run_passes_the_setpoints_to_the_plant_and_stop_wins():
+    plc, plant = make()
+    assert plc.scan(Setpoints(10.0, 5.0, CTRL_ENABLE), 1, 0.00).state == PlcState.READY
+    assert plant.inputs[-1] == (0.0, 0.0, True)  # enabled, holding zero speed
+    res = plc.scan(Setpoints(10.0, 5.0, RUN), 2, 0.01)
+    assert res.state == PlcState.RUNNING and plant.inputs[-1] == (10.0, 5.0, True)
+    assert res.feedback.status_word == STATUS_READY | STATUS_RUNNING
+    assert res.feedback.hoist_speed_rpm == 730.0 and res.feedback.extra["teeth_y_m"] == 2.5
+    assert res.feedback.heartbeat_echo == 2
+    res = plc.scan(Setpoints(10.0, 5.0, RUN | CTRL_STOP), 3, 0.02)
+    assert res.state == PlcState.STOPPED and plant.inputs[-1] == (0.0, 0.0, False)
+
+
+def test_watchdog_trips_on_a_stale_heartbeat_and_holds_until_a_fault_reset():
+    plc, plant = make()
+    t, hb = 0.0, 0
+    for _ in range(10):  # a live heartbeat: no trip
+        hb += 1
+        t += 0.01
+        assert plc.scan(Setpoints(10.0, 5.0, RUN), hb, t).state == PlcState.RUNNING
+    t_last = t
+    while t - t_last <= 0.2 + 1e-9:  # heartbeat frozen for the watchdog time: still running
+        t += 0.01
+        res = plc.scan(Setpoints(10.0, 5.0, RUN), hb, t)
+        if t - t_last <= 0.2 - 1e-9:
+            assert res.state == PlcState.RUNNING
+    t += 0.01
+    res = plc.scan(Setpoints(10.0, 5.0, RUN), hb, t)
+    assert res.state == PlcState.FAULT
+    assert res.feedback.status_word == STATUS_FAULT | STATUS_WATCHDOG | STATUS_STOPPED
+    assert res.feedback.fault_code == FaultCode.WATCHDOG
+    assert plant.inputs[-1] == (0.0, 0.0, False)  # setpoints zero, drives stopped
+    for _ in range(5):  # a heartbeat that comes back does not clear the latch
+        hb += 1
+        t += 0.01
+        assert plc.scan(Setpoints(10.0, 5.0, RUN), hb, t).state == PlcState.FAULT
+    hb += 1
+    t += 0.01
+    res = plc.scan(Setpoints(0.0, 0.0, CTRL_FAULT_RESET), hb, t)
+    assert res.state == PlcState.STOPPED and res.feedback.fault_code == 0
+    assert res.feedback.status_word == STATUS_READY | STATUS_STOPPED
+    hb += 1
+    t += 0.01
+    assert plc.scan(Setpoints(10.0, 5.0, RUN), hb, t).state == PlcState.RUNNING
+
+
+def test_watchdog_sleeps_while_the_bench_does_not_ask_for_enable():
+    plc, _ = make()
+    for k in range(100):  # 1 s idle without heartbeat
+        assert plc.scan(Setpoints(0.0, 0.0, 0), 0, k * 0.01).feedback.fault_code == 0
+    # Enabling after a long idle arms a fresh timer.
+    assert plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 0, 1.0).state == PlcState.READY
+    assert plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 0, 1.15).state == PlcState.READY
+    assert plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 0, 1.25).state == PlcState.FAULT
+
+
+def test_fault_reset_is_edge_triggered():
+    plc, _ = make()
+    plc.scan(Setpoints(0, 0, CTRL_FAULT_RESET | CTRL_ENABLE), 0, 0.0)  # held reset bit
+    res = plc.scan(Setpoints(0, 0, CTRL_FAULT_RESET | CTRL_ENABLE), 0, 0.5)
+    assert res.feedback.fault_code == FaultCode.WATCHDOG  # a held bit does not keep clearing
+    assert plc.scan(Setpoints(0, 0, 0), 1, 0.51).feedback.fault_code == FaultCode.WATCHDOG
+    assert plc.scan(Setpoints(0, 0, CTRL_FAULT_RESET), 2, 0.52).feedback.fault_code == 0
+
+
+@pytest.mark.parametrize(
+    "hoist, crowd, code",
+    [(2.0, 12.0, FaultCode.HOIST_WIRE_BREAK), (12.0, 0.0, FaultCode.CROWD_WIRE_BREAK),
+     (21.5, 12.0, FaultCode.HOIST_SHORT), (12.0, 22.0, FaultCode.CROWD_SHORT)],
+)
+def test_ne43_wire_break_and_short_with_4_20mA(hoist, crowd, code):
+    rig = parse_rig('[signal]\nrange = "4-20mA"\n', "ne43.toml")
+    plc, plant = make(rig)
+    assert plc.scan(Setpoints(4.0, 4.0, CTRL_ENABLE), 1, 0.0).state == PlcState.READY
+    assert plant.inputs[-1] == (4.0, 4.0, True)  # the range's zero, not 0 mA
+    res = plc.scan(Setpoints(hoist, crowd, RUN), 2, 0.01)
+    assert res.state == PlcState.FAULT and res.feedback.fault_code == code
+    assert res.feedback.status_word & STATUS_WIRE_BREAK and plant.inputs[-1] == (4.0, 4.0, False)
+
+
+def test_0_20mA_has_no_wire_break_detection():
+    plc, plant = make()
+    assert plc.scan(Setpoints(0.0, 0.0, RUN), 1, 0.0).state == PlcState.RUNNING
+    assert plc.scan(Setpoints(21.5, 0.0, RUN), 2, 0.01).state == PlcState.RUNNING
+
+
+def test_a_plant_error_latches_a_plant_fault_and_keeps_the_last_outputs():
+    plc, _ = make(fail_at=3)
+    plc.scan(Setpoints(10.0, 0.0, RUN), 1, 0.0)
+    plc.scan(Setpoints(10.0, 0.0, RUN), 2, 0.01)
+    res = plc.scan(Setpoints(10.0, 0.0, RUN), 3, 0.02)
+    assert res.state == PlcState.FAULT and res.feedback.fault_code == FaultCode.PLANT
+    assert res.feedback.hoist_speed_rpm == 730.0
+
+
+def test_cycle_counter_wraps_at_16_bits():
+    plc, _ = make()
+    plc.cycle_counter = 0xFFFE
+    assert plc.scan(Setpoints(0, 0, 0), 0, 0).feedback.cycle_counter == 0xFFFF
+    assert plc.scan(Setpoints(0, 0, 0), 0, 0).feedback.cycle_counter == 0
