@@ -69,6 +69,7 @@ class EmulatedPLC:
         rtu_baudrate: int = 19200,
         rtu_parity: str = "N",
         cycle_s: float | None = None,
+        plant_fault_mask: int = 0,
         clock: Callable[[], float] = time.monotonic,
     ):
         self.rig = rig
@@ -80,6 +81,7 @@ class EmulatedPLC:
         self._port = port
         self._rtu = (rtu_port, rtu_baudrate, rtu_parity)
         self._clock = clock
+        self._fault_mask = plant_fault_mask
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._ready = threading.Event()
@@ -197,7 +199,7 @@ class EmulatedPLC:
         plant = plant_obj.__enter__() if entered else plant_obj
         servers = []
         try:
-            self.logic = PlcLogic(self.rig, plant)
+            self.logic = PlcLogic(self.rig, plant, plant_fault_mask=self._fault_mask)
             devices = [self._device(), self._absent_unit()]
             tcp = ModbusTcpServer(devices, address=(self._host, self._port))
             if not await tcp.listen():

@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+from planner.errors import UserError
 from plc_interface.link import CTRL_STOP, Feedback, Link, LinkError, Setpoints, register_link
 from plc_interface.plc_logic import PlcLogic
 from plc_interface.regmap import RegisterCodec
@@ -25,7 +26,14 @@ if TYPE_CHECKING:
     from hil.rig import Rig
 
 
-def _fmu_plant_factory(rig: Rig, fmu_path: str | None, surface, start_yz_m) -> Callable[[], Any]:
+def fmu_fault_mask() -> int:
+    """The FMU status bits the PLC treats as a plant fault (the geometry fault)."""
+    from fmu.plant import GEOMETRY_FAULT
+
+    return GEOMETRY_FAULT
+
+
+def fmu_plant_factory(rig: Rig, fmu_path: str | None, surface, start_yz_m) -> Callable[[], Any]:
     """A factory of the FMU plant (fmu.plant.ShovelPlant), imported only when needed."""
 
     def make():
@@ -41,13 +49,14 @@ def _fmu_plant_factory(rig: Rig, fmu_path: str | None, surface, start_yz_m) -> C
 class FmuLink(Link):
     """The FMU plant in-process, behind PlcLogic; one write+read = one scan = one plant step."""
 
-    def __init__(self, rig: Rig, plant_factory: Callable[[], Any], *, url: str = "fmu:"):
+    def __init__(self, rig: Rig, plant_factory: Callable[[], Any], *, url: str = "fmu:", plant_fault_mask: int | None = None):
         super().__init__()
         self.rig = rig
         self.url = url
         self.codec = RegisterCodec.from_rig(rig)
         self.cycle_s = rig.plc.cycle_s
         self._plant_factory = plant_factory
+        self._fault_mask = plant_fault_mask
         self._plant_cm = None
         self.plant = None
         self.logic: PlcLogic | None = None
@@ -62,7 +71,7 @@ class FmuLink(Link):
             rest = rest[2:]
         fmu_path = rest or None
         if plant_factory is None:
-            plant_factory = _fmu_plant_factory(rig, fmu_path, surface, start_yz_m)
+            plant_factory = fmu_plant_factory(rig, fmu_path, surface, start_yz_m)
         return cls(rig, plant_factory, url=url)
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -75,12 +84,15 @@ class FmuLink(Link):
             raise
         except FileNotFoundError as exc:
             raise LinkError(f"{self.url}: FMU not found: {exc}") from None
+        except UserError as exc:  # PlantError, BuildError: say which link failed to open
+            raise LinkError(f"{self.url}: {exc}") from None
         if hasattr(made, "__enter__"):
             self._plant_cm = made
             self.plant = made.__enter__()
         else:
             self.plant = made
-        self.logic = PlcLogic(self.rig, self.plant)
+        mask = fmu_fault_mask() if self._fault_mask is None else self._fault_mask
+        self.logic = PlcLogic(self.rig, self.plant, plant_fault_mask=mask)
 
     def close(self) -> None:
         if self._plant_cm is not None:

@@ -58,7 +58,7 @@ class FaultCode(enum.IntEnum):
     CROWD_WIRE_BREAK = 3
     HOIST_SHORT = 4  # NE43: hoist analog output above the fault band
     CROWD_SHORT = 5
-    PLANT = 6  # the plant (inverter/FMU) raised an error while stepping
+    PLANT = 6  # the plant failed to step, or reported a fault bit (plant_fault_mask)
 
 
 WIRE_FAULTS = {FaultCode.HOIST_WIRE_BREAK, FaultCode.CROWD_WIRE_BREAK, FaultCode.HOIST_SHORT, FaultCode.CROWD_SHORT}
@@ -92,9 +92,12 @@ class ScanResult:
 class PlcLogic:
     """The scan logic of the PLC around one plant. Call `scan()` once per PLC cycle."""
 
-    def __init__(self, rig: Rig, plant: Plant):
+    def __init__(self, rig: Rig, plant: Plant, *, plant_fault_mask: int = 0):
+        """plant_fault_mask: bits of the plant's `status_word` output that are a PLANT fault
+        (for the FMU: its geometry fault, the motion left the modelled envelope)."""
         self.rig = rig
         self.plant = plant
+        self.plant_fault_mask = int(plant_fault_mask)
         self.signal = rig.signal
         self.watchdog_s = rig.plc.watchdog_s
         self.cycle_counter = 0
@@ -200,6 +203,9 @@ class PlcLogic:
             self._latch(FaultCode.PLANT, now_s)
             self.state = PlcState.FAULT
             outputs = self._last_outputs
+        if self.plant_fault_mask and int(outputs.get("status_word", 0)) & self.plant_fault_mask:
+            self._latch(FaultCode.PLANT, now_s)
+            self.state = PlcState.FAULT
         self._last_outputs = outputs
         self.cycle_counter = (self.cycle_counter + 1) & 0xFFFF
         fb = self.feedback(outputs, heartbeat)

@@ -73,14 +73,15 @@ def plan_inputs(args):
 
 def _run(args) -> int:
     from plc_interface.emulated_plc import EmulatedPLC
-    from plc_interface.fmu_link import _fmu_plant_factory
+    from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
 
     rig = load_rig(args.rig)
     surface, start = plan_inputs(args)
-    factory = _fmu_plant_factory(rig, args.fmu, surface, start)
+    factory = fmu_plant_factory(rig, args.fmu, surface, start)
     cycle_s = args.cycle_ms / 1000.0 if args.cycle_ms else None
     plc = EmulatedPLC(rig, factory, host=args.host, port=args.port, rtu_port=args.rtu,
-                      rtu_baudrate=args.baud, rtu_parity=args.parity, cycle_s=cycle_s)
+                      rtu_baudrate=args.baud, rtu_parity=args.parity, cycle_s=cycle_s,
+                      plant_fault_mask=fmu_fault_mask())
     done = threading.Event()
 
     def on_signal(signum, _frame):

@@ -1,0 +1,114 @@
+"""The `fmu:` link: the real FMU plant in-process behind the PLC logic, lock-step."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hil.cli import main
+from hil.rig import load_rig
+from planner import signal as sig
+from plc_interface.link import (
+    CTRL_ENABLE,
+    CTRL_FAULT_RESET,
+    CTRL_RUN,
+    STATUS_FAULT,
+    STATUS_READY,
+    STATUS_RUNNING,
+    STATUS_STOPPED,
+    STATUS_WATCHDOG,
+    LinkError,
+    Setpoints,
+    open_link,
+)
+from plc_interface.plc_logic import FaultCode
+from plc_interface.regmap import SetpointOutOfRange
+
+RIG = load_rig()
+RUN = CTRL_ENABLE | CTRL_RUN
+
+
+def cycle(link, sp):
+    link.write(sp)
+    link.heartbeat()
+    return link.read()
+
+
+@pytest.fixture
+def link(fmu_path):
+    with open_link(f"fmu:{fmu_path}", RIG, surface=None, start_yz_m=(2.3, 0.05)) as lk:
+        yield lk
+
+
+def test_one_write_and_read_is_one_scan_and_one_plant_step(link):
+    assert link.lockstep
+    counters = [cycle(link, Setpoints(0.0, 0.0, CTRL_ENABLE)).cycle_counter for _ in range(5)]
+    assert counters == [1, 2, 3, 4, 5]
+    assert link.plant.time_s == pytest.approx(5 * RIG.plc.cycle_s)
+
+
+def test_running_at_a_constant_reference_reaches_the_scaled_speed(link):
+    hoist_mA, crowd_mA = 8.0, 4.0
+    for _ in range(3):
+        cycle(link, Setpoints(0.0, 0.0, CTRL_ENABLE))
+    for _ in range(150):  # 1.5 s of plant time
+        fb = cycle(link, Setpoints(hoist_mA, crowd_mA, RUN))
+    assert fb.status_word == STATUS_READY | STATUS_RUNNING and fb.fault_code == 0
+    expected_h = float(sig.mA_to_rpm(hoist_mA, RIG.signal.hoist_full_scale_rpm, RIG.signal))
+    expected_c = float(sig.mA_to_rpm(crowd_mA, RIG.signal.crowd_full_scale_rpm, RIG.signal))
+    assert fb.hoist_speed_rpm == pytest.approx(expected_h, rel=0.03)
+    assert fb.crowd_speed_rpm == pytest.approx(expected_c, rel=0.03)
+    assert fb.heartbeat_echo == link._heartbeat
+    # The plant's other outputs ride along in extra.
+    for name in ("teeth_y_m", "teeth_z_m", "volume_m3", "fill_factor", "hoist_energy_J", "hoist_torque_Nm"):
+        assert name in fb.extra
+    assert fb.extra["hoist_energy_J"] > 0
+
+
+def test_stop_zeroes_the_references_and_the_drives_come_to_rest(link):
+    for _ in range(100):
+        fb = cycle(link, Setpoints(10.0, 0.0, RUN))
+    assert fb.hoist_speed_rpm > 500
+    link.stop()
+    for _ in range(150):
+        fb = cycle(link, Setpoints(10.0, 0.0, 0))  # enable clear: references ignored
+    assert fb.status_word & STATUS_STOPPED and not fb.status_word & STATUS_RUNNING
+    assert abs(fb.hoist_speed_rpm) < 5.0
+
+
+def test_watchdog_trips_on_simulated_time_and_resets(link):
+    n_trip = int(round(RIG.plc.watchdog_s / RIG.plc.cycle_s))
+    cycle(link, Setpoints(10.0, 0.0, RUN))
+    statuses = []
+    for _ in range(n_trip + 3):  # writes and reads, no heartbeat
+        link.write(Setpoints(10.0, 0.0, RUN))
+        statuses.append(link.read())
+    first = next(i for i, fb in enumerate(statuses) if fb.status_word & STATUS_WATCHDOG)
+    assert first in (n_trip - 1, n_trip, n_trip + 1)  # watchdog_s of simulated time, one scan resolution
+    fb = statuses[-1]
+    assert fb.fault_code == FaultCode.WATCHDOG and fb.status_word & STATUS_FAULT
+    assert fb.extra["hoist_reference_rpm"] == 0.0  # setpoints went to zero
+    fb = cycle(link, Setpoints(0.0, 0.0, CTRL_FAULT_RESET))
+    assert fb.fault_code == 0 and fb.status_word & STATUS_READY
+    assert cycle(link, Setpoints(10.0, 0.0, RUN)).status_word & STATUS_RUNNING
+
+
+def test_out_of_range_setpoints_are_refused(link):
+    with pytest.raises(SetpointOutOfRange):
+        link.write(Setpoints(25.0, 0.0, RUN))
+
+
+def test_missing_fmu_is_a_clear_link_error(tmp_path):
+    with pytest.raises(LinkError, match="FMU not found"):
+        open_link(f"fmu:{tmp_path / 'none.fmu'}", RIG).open()
+
+
+def test_link_check_cli_on_fmu(fmu_path, capsys):
+    assert main(["link", "check", f"fmu:{fmu_path}", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["status"] == ["ready", "stopped"] and report["fault"] == "none"
+    assert report["cycle_counter"] == 1 and "teeth_y_m" in report["extra"]
+    assert main(["link", "check", f"fmu:{fmu_path}"]) == 0
+    out = capsys.readouterr().out
+    assert "status word   0x0021  (ready, stopped)" in out
