@@ -7,8 +7,9 @@
         rec.event(ns, "fault", "hoist inverter fault 7", level="error", t_s=3.2)
 
 Crash tolerance: run metadata and attachments are written outside chunks at once; messages go
-into zstd chunks that are closed and flushed to the OS about once a second, so a run killed
-with SIGKILL loses at most the last second (`logs.reader` recovers the rest). `finish()` (in
+into zstd chunks that are closed and flushed to the OS about once a second (or every
+`flush_max_messages`, whichever comes first), so a run killed with SIGKILL loses at most the
+last second (`logs.reader` recovers the rest). `finish()` (in
 `__exit__`, also on an exception) writes the summary and footer that make the file complete.
 One writer, one thread: the MCAP writer has no locking.
 """
@@ -22,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from logs.schemas import LEVELS, SCHEMAS, encode, sanitise, timestamp
 from planner.errors import UserError
@@ -30,8 +31,12 @@ from planner.errors import UserError
 log = logging.getLogger(__name__)
 
 PROFILE = "shovel-hil"
-# Chunks are closed by the once-a-second flush long before they reach this size.
+# Chunks are closed by the flush long before they reach this size.
 _CHUNK_SIZE = 4 * 1024 * 1024
+# Per-message index records are optional in MCAP (readers find messages through the chunk
+# index) and writing them is most of a flush's cost in Python: without them a flush of 3000
+# messages takes about 1 ms instead of 4 ms.
+_INDEXES = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
 
 
 class RecorderError(UserError, OSError):
@@ -41,15 +46,19 @@ class RecorderError(UserError, OSError):
 class Recorder:
     """Writes one run to `path`. `metadata` (str -> str) is stored as the MCAP metadata `run`."""
 
-    def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, flush_interval_s: float = 1.0):
+    def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, flush_interval_s: float = 1.0,
+                 flush_max_messages: int = 1000):
         self.path = Path(path)
         self.flush_interval_s = float(flush_interval_s)
+        # A flush stalls the cycle for a time proportional to the open chunk; at a 1 ms cycle
+        # (3000 messages a second) flushing every 1000 messages keeps that stall near 0.3 ms.
+        self.flush_max_messages = int(flush_max_messages)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file: io.BufferedWriter = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
         except OSError as exc:
             raise RecorderError(f"{self.path}: cannot write recording: {exc}") from None
-        self._writer = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD, index_types=_INDEXES)
         self._writer.start(profile=PROFILE, library="shovel-hil logs.recorder")
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
@@ -150,7 +159,8 @@ class Recorder:
         ns = int(log_time_ns)
         self._writer.add_message(channel, log_time=ns, data=encode(msg), publish_time=ns, sequence=seq)
         self.messages_written += 1
-        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+        if (self.messages_written - self.flushed_messages >= self.flush_max_messages
+                or time.monotonic() - self._last_flush >= self.flush_interval_s):
             self.flush()
 
     def flush(self) -> None:

@@ -9,9 +9,10 @@ type per property and no NaN, so every number may also be `null` and NaN/inf bec
 
 from __future__ import annotations
 
-import json
 import math
 from typing import Any
+
+import orjson
 
 TOPICS = ("/plan", "/setpoint", "/feedback", "/timing", "/events")
 
@@ -125,13 +126,14 @@ def sanitise(value: Any) -> Any:
     return value
 
 
-_dumps = json.JSONEncoder(allow_nan=False, separators=(",", ":"), default=None).encode
+_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
 
 
 def encode(message: dict[str, Any]) -> bytes:
-    """JSON bytes of a message. The fast path encodes as is; only a message holding NaN/inf or
-    numpy scalars takes the slower, sanitising path."""
+    """JSON bytes of a message (orjson: a few times faster than `json`, which matters at a 1 ms
+    cycle; it writes NaN and ±inf as null and numpy scalars as numbers). Only a message orjson
+    refuses (non-str keys, odd types) takes the slower, sanitising path."""
     try:
-        return _dumps(message).encode()
-    except (ValueError, TypeError):
-        return _dumps(sanitise(message)).encode()
+        return orjson.dumps(message, option=_OPTIONS)
+    except TypeError:
+        return orjson.dumps(sanitise(message), option=_OPTIONS | orjson.OPT_NON_STR_KEYS, default=str)
