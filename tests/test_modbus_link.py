@@ -1,0 +1,175 @@
+"""The project's Modbus TCP client against the emulated PLC (in-process, real FMU plant) on
+127.0.0.1, and its errors: device absent, timeout, exception responses, wrong unit id,
+out-of-range values, connection lost and the reconnect policy, the watchdog over the wire."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import pytest
+from pymodbus.client import ModbusTcpClient
+
+from hil.rig import load_rig, parse_rig
+from plc_interface.emulated_plc import EmulatedPLC, EmulatedPlcError
+from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
+from plc_interface.link import (
+    CTRL_ENABLE,
+    CTRL_FAULT_RESET,
+    CTRL_RUN,
+    STATUS_FAULT,
+    STATUS_READY,
+    STATUS_RUNNING,
+    STATUS_WATCHDOG,
+    LinkLost,
+    LinkTimeout,
+    Setpoints,
+    open_link,
+)
+from plc_interface.modbus_link import LinkUnreachable, ModbusExceptionError, WrongUnitId
+from plc_interface.plc_logic import FaultCode
+from plc_interface.regmap import SetpointOutOfRange
+
+RIG = load_rig()
+RUN = CTRL_ENABLE | CTRL_RUN
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_plc(fmu_path, port=0, rig=RIG):
+    factory = fmu_plant_factory(rig, str(fmu_path), None, None)
+    return EmulatedPLC(rig, factory, port=port, plant_fault_mask=fmu_fault_mask()).start()
+
+
+@pytest.fixture
+def plc(fmu_path):
+    p = start_plc(fmu_path)
+    yield p
+    p.stop()
+
+
+def run_cycles(link, sp, seconds, heartbeat=True):
+    """Cycle at about the PLC's 10 ms for `seconds` of wall time; return the last feedback."""
+    end = time.monotonic() + seconds
+    fb = None
+    while time.monotonic() < end:
+        link.write(sp)
+        if heartbeat:
+            link.heartbeat()
+        fb = link.read()
+        time.sleep(0.01)
+    return fb
+
+
+def test_write_read_round_trip_against_the_emulated_plc(plc):
+    with open_link(plc.url, RIG) as link:
+        fb = link.read()
+        assert fb.status_word & STATUS_READY and fb.fault_code == 0
+        c0 = fb.cycle_counter
+        run_cycles(link, Setpoints(0.0, 0.0, CTRL_ENABLE), 0.1)
+        fb = run_cycles(link, Setpoints(8.0, 4.0, RUN), 1.2)
+        assert fb.status_word == STATUS_READY | STATUS_RUNNING
+        assert fb.hoist_speed_rpm == pytest.approx(8.0 / 20.0 * 1460.0, rel=0.05)
+        assert fb.crowd_speed_rpm == pytest.approx(4.0 / 20.0 * 1430.0, rel=0.05)
+        # The heartbeat rides in the next write, and the PLC echoes it at its next scan.
+        assert link._heartbeat - fb.heartbeat_echo in (1, 2)
+        assert (fb.cycle_counter - c0) % 65536 >= 100  # the PLC scans on its own clock
+        assert {"teeth_y_m", "volume_m3", "fill_factor"} <= set(fb.extra)
+        assert link.last_write_rtt_s > 0 and link.last_read_rtt_s > 0
+        sp, hb = link.read_holding()
+        assert sp == Setpoints(8.0, 4.0, RUN) and hb == link._heartbeat - 1
+        assert plc.last_scan.hoist_output_mA == 8.0
+
+
+def test_watchdog_trips_over_modbus_and_a_fault_reset_clears_it(plc):
+    with open_link(plc.url, RIG) as link:
+        run_cycles(link, Setpoints(8.0, 0.0, RUN), 0.3)
+        fb = run_cycles(link, Setpoints(8.0, 0.0, RUN), 0.4, heartbeat=False)  # heartbeat frozen
+        assert fb.status_word & STATUS_WATCHDOG and fb.status_word & STATUS_FAULT
+        assert fb.fault_code == FaultCode.WATCHDOG and not fb.status_word & STATUS_RUNNING
+        assert plc.last_scan.hoist_output_mA == 0.0  # the setpoints went to zero
+        fb = run_cycles(link, Setpoints(8.0, 0.0, RUN), 0.1)  # heartbeat back: still latched
+        assert fb.fault_code == FaultCode.WATCHDOG
+        fb = run_cycles(link, Setpoints(0.0, 0.0, CTRL_FAULT_RESET), 0.05)
+        assert fb.fault_code == 0 and fb.status_word & STATUS_READY
+        fb = run_cycles(link, Setpoints(8.0, 0.0, RUN), 0.05)
+        assert fb.status_word & STATUS_RUNNING
+
+
+def test_device_absent_at_connect():
+    port = free_port()
+    t0 = time.monotonic()
+    with pytest.raises(LinkUnreachable, match=f"127.0.0.1:{port}.*cannot connect.*refused"):
+        open_link(f"modbus-tcp://127.0.0.1:{port}?timeout=0.3", RIG).open()
+    assert time.monotonic() - t0 < 2.0
+
+
+def test_a_device_that_never_answers_times_out():
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen(1)
+        port = srv.getsockname()[1]
+        held = []
+        threading.Thread(target=lambda: held.append(srv.accept()), daemon=True).start()
+        link = open_link(f"modbus-tcp://127.0.0.1:{port}?timeout=0.2", RIG)
+        t0 = time.monotonic()
+        with pytest.raises(LinkTimeout, match="no answer within 0.2 s"):
+            link.open()
+        assert time.monotonic() - t0 < 1.5
+        link.close()
+        for conn, _ in held:
+            conn.close()
+
+
+def test_wrong_unit_id_is_named(plc):
+    with pytest.raises(WrongUnitId, match="unit 7.*exception 11.*unit_id"):
+        open_link(plc.url.replace("unit=1", "unit=7"), RIG).open()
+
+
+def test_registers_the_plc_does_not_serve_give_exception_2_with_a_hint(plc):
+    rig = parse_rig('[registers]\nextra_inputs = ["teeth_y_m", "teeth_z_m", "volume_m3", "fill_factor", '
+                    '"hoist_torque_Nm"]\n', "bench.toml")
+    with pytest.raises(ModbusExceptionError, match="exception 2 .illegal data address.*extra_inputs") as info:
+        open_link(plc.url, rig).open()
+    assert info.value.code == 2
+
+
+def test_out_of_range_setpoints_refused_by_the_link_and_by_the_plc(plc):
+    with open_link(plc.url, RIG) as link:
+        link.write(Setpoints(5.0, 6.0, 0))
+        with pytest.raises(SetpointOutOfRange, match="hoist setpoint 30.0 mA"):
+            link.write(Setpoints(30.0, 0.0, RUN))
+        # Another client writes 30 mA anyway: the PLC answers exception 3 and keeps the old value.
+        raw = ModbusTcpClient("127.0.0.1", port=plc.address[1], timeout=1)
+        assert raw.connect()
+        rr = raw.write_registers(0, [30000], device_id=1)
+        raw.close()
+        assert rr.isError() and rr.exception_code == 3
+        assert link.read_holding()[0] == Setpoints(5.0, 6.0, 0)
+
+
+def test_connection_lost_then_one_reconnect_when_the_plc_comes_back(fmu_path):
+    plc = start_plc(fmu_path)
+    port = plc.address[1]
+    link = open_link(plc.url, RIG)
+    link.open()
+    try:
+        plc.stop()
+        with pytest.raises(LinkLost, match="connection lost and one reconnect failed"):
+            link.read()
+        plc = start_plc(fmu_path, port=port)  # the PLC is back on the same port
+        fb = link.read()  # the next request reconnects transparently
+        assert fb.fault_code == 0 and link.reconnects >= 1
+    finally:
+        link.close()
+        plc.stop()
+
+
+def test_a_port_in_use_is_a_clear_error(plc, fmu_path):
+    with pytest.raises(EmulatedPlcError, match="port in use"):
+        start_plc(fmu_path, port=plc.address[1])
