@@ -24,7 +24,7 @@ from planner.profile import SetpointProfile
 from planner.resistance import Section
 from planner.start import StartPose, start_pose
 from planner.surface import Surface
-from planner.trajectory import METHOD_NAMES, make_method, tvp_accelerations
+from planner.trajectory import METHOD_NAMES, initial_unit, make_method, tvp_accelerations
 
 log = logging.getLogger(__name__)
 
@@ -160,6 +160,8 @@ def plan_dig(surface_or_points, rig, method: str = "ptp", start_yz_m=None, k: in
     start = start_pose(section, geo, reach_m(rig), fixed, rig.dig.toe_tolerance_m)
     m = make_method(method, rig.bounds, (start.y_m, start.z_m), geo.O)
     problem = DigProblem(m, (start.y_m, start.z_m), geo, section, rig)
+    if x0_unit is None:
+        x0_unit = initial_unit(m, (start.y_m, start.z_m), geo.O, reach_m(rig))
     sol = problem.solve(x0_unit)
     plan = _make_plan(sol, problem, start, surface, fit, rig)
     if check and not plan.feasible:

@@ -198,3 +198,31 @@ def make_method(name: str, bounds: Bounds, start_yz_m, pivot_yz_m) -> Method:
 
 
 METHOD_NAMES = ("ptp", "tvp", "ls")
+
+
+def initial_unit(method: Method, start_yz_m, pivot_yz_m, reach_m: float) -> np.ndarray:
+    """Starting point of the search in the unit box: a deep, slow, crowd-first dig.
+
+    The end pose is the farthest within reach at the lowest allowed height, the bump terms (PTP)
+    or switching times (TVP) push the teeth forward early and keep them low, and t_f is long, so
+    the first path cuts into the pile: above the pile the loaded volume, and so C4, is flat zero
+    and gives COBYLA no direction. LS starts in the middle of its box."""
+    if method.name == "ls":
+        return np.full(len(method.variables), 0.5)
+    idx = {n: i for i, n in enumerate(method.variables)}
+    u = np.full(len(method.variables), 0.5)
+    pz_lo = method.lower[idx["p_z_tf_m"]]
+    z_end = start_yz_m[1] + pz_lo
+    dz = z_end - pivot_yz_m[1]
+    far = pivot_yz_m[0] + math.sqrt(max(reach_m ** 2 - dz * dz, 0.0)) - start_yz_m[0]
+    iy = idx["p_y_tf_m"]
+    u[iy] = float(np.clip((0.97 * far - method.lower[iy]) / (method.upper[iy] - method.lower[iy]), 0.05, 0.95))
+    u[idx["p_z_tf_m"]] = 0.1
+    u[idx["t_f_s"]] = 0.9
+    if method.name == "ptp":
+        u[idx["c_y6"]] = 0.1  # c_y6 near its lower bound (-5): forward early
+        u[idx["c_z6"]] = 0.9  # c_z6 near its upper bound (+5): low mid-stroke
+    else:
+        u[idx["t_y1_frac"]], u[idx["t_y2_frac"]] = 0.1, 0.1
+        u[idx["t_z1_frac"]], u[idx["t_z2_frac"]] = 0.9, 0.9
+    return u
