@@ -123,12 +123,13 @@ class ShovelPlant:
 
     `surface` is a `planner.surface.Surface` (None: no pile, no resistance); `start_yz_m` the
     teeth position at t = 0 (None: the rig's `dig.start_y_m`, `dig.start_z_m`). `step_s` must be
-    a multiple of the rig's `fmu.internal_step_s`. Raises PlantError if the FMU rejects a
-    parameter; the message carries the FMU's own log lines.
+    a multiple of the rig's `fmu.internal_step_s`. `parameters` overrides FMU parameters by name
+    after the rig's (for studies outside the rig's validated ranges). Raises PlantError if the FMU
+    rejects a parameter; the message carries the FMU's own log lines.
     """
 
     def __init__(self, fmu_path, rig, surface=None, start_yz_m=None, step_s: float = 0.01,
-                 instance_name: str = "plant", logging_on: bool = False):
+                 instance_name: str = "plant", logging_on: bool = False, parameters: dict | None = None):
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import (
             FMU2Slave,
@@ -189,7 +190,9 @@ class ShovelPlant:
             self._bind()
             self._slave.setupExperiment(startTime=0.0)
             self._slave.enterInitializationMode()
-            self._set_parameters(parameter_values(rig, surface, start_yz_m))
+            values = parameter_values(rig, surface, start_yz_m)
+            values.update(parameters or {})
+            self._set_parameters(values)
             self._set_inputs_now(0.0, 0.0, True)
             status = self._exit_init()
             if status > 1:
