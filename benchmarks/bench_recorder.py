@@ -18,11 +18,12 @@ from logs.synthetic import synthetic_profile
 TARGET_FRACTION = 0.05
 
 
-def _record(path: Path, cycles: int, flush_every: int) -> np.ndarray:
+def _record(path: Path, cycles: int, flush_every: int) -> tuple[np.ndarray, np.ndarray]:
     """Per-cycle cost in seconds for `cycles` cycles, flushing every `flush_every` cycles (the
     once-a-second flush at that cycle time) and whenever the recorder's own message cap says so.
-    A flush is timed as part of its cycle."""
+    A flush is timed as part of its cycle. Returns (cost_s, flushed) per cycle."""
     cost = np.empty(cycles)
+    flushed = np.zeros(cycles, dtype=bool)
     rng = np.random.default_rng(0)
     speeds = rng.normal(800.0, 50.0, cycles).tolist()
     start_ns = time.time_ns()
@@ -35,6 +36,7 @@ def _record(path: Path, cycles: int, flush_every: int) -> np.ndarray:
             ns = start_ns + k * 10_000_000
             t_s = k * 0.01
             v = speeds[k]
+            n_flush = rec.flushes
             t0 = clock()
             rec.setpoint(ns, cycle=k, t_s=t_s, hoist_setpoint_mA=v / 73.0, crowd_setpoint_mA=v / 71.5, control_word=3,
                          heartbeat=k & 0xFFFF)
@@ -47,13 +49,14 @@ def _record(path: Path, cycles: int, flush_every: int) -> np.ndarray:
             if (k + 1) % flush_every == 0:
                 rec.flush()
             cost[k] = (clock() - t0) * 1e-9
-    return cost
+            flushed[k] = rec.flushes != n_flush
+    return cost, flushed
 
 
 def run(quick: bool = False) -> str:
     configs = ((0.010, 3000 if quick else 10000), (0.001, 3000 if quick else 10000))
     rounds = 2 if quick else 4
-    costs: dict[float, list[np.ndarray]] = {c: [] for c, _ in configs}
+    costs: dict[float, list[tuple[np.ndarray, np.ndarray]]] = {c: [] for c, _ in configs}
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for c, _ in configs:
@@ -70,10 +73,12 @@ def run(quick: bool = False) -> str:
             t0 = time.perf_counter()
             rec = read_recording(path)
             read_s = time.perf_counter() - t0
-            cost = np.concatenate(costs[cycle_s])
+            cost = np.concatenate([c for c, _ in costs[cycle_s]])
+            flushed = np.concatenate([f for _, f in costs[cycle_s]])
             med, p99, mx, mean = (float(np.median(cost)), float(np.percentile(cost, 99)), float(cost.max()),
                                   float(cost.mean()))
-            rows.append((cycle_s, len(cost), med, p99, mx, mean, size / cycles, rec.messages_read / read_s))
+            rows.append((cycle_s, len(cost), med, p99, mx, mean, float(np.median(cost[flushed])),
+                         int(flushed.sum()), size / cycles, rec.messages_read / read_s))
     lines = [
         "## Recorder: cost per cycle",
         "",
@@ -85,20 +90,21 @@ def run(quick: bool = False) -> str:
         f"{os.getloadavg()[0]:.1f}.",
         "",
         "| cycle | cycles | median µs | p99 µs | max µs | mean µs | median % of cycle | p99 % of cycle | "
-        "target met (median, p99) | bytes/cycle | reader msg/s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "target met (median, p99) | flush cycles | flush-cycle median µs | bytes/cycle | reader msg/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for cycle_s, cycles, med, p99, mx, mean, per_cycle_B, rate in rows:
+    for cycle_s, cycles, med, p99, mx, mean, flush_med, n_flush, per_cycle_B, rate in rows:
         lines.append(
             f"| {cycle_s * 1e3:g} ms | {cycles} | {med * 1e6:.1f} | {p99 * 1e6:.1f} | {mx * 1e6:.0f} | {mean * 1e6:.1f} | "
             f"{100 * med / cycle_s:.2f} % | {100 * p99 / cycle_s:.2f} % | "
             f"{'yes' if med <= TARGET_FRACTION * cycle_s else 'NO'}, {'yes' if p99 <= TARGET_FRACTION * cycle_s else 'NO'} | "
-            f"{per_cycle_B:.0f} | {rate:,.0f} |"
+            f"{n_flush} | {flush_med * 1e6:.0f} | {per_cycle_B:.0f} | {rate:,.0f} |"
         )
     lines += [
         "",
         "The max is a flush cycle (closing and zstd-compressing the chunk): at 10 ms one cycle in 100 "
-        "(at the p99), at 1 ms one in 333 (above it). The mean includes the flushes amortised.",
+        "(at the p99), at 1 ms one in 333 (above it). The mean includes the flushes amortised. "
+        "Cycles far above the flush cost are the shared machine pre-empting the process.",
     ]
     return "\n".join(lines) + "\n"
 

@@ -33,10 +33,10 @@ log = logging.getLogger(__name__)
 PROFILE = "shovel-hil"
 # Chunks are closed by the flush long before they reach this size.
 _CHUNK_SIZE = 4 * 1024 * 1024
-# Per-message index records are optional in MCAP (readers find messages through the chunk
-# index) and writing them is most of a flush's cost in Python: without them a flush of 3000
-# messages takes about 1 ms instead of 4 ms.
-_INDEXES = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
+# Every index, including the per-message ones: they are most of a flush's cost in Python (a
+# flush of 1000 messages ≈ 1.3 ms with them, 0.45 ms without), but Foxglove's indexed reader
+# finds a chunk's messages through them, and a recording Foxglove cannot plot is no use.
+_INDEXES = IndexType.ALL
 
 
 class RecorderError(UserError, OSError):
@@ -51,7 +51,8 @@ class Recorder:
         self.path = Path(path)
         self.flush_interval_s = float(flush_interval_s)
         # A flush stalls the cycle for a time proportional to the open chunk; at a 1 ms cycle
-        # (3000 messages a second) flushing every 1000 messages keeps that stall near 0.3 ms.
+        # (3000 messages a second) flushing every 1000 messages bounds that stall near 1.3 ms
+        # (4 ms for a whole second's chunk) and keeps it out of the p99 (one cycle in 333).
         self.flush_max_messages = int(flush_max_messages)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
