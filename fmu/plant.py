@@ -168,7 +168,7 @@ class ShovelPlant:
             unzipdir = extract(str(self.fmu_path), unzipdir=self._tmp)
 
             def _log(env, instance, status, category, message):
-                text = message.decode("utf-8", "replace") if message else ""
+                text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
                 self.messages.append(text)
                 (log.error if status >= 3 else log.info)("%s: %s", instance.decode() if instance else "?", text)
 
@@ -178,12 +178,8 @@ class ShovelPlant:
             self._callbacks.logger = fmi2CallbackLoggerTYPE(_log)
             self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
             self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            try:  # fmpy's C proxy formats printf-style messages before they reach Python
-                from fmpy.logging import addLoggerProxy
-
-                addLoggerProxy(ctypes.byref(self._callbacks))
-            except Exception:  # pragma: no cover - the proxy is optional
-                pass
+            # No fmpy logger proxy: it is a single process-wide slot that would outlive this plant.
+            # ShovelDrive passes its messages preformatted ('%' doubled), so none is needed.
             self._slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
                                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
             self._slave.instantiate(callbacks=self._callbacks, loggingOn=logging_on)

@@ -25,9 +25,17 @@ static void log_message(ModelData *m, fmi2Status status, const char *category, c
     Instance *in = (Instance *)m;
     if (!in->cb.logger) return;
     if (status < fmi2Error && !m->logging_on) return;  /* errors are always reported */
-    char buf[1024];
+    char buf[1024], esc[2048];
     vsnprintf(buf, sizeof buf, fmt, ap);
-    in->cb.logger(in->cb.componentEnvironment, m->instance_name ? m->instance_name : "?", status, category, "%s", buf);
+    /* The message is passed as the format string with no arguments, '%' doubled: a printf-style
+     * importer prints it verbatim, and importers that cannot format varargs still get the text. */
+    size_t j = 0;
+    for (size_t i = 0; buf[i] && j + 2 < sizeof esc; ++i) {
+        if (buf[i] == '%') esc[j++] = '%';
+        esc[j++] = buf[i];
+    }
+    esc[j] = 0;
+    in->cb.logger(in->cb.componentEnvironment, m->instance_name ? m->instance_name : "?", status, category, esc);
 }
 
 static void model_log(ModelData *m, int is_error, const char *fmt, ...) {
