@@ -29,12 +29,14 @@ class Surface:
         """Height of the pile in m at (x, y) in m (arrays broadcast)."""
         u = (np.asarray(x, dtype=float) - self.x_c) / self.x_s
         w = (np.asarray(y, dtype=float) - self.y_c) / self.y_s
+        u, w = np.broadcast_arrays(u, w)  # polyval2d itself wants equal shapes
         return P.polyval2d(u, w, self.beta)
 
     def dz_dy(self, x, y):
         """Slope of the pile along y (dimensionless)."""
         u = (np.asarray(x, dtype=float) - self.x_c) / self.x_s
         w = (np.asarray(y, dtype=float) - self.y_c) / self.y_s
+        u, w = np.broadcast_arrays(u, w)
         return P.polyval2d(u, w, P.polyder(self.beta, axis=1)) / self.y_s
 
     def profile(self, x0: float) -> np.ndarray:
