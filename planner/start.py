@@ -22,7 +22,7 @@ from planner.geometry import Geometry
 from planner.resistance import Section
 
 FACE_FRACTION = 0.6  # [X] the face is looked for below 60 % of the pile height in reach
-MIN_FACE_HEIGHT_M = 0.05  # [X] a section lower than this is no pile
+MIN_FACE_HEIGHT_M = 0.15  # [X] a section lower than this in reach is no pile face (ripples of the fit)
 SEARCH_STEP_M = 0.002
 
 

@@ -1,0 +1,158 @@
+"""The dig planners end to end on analytic piles: PTP feasible and reported, infeasible digs named,
+start pose at the toe, TVP/LS baselines, plan.json and the setpoint profile."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from numpy.polynomial import polynomial as P
+
+from hil.rig import load_rig, parse_rig
+from planner.constraints import NAMES
+from planner.geometry import Geometry
+from planner.plan import PlanError, plan_dig
+from planner.profile import REQUIRED
+from planner.resistance import Section
+from planner.start import StartPoseError, find_toe
+from planner.surface import Surface
+
+# Table 3's t_f <= 16 s with v_ha = 0.11 m/s leaves the PTP family no feasible point on most piles
+# (docs/deviations.md); this rig widens t_f (and its Table 4 normalisation) so PTP can be checked.
+RIG_LONG = parse_rig("[bounds]\nt_f_s = [8.0, 24.0]\n[objective]\nJ1_s = [8.0, 24.0]\n", "long-dig rig")
+RIG = load_rig()
+
+
+def pile(toe_y_m=2.4, width_m=0.5, crest_m=1.5, k=8) -> Surface:
+    """A pile whose section in every plane x is a smoothstep face fitted by a degree k-1 polynomial."""
+    y = np.linspace(0.0, 6.0, 600)
+    s = np.clip((y - toe_y_m) / width_m, 0, 1)
+    c = P.polyfit((y - 3.0) / 3.0, crest_m * s * s * (3 - 2 * s), k - 1)
+    beta = np.zeros((k, k))
+    beta[0] = c
+    return Surface(beta, 1.0, 3.0, 3.0, 3.0)
+
+
+@pytest.fixture(scope="module")
+def ptp_plan():
+    return plan_dig(pile(), RIG_LONG, "ptp")
+
+
+def test_ptp_plan_is_feasible_and_fills_the_dipper(ptp_plan):
+    p = ptp_plan
+    assert p.feasible and p.violated == []
+    assert 0.8 <= p.fill_factor <= 1.1
+    assert p.fill_factor == pytest.approx(p.V_m3 / RIG_LONG.limits.V_n_m3)
+    tol = RIG_LONG.optimizer.constraint_tolerance
+    lim = RIG_LONG.limits
+    c = p.constraints
+    assert set(c) == set(NAMES)
+    assert c["C6"][0] <= lim.v_ra_m_s * (1 + tol) and c["C7"][0] <= lim.v_ha_m_s * (1 + tol)
+    assert c["C3"][0] <= lim.r_a_m * (1 + tol)
+    assert c["C9"][0] >= -tol * lim.v_ha_m_s
+    assert np.max(p.series["handle_speed_m_s"]) <= lim.v_ha_m_s * (1 + tol)
+    assert np.max(np.abs(p.series["hoist_force_N"])) <= lim.F_ha_N
+    # the objective is Eq. 17 of its parts (Table 4 normalisation, weights 0.4/0.3/0.3)
+    J = (0.4 * (p.J1 - 8.0) / 16.0 + 0.3 * p.J2 / 2.0 + 0.3 * p.J3 / 0.03)
+    assert p.J == pytest.approx(J, rel=1e-9)
+    assert p.J2 == pytest.approx(abs(1 - p.fill_factor))
+    assert p.J3 == pytest.approx((p.E_h_J + p.E_c_J) / 3.6e6 / p.V_m3, rel=1e-6)
+    assert p.t_f_s == pytest.approx(p.J1)
+
+
+def test_cobyla_budget_and_history(ptp_plan):
+    p = ptp_plan
+    assert 10 <= p.evaluations <= RIG_LONG.optimizer.max_evaluations
+    assert len(p.history) == p.evaluations
+    assert np.min(p.history[p.history_violation <= 0.01]) <= p.J + 1e-9
+    assert p.solve_time_s > 0
+
+
+def test_plan_starts_at_the_toe_and_reports_it(ptp_plan):
+    p = ptp_plan
+    geo = Geometry.from_structure(RIG_LONG.structure)
+    toe = find_toe(Section.of(pile(), 1.0), geo, RIG_LONG.limits.r_a_m + geo.L_d_m)
+    assert p.start_yz_m == pytest.approx(toe)
+    assert p.series["teeth_y_m"][0] == pytest.approx(toe[0]) and p.series["teeth_z_m"][0] == pytest.approx(toe[1])
+    # the fitted face is smooth, so the toe lies a little before the smoothstep's corner at 2.4 m
+    assert 2.0 < toe[0] < 2.45 and 0.0 <= toe[1] < 0.15
+    d = p.to_json_dict()
+    assert d["start"]["source"] == "toe"
+
+
+def test_plan_profile_and_json(ptp_plan, tmp_path):
+    p = ptp_plan
+    prof = p.profile
+    for col in REQUIRED + ("rope_speed_m_s", "handle_speed_m_s", "teeth_y_m", "teeth_z_m", "volume_m3"):
+        assert col in prof.columns
+    dt = np.diff(prof.time_s)
+    assert np.allclose(dt[:-1], RIG_LONG.plc.cycle_s) and 0 < dt[-1] <= RIG_LONG.plc.cycle_s + 1e-12
+    assert prof.duration_s == pytest.approx(p.t_f_s)
+    assert prof["volume_m3"][-1] == pytest.approx(p.V_m3, rel=1e-3)
+    assert np.all((prof["hoist_setpoint_mA"] >= 0) & (prof["hoist_setpoint_mA"] <= 20))
+    assert prof["hoist_setpoint_mA"].max() > 4  # a real command, not all deadband
+    assert prof.meta["method"] == "ptp" and prof.meta["fill_factor"] == p.fill_factor
+    d = json.loads(json.dumps(p.to_json_dict(), allow_nan=False))
+    for key in ("method", "feasible", "J", "J1", "J2", "J3", "V_m3", "fill_factor", "t_f_s",
+                "E_per_kWh_m3", "constraints", "evaluations", "solve_time_s"):
+        assert key in d
+    assert d["constraints"]["C7"]["limit"] == RIG_LONG.limits.v_ha_m_s
+    assert d["surface_fit"] is None  # planned on a given surface
+    for name in ("t_s", "teeth_y_m", "r_m", "theta_rad", "rope_length_m", "rope_speed_m_s",
+                 "handle_speed_m_s", "theta_dot_rad_s", "hoist_force_N", "crowd_force_N",
+                 "hoist_power_W", "crowd_power_W", "volume_m3", "hoist_speed_rpm", "crowd_speed_rpm"):
+        assert len(p.series[name]) == len(p.series["t_s"])
+
+
+def test_infeasible_dig_names_the_violated_constraints():
+    low = pile(toe_y_m=2.2, width_m=0.4, crest_m=0.35)  # a low heap: the dipper cannot fill
+    with pytest.raises(PlanError) as exc:
+        plan_dig(low, RIG, "ptp")
+    msg = str(exc.value)
+    assert "C4" in msg and "violates >=" in msg and "0.128" in msg
+    assert exc.value.plan is not None and not exc.value.plan.feasible
+    assert "C4" in exc.value.plan.violated
+
+
+def test_pile_out_of_reach_is_refused_with_the_reason():
+    beta = np.zeros((2, 2))
+    beta[0] = [-0.75, 1.5]  # z = 0.5 (y - 4.5): the face starts beyond the dipper's reach
+    far = Surface(beta, 1.0, 3.0, 3.0, 3.0)
+    with pytest.raises(StartPoseError, match="no pile face in reach"):
+        plan_dig(far, RIG, "ptp")
+    with pytest.raises(StartPoseError, match="too low or too far"):
+        plan_dig(pile(crest_m=0.02), RIG, "ptp")
+
+
+def test_fixed_start_must_be_at_the_toe():
+    surf = pile()
+    geo = Geometry.from_structure(RIG.structure)
+    toe = find_toe(Section.of(surf, 1.0), geo, RIG.limits.r_a_m + geo.L_d_m)
+    with pytest.raises(StartPoseError, match="from the toe"):
+        plan_dig(surf, RIG, "ptp", start_yz_m=(toe[0] + 0.4, 0.0))
+    # the rig's fixed start (2.3, 0.05) of the default file is checked the same way
+    fixed = parse_rig('[dig]\nstart = "fixed"\nstart_y_m = 3.0\n')
+    with pytest.raises(StartPoseError, match="toe_tolerance_m"):
+        plan_dig(surf, fixed, "ptp")
+    p = plan_dig(surf, RIG_LONG, "ptp", start_yz_m=(toe[0] + 0.03, 0.05), check=False)
+    assert p.start.source == "fixed" and p.start_yz_m == (pytest.approx(toe[0] + 0.03), 0.05)
+    assert p.start.distance_to_toe_m < RIG.dig.toe_tolerance_m
+
+
+@pytest.mark.parametrize("method", ["tvp", "ls"])
+def test_baselines_run_under_the_same_objective_and_constraints(method):
+    p = plan_dig(pile(), RIG_LONG, method, check=False)
+    assert p.method == method
+    assert p.evaluations <= RIG_LONG.optimizer.max_evaluations
+    assert set(p.constraints) == set(NAMES)
+    J = (0.4 * (p.J1 - 8.0) / 16.0 + 0.3 * p.J2 / 2.0 + 0.3 * p.J3 / 0.03)
+    assert p.J == pytest.approx(J, rel=1e-9)
+    assert p.feasible == (p.violated == [])
+    s = p.series
+    assert abs(s["rope_speed_m_s"][0]) < 1e-9 and abs(s["handle_speed_m_s"][-1]) < 1e-9
+
+
+def test_unknown_method_is_a_user_error():
+    with pytest.raises(PlanError, match="unknown planning method"):
+        plan_dig(pile(), RIG, "spline")
