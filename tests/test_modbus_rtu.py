@@ -1,0 +1,92 @@
+"""Modbus RTU over a pty pair (socat): the emulated PLC serves RTU on one end, the project's
+RTU link and mbpoll talk on the other. A pty ignores baud rate and parity; framing, CRC, unit id
+and timing are real."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import time
+
+import pytest
+
+from hil.rig import load_rig
+from plc_interface.emulated_plc import EmulatedPLC
+from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
+from plc_interface.link import CTRL_ENABLE, STATUS_READY, LinkError, Setpoints, open_link
+from plc_interface.modbus_link import LinkUnreachable, ModbusRtuLink, WrongUnitId
+
+RIG = load_rig()
+
+
+@pytest.fixture
+def pty_pair(tmp_path):
+    socat = shutil.which("socat")
+    assert socat, "socat is needed (make test installs it)"
+    a, b = tmp_path / "ttyPLC", tmp_path / "ttyBench"
+    proc = subprocess.Popen([socat, f"pty,raw,echo=0,link={a}", f"pty,raw,echo=0,link={b}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 5
+    while not (a.exists() and b.exists()):
+        assert time.monotonic() < deadline and proc.poll() is None, "socat did not create the pty pair"
+        time.sleep(0.02)
+    yield str(a), str(b)
+    proc.terminate()
+    proc.wait(5)
+
+
+@pytest.fixture
+def rtu_plc(pty_pair, fmu_path):
+    plc_end, bench_end = pty_pair
+    plc = EmulatedPLC(RIG, fmu_plant_factory(RIG, str(fmu_path), None, None), rtu_port=plc_end,
+                      plant_fault_mask=fmu_fault_mask()).start()
+    yield plc, bench_end
+    plc.stop()
+
+
+def test_rtu_link_writes_and_reads_the_emulated_plc(rtu_plc):
+    plc, tty = rtu_plc
+    link = open_link(f"modbus-rtu://{tty}?baud=19200&parity=N&timeout=0.5", RIG)
+    assert isinstance(link, ModbusRtuLink) and link.port == tty
+    with link:
+        for _ in range(5):
+            link.write(Setpoints(6.0, 3.0, CTRL_ENABLE))
+            link.heartbeat()
+            fb = link.read()
+            time.sleep(0.01)
+        assert fb.status_word & STATUS_READY and fb.fault_code == 0
+        assert link.read_holding() == (Setpoints(6.0, 3.0, CTRL_ENABLE), link._heartbeat - 1)
+        assert fb.hoist_force_N == pytest.approx(plc.last_scan.feedback.hoist_force_N, rel=1e-3)
+    # RTU and TCP serve one register image.
+    with open_link(plc.url, RIG) as tcp:
+        assert tcp.read_holding()[0] == Setpoints(0.0, 0.0, 8)  # the RTU link's stop() on exit
+
+
+def test_mbpoll_over_rtu_reads_the_same_registers(rtu_plc):
+    plc, tty = rtu_plc
+    out = subprocess.run(["mbpoll", "-m", "rtu", "-b", "19200", "-P", "none", "-a", "1", "-0", "-1", "-r", "8",
+                          "-c", "2", "-t", "3", tty], capture_output=True, text=True, timeout=10)
+    assert out.returncode == 0, out.stdout + out.stderr
+    regs = {int(a): int(v) for a, v in re.findall(r"^\[(\d+)\]:\s+(\S+)", out.stdout, re.M)}
+    assert regs[8] == plc.last_scan.feedback.status_word and regs[9] == 0
+
+
+def test_rtu_wrong_unit_and_missing_port(rtu_plc, tmp_path):
+    _plc, tty = rtu_plc
+    with pytest.raises(WrongUnitId, match="unit 9"):
+        open_link(f"modbus-rtu://{tty}?unit=9&timeout=0.3", RIG).open()
+    with pytest.raises(LinkUnreachable, match="no such serial port"):
+        open_link(f"modbus-rtu://{tmp_path}/ttyNone", RIG).open()
+
+
+@pytest.mark.parametrize("url, message", [
+    ("modbus-rtu:///dev/ttyX?parity=Q", "parity"),
+    ("modbus-rtu:///dev/ttyX?baud=fast", "baud"),
+    ("modbus-rtu:///dev/ttyX?speed=9600", "unknown option"),
+    ("modbus-tcp://127.0.0.1:502?unit=300", "unit 300"),
+    ("modbus-tcp://:502", "no host"),
+])
+def test_bad_link_urls_are_named(url, message):
+    with pytest.raises(LinkError, match=message):
+        open_link(url, RIG)
