@@ -146,7 +146,7 @@ def _read_las(path: Path) -> np.ndarray:
     try:
         las = laspy.read(path)
     except Exception as exc:  # laspy raises its own and struct/value errors on a bad header
-        raise CloudError(f"{path}: cannot read the LAS/LAZ file (unreadable header or data): {exc}") from exc
+        raise CloudError(f"{path}: cannot read the LAS/LAZ file (unreadable header or data): {_short(exc)}") from exc
     return np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
 
 
@@ -157,7 +157,7 @@ def _read_ply(path: Path) -> np.ndarray:
     try:
         ply = PlyData.read(str(path))
     except Exception as exc:  # PlyHeaderParseError, PlyElementParseError, ValueError on bad data
-        raise CloudError(f"{path}: cannot read the PLY file (unreadable header or data): {exc}") from exc
+        raise CloudError(f"{path}: cannot read the PLY file (unreadable header or data): {_short(exc)}") from exc
     for el in sorted(ply.elements, key=lambda e: e.name != "vertex"):
         names = {p.name for p in el.properties}
         if {"x", "y", "z"} <= names:
@@ -174,7 +174,7 @@ def _read_pcd(path: Path) -> np.ndarray:
     try:
         pc = PointCloud.from_path(path)
     except Exception as exc:  # pypcd4 raises assorted errors on a bad header
-        raise CloudError(f"{path}: cannot read the PCD file (unreadable header or data): {exc}") from exc
+        raise CloudError(f"{path}: cannot read the PCD file (unreadable header or data): {_short(exc)}") from exc
     fields = tuple(pc.fields)
     if not {"x", "y", "z"} <= set(fields):
         raise CloudError(f"{path}: the PCD file has no x, y, z fields (fields: {', '.join(fields)})")
@@ -220,20 +220,34 @@ def _read_text(path: Path) -> np.ndarray:
     try:
         data = np.loadtxt(text.splitlines(), ndmin=2)
     except ValueError as exc:
-        lineno = _bad_line(body, split, width)
-        where = f" at line {lineno}" if lineno else ""
-        raise CloudError(f"{path}: cannot parse the numbers{where}: wrong column count or a value "
-                         f"that is not a number ({exc})") from exc
+        raise CloudError(f"{path}: {_bad_line(body, split, width) or 'cannot parse the numbers'}") from exc
     return data[:, cols]
 
 
-def _bad_line(body, split, width) -> int | None:
-    """1-based number of the first line whose field count or values differ (for the message)."""
+def _bad_line(body, split, width) -> str | None:
+    """What is wrong with the first bad line (1-based line number), for the message."""
     for i, ln in body:
         f = split(ln)
-        if len(f) != width or not all(_NUM.match(v) for v in f):
-            return i + 1
+        if len(f) != width:
+            return (f"wrong column count at line {i + 1}: {len(f)} column(s) where the first line of "
+                    f"numbers has {width}")
+        bad = next((v for v in f if not _NUM.match(v)), None)
+        if bad is not None:
+            return f"line {i + 1}: {bad!r} is not a number"
     return None
+
+
+def _short(exc: Exception) -> str:
+    """A one-line reason from a library exception (pydantic-style errors condensed)."""
+    errors = getattr(exc, "errors", None)
+    if callable(errors):
+        try:
+            items = errors()
+            return "; ".join(f"{'.'.join(map(str, e.get('loc', ())))}: {e.get('msg', '')}" for e in items)
+        except Exception:  # not a pydantic error after all
+            pass
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
 
 
 def _from_array(a: np.ndarray, path: Path) -> np.ndarray:
