@@ -318,25 +318,27 @@ class ShovelPlant:
         real = np.empty((n, len(REAL_OUTPUT_NAMES)))
         status = np.empty(n, dtype=np.int64)
         cf, inv, inval, doStep, getReal = self._c, self._in_vr, self._in_val, self._doStep, self._getReal
-        outvr, nout, st_vr, st_val, getInt = self._out_vr, len(self._out), self._st_vr, self._st_val, self._getInteger
+        outvr, nout, outp, buf = self._out_vr, len(self._out), self._out_ptr, self._out
+        st_vr, st_val, getInt = self._st_vr, self._st_val, self._getInteger
         setReal, hstep = self._setReal, self.step_s
         k0 = self._k
-        for i in range(n):
-            inval[0] = h[i]
-            inval[1] = c_mA[i]
+        # plain Python floats and bools: indexing numpy scalars per step costs more than the model
+        for i, (hm, cm, e) in enumerate(zip(h.tolist(), c_mA.tolist(), en.tolist())):
+            inval[0] = hm
+            inval[1] = cm
             setReal(cf, inv, 2, inval)
-            if en[i] != self._enable:
-                self._enable = bool(en[i])
-                self._en_val[0] = int(self._enable)
+            if e != self._enable:
+                self._enable = e
+                self._en_val[0] = int(e)
                 self._setBoolean(cf, self._en_vr, 1, self._en_val)
             if doStep(cf, (k0 + i) * hstep, hstep, 1) > 1:
                 self._k = k0 + i
                 raise PlantError(self._failure(f"fmi2DoStep failed at t = {(k0 + i) * hstep:.3f} s"))
-            getReal(cf, outvr, nout, real[i].ctypes.data_as(_c_double_p))
+            getReal(cf, outvr, nout, outp)
+            real[i] = buf
             getInt(cf, st_vr, 1, st_val)
             status[i] = st_val[0]
         self._k = k0 + n
-        self._out[:] = real[-1] if n else self._out
         self._outputs = PlantOutputs(self._out.copy(), int(status[-1]) if n else self._outputs.status_word, self.time_s)
         out = {"time_s": (k0 + 1 + np.arange(n)) * hstep}
         for name in names:

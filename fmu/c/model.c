@@ -66,13 +66,18 @@ static void geometry(const ModelData *m, double th, double r, Geometry *g) {
     g->u_y = ca * by + sa * bz;
     g->u_z = -sa * by + ca * bz;
     g->l_free = g->rho * ca;
-    double ty = g->E_y + g->l_free * g->u_y - m->B_y, tz = g->E_z + g->l_free * g->u_z - m->B_z;
-    double wrap = fmod(m->phi_ref - atan2(tz, ty), TWO_PI);
-    if (wrap < 0) wrap += TWO_PI;
-    g->rope_length = g->l_free + rh * wrap;
+    g->rope_length = 0.0;  /* rope_length() fills it for the outputs; the dynamics do not need it */
     g->sw = g->u_y * g->et_y + g->u_z * g->et_z;
     g->cw = -(g->u_y * g->er_y + g->u_z * g->er_z);
     if (g->sw < 0.02) g->ok = 0;
+}
+
+/* Free length plus the arc wrapped on the sheave from the reference point phi_ref. */
+static double rope_length(const ModelData *m, const Geometry *g) {
+    double ty = g->E_y + g->l_free * g->u_y - m->B_y, tz = g->E_z + g->l_free * g->u_z - m->B_z;
+    double wrap = fmod(m->phi_ref - atan2(tz, ty), TWO_PI);
+    if (wrap < 0) wrap += TWO_PI;
+    return g->l_free + P(sheave_radius_m) * wrap;
 }
 
 static double surface_height(const ModelData *m, double y) {
@@ -147,6 +152,17 @@ static int mechanism(const ModelData *m, const double *x, const double Te[2], Me
         dx[7] = Ft * (r + Ld) * thd + Fn * rd;
     }
     return isfinite(mc->qdd[0] + mc->qdd[1]) ? 0 : -1;
+}
+
+/* Motor speeds (rad/s) at state x: what the inverters' speed loops measure. */
+static int motor_speeds(const ModelData *m, const double *x, double *w_h, double *w_c) {
+    Geometry g;
+    geometry(m, x[0], x[1], &g);
+    if (!g.ok) return -1;
+    const Drive *dh = &m->d[HOIST], *dc = &m->d[CROWD];
+    *w_h = dh->i / dh->radius * (x[1] * g.sw * x[2] - g.cw * x[3]);
+    *w_c = dc->i * (dc->kappa * x[2] + x[3] / dc->radius);
+    return 0;
 }
 
 /* Motor torques that hold the front end at rest (q_dot = q_ddot = 0, so F_t = 0). */
@@ -354,11 +370,10 @@ int model_step(ModelData *m, int n_sub) {
             for (int w = 0; w < 2; ++w) m->d[w].x_i = m->d[w].T_ref = m->d[w].T_e = T[w];
             m->braked = 0;
         }
-        double k1[NX], k2[NX], k3[NX], k4[NX], xs[NX];
-        double Te0[2] = {m->d[HOIST].T_e, m->d[CROWD].T_e};
-        if (mechanism(m, m->x, Te0, &mc, k1) != 0) { m->geometry_fault = 1; continue; }
-        inverter(m, HOIST, cmd_h, mc.w_h, ST_HOIST_TORQUE_LIMIT, ST_HOIST_POWER_LIMIT);
-        inverter(m, CROWD, cmd_c, mc.w_c, ST_CROWD_TORQUE_LIMIT, ST_CROWD_POWER_LIMIT);
+        double k1[NX], k2[NX], k3[NX], k4[NX], xs[NX], w_h, w_c;
+        if (motor_speeds(m, m->x, &w_h, &w_c) != 0) { m->geometry_fault = 1; continue; }
+        inverter(m, HOIST, cmd_h, w_h, ST_HOIST_TORQUE_LIMIT, ST_HOIST_POWER_LIMIT);
+        inverter(m, CROWD, cmd_c, w_c, ST_CROWD_TORQUE_LIMIT, ST_CROWD_POWER_LIMIT);
         double Te[2] = {m->d[HOIST].T_e, m->d[CROWD].T_e};
         Mechanism tmp;
         int bad = mechanism(m, m->x, Te, &mc, k1);
@@ -435,7 +450,7 @@ void model_outputs(ModelData *m, int with_noise) {
     r[R_hoist_energy_J] = m->x[5];
     r[R_crowd_energy_J] = m->x[6];
     r[R_theta_dot_rad_s] = thd;
-    r[R_rope_length_m] = g->rope_length;
+    r[R_rope_length_m] = g->l_free > 0.0 ? rope_length(m, g) : 0.0;
     r[R_rope_angle_rad] = atan2(g->sw, g->cw);
     r[R_cut_depth_m] = mc.h;
     r[R_tangential_resistance_N] = mc.F_t;
