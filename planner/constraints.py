@@ -72,7 +72,8 @@ class ConstraintSet:
 def limits_and_scales(limits: Limits) -> tuple[np.ndarray, np.ndarray]:
     L = limits
     lim = np.array([0.0, L.h_e_m, L.r_a_m, L.fill_min * L.V_n_m3, L.fill_max * L.V_n_m3,
-                    L.v_ra_m_s, L.v_ha_m_s, 0.0, 0.0, L.F_ha_N, L.F_ca_N, L.P_ha_W, L.P_ca_W])
+                    L.v_ra_m_s, L.v_ha_m_s, L.v_r_min_m_s, L.r_dot_min_m_s, L.F_ha_N, L.F_ca_N,
+                    L.P_ha_W, L.P_ca_W])
     # C1 and C2 are heights: scaled by the margin h_e (0.01 -> 1 mm when h_e = 0.1 m); C8/C9
     # by the speed limits; the rest by their own limits.
     h = L.h_e_m if L.h_e_m > 0 else 0.1

@@ -73,6 +73,8 @@ class Limits(Section):
     F_ca_N: Pos
     P_ha_W: Pos
     P_ca_W: Pos
+    v_r_min_m_s: Annotated[float, Field(le=0)] = 0.0
+    r_dot_min_m_s: Annotated[float, Field(le=0)] = 0.0
 
     @model_validator(mode="after")
     def _fill(self):

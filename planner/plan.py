@@ -118,18 +118,14 @@ def _finite(v) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def fit_points(points, rig, k: int | None = None):
+def fit_points(points, rig, k: int | None = None, source: str = "point cloud"):
     """Crop a cloud to the rig's box and fit the PRS surface at order k (default rig.surface.default_k)."""
+    from planner.cloud import crop_to_rig
     from planner.prs import fit_surface
 
-    P = np.asarray(points, dtype=float)
-    sp = rig.surface
-    if P.ndim == 2 and P.shape[1] >= 3:
-        keep = ((P[:, 0] >= sp.crop_x_m[0]) & (P[:, 0] <= sp.crop_x_m[1])
-                & (P[:, 1] >= sp.crop_y_m[0]) & (P[:, 1] <= sp.crop_y_m[1])
-                & (P[:, 2] >= sp.crop_z_m[0]) & (P[:, 2] <= sp.crop_z_m[1]))
-        P = P[keep, :3]
-    return fit_surface(P, int(k or sp.default_k), holdout_fraction=sp.holdout_fraction)
+    P = crop_to_rig(np.asarray(points, dtype=float), rig.surface, source)
+    return fit_surface(P, int(k or rig.surface.default_k), holdout_fraction=rig.surface.holdout_fraction,
+                       source=source)
 
 
 def reach_m(rig) -> float:
