@@ -42,8 +42,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from planner.signal import full_scale_rpm, mA_to_rpm
 from plc_interface import cia402
-from plc_interface.cia402 import State
-from plc_interface.cia402_drive import DRIVES, eds_path
+from plc_interface.cia402 import DRIVES, State, eds_path
 from plc_interface.link import (
     CTRL_ENABLE,
     CTRL_FAULT_RESET,
@@ -186,12 +185,13 @@ class CanopenLink(Link):
             self._stop_emulation()
             raise LinkLost(f"canopen link: cannot open CAN interface {self.where}: {exc}") from exc
         net = canopen.Network(bus)
+        net.NOTIFIER_CYCLE = cia402.NOTIFIER_CYCLE_S
         eds = eds_path()
         try:
             for drive in DRIVES:
                 node = canopen.RemoteNode(self.node_ids[drive], eds)
                 node.sdo.RESPONSE_TIMEOUT = self.timeout_s
-                node.sdo.MAX_RETRIES = 0
+                node.sdo.MAX_RETRIES = 1  # canopen counts attempts: one request, no retry
                 net.add_node(node)
                 self.nodes[drive] = node
             net.connect()
@@ -236,7 +236,6 @@ class CanopenLink(Link):
         # `?emulate=1` (virtual bus): the drives and their FMU plant in this process, for a bench
         # rehearsal with `hil run` alone.
         from fmu.plant import ShovelPlant, ensure_fmu
-
         from plc_interface.cia402_drive import EmulatedDrives
 
         surface, start_yz_m = self._plant_args

@@ -12,6 +12,7 @@ from __future__ import annotations
 import enum
 import struct
 from dataclasses import dataclass
+from importlib import resources
 
 
 class State(enum.Enum):
@@ -86,6 +87,15 @@ ERR_GENERIC = 0x1000
 ERR_SOFTWARE = 0x6100  # internal software (the plant failed to step)
 ERR_SPEED = 0x8400  # velocity / speed controller
 ERR_MOTOR_BLOCKED = 0x7121
+ERR_ENVELOPE = 0xFF01  # device specific: the plant's geometry fault (the dipper left its envelope)
+
+DRIVES = ("hoist", "crowd")
+EDS_NAME = "shovel_drive.eds"
+
+
+def eds_path() -> str:
+    """Path of the EDS the project owns (shipped as package data)."""
+    return str(resources.files("plc_interface").joinpath(EDS_NAME))
 
 
 def statusword(state: State, *, remote: bool = True, target_reached: bool = False,
@@ -244,3 +254,6 @@ SYNC_COB_ID = 0x080
 HEARTBEAT_COB_BASE = 0x700
 NMT_STATE_OPERATIONAL = 0x05
 TRANSMISSION_SYNC = 1
+# How long a bus's receive thread blocks between checks for shutdown (canopen's default is 1 s,
+# which makes every close take a second).
+NOTIFIER_CYCLE_S = 0.05

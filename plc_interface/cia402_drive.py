@@ -24,7 +24,6 @@ import logging
 import struct
 import threading
 import time
-from importlib import resources
 from typing import TYPE_CHECKING, Any, Protocol
 
 import can
@@ -33,23 +32,19 @@ from canopen.sdo import SdoAbortedError
 
 from planner.signal import full_scale_rpm, rpm_to_mA
 from plc_interface import cia402
-from plc_interface.cia402 import State
+from plc_interface.cia402 import State, eds_path
 
 if TYPE_CHECKING:
     from hil.rig import Rig
 
 log = logging.getLogger(__name__)
 
-DRIVES = ("hoist", "crowd")
-EDS_NAME = "shovel_drive.eds"
 ABORT_VALUE_RANGE = 0x06090030
+# The plant's geometry-fault bit (fmu.plant.GEOMETRY_FAULT, docs/fmu.md): the motion left the
+# modelled envelope and the plant applied the brakes, as a limit switch would trip the drives.
+PLANT_GEOMETRY_FAULT = 1 << 10
 # A quick stop ends (switch on disabled) once the motor turns slower than this share of rated speed.
 STANDSTILL_FRACTION = 0.01
-
-
-def eds_path() -> str:
-    """Path of the EDS the project owns (shipped as package data)."""
-    return str(resources.files("plc_interface").joinpath(EDS_NAME))
 
 
 class Plant(Protocol):
@@ -332,6 +327,7 @@ class EmulatedDrives:
             kw["bitrate"] = self.bitrate
         bus = can.Bus(**kw)
         net = canopen.Network(bus)
+        net.NOTIFIER_CYCLE = cia402.NOTIFIER_CYCLE_S
         for d in self.drives.values():
             net.add_node(d.node)
             d.node.nmt.state = "INITIALISING"  # sends the boot-up message
@@ -431,8 +427,11 @@ class EmulatedDrives:
                 d.trip(cia402.ERR_SOFTWARE, f"the plant failed to step: {self.plant_error}")
             return
         self.last_outputs = out
+        envelope = int(out["status_word"]) & PLANT_GEOMETRY_FAULT
         for d in self.drives.values():
             d.speed_rpm = float(out[f"{d.name}_speed_rpm"])
             d.torque_Nm = float(out[f"{d.name}_torque_Nm"])
             d.sync_count += 1
+            if envelope:
+                d.trip(cia402.ERR_ENVELOPE, "the plant reports a geometry fault (dipper outside its envelope)")
             d.after_step()
