@@ -23,20 +23,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, IndexType, Writer
-
+from logs.mcap_writer import McapWriter
 from logs.schemas import LEVELS, SCHEMAS, encode, sanitise, timestamp
 from planner.errors import UserError
 
 log = logging.getLogger(__name__)
 
 PROFILE = "shovel-hil"
-# Chunks are closed by the flush long before they reach this size.
-_CHUNK_SIZE = 4 * 1024 * 1024
-# Every index, including the per-message ones: they are most of a flush's cost in Python (a
-# flush of 1000 messages ≈ 1.3 ms with them, 0.45 ms without), but Foxglove's indexed reader
-# finds a chunk's messages through them, and a recording Foxglove cannot plot is no use.
-_INDEXES = IndexType.ALL
 
 
 class RecorderError(UserError, OSError):
@@ -50,17 +43,16 @@ class Recorder:
                  flush_max_messages: int = 1000):
         self.path = Path(path)
         self.flush_interval_s = float(flush_interval_s)
-        # A flush stalls the cycle for a time proportional to the open chunk; at a 1 ms cycle
-        # (3000 messages a second) flushing every 1000 messages bounds that stall near 1.3 ms
-        # (4 ms for a whole second's chunk) and keeps it out of the p99 (one cycle in 333).
+        # A flush stalls the cycle for a time proportional to the open chunk (compression and
+        # index); at a 1 ms cycle (3000 messages a second) a cap of 1000 messages keeps the
+        # stall to a fraction of a cycle and out of the p99 (one cycle in 333).
         self.flush_max_messages = int(flush_max_messages)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file: io.BufferedWriter = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
         except OSError as exc:
             raise RecorderError(f"{self.path}: cannot write recording: {exc}") from None
-        self._writer = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD, index_types=_INDEXES)
-        self._writer.start(profile=PROFILE, library="shovel-hil logs.recorder")
+        self._writer = McapWriter(self._file, profile=PROFILE, library="shovel-hil logs.recorder")
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
         for topic, schema in SCHEMAS.items():
@@ -158,7 +150,7 @@ class Recorder:
             raise RecorderError(f"{self.path}: recording already finished")
         seq = self._sequence[topic] = self._sequence[topic] + 1
         ns = int(log_time_ns)
-        self._writer.add_message(channel, log_time=ns, data=encode(msg), publish_time=ns, sequence=seq)
+        self._writer.add_message(channel, ns, encode(msg), seq)
         self.messages_written += 1
         if (self.messages_written - self.flushed_messages >= self.flush_max_messages
                 or time.monotonic() - self._last_flush >= self.flush_interval_s):

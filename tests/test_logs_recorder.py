@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -177,3 +178,43 @@ def test_sigkilled_run_keeps_everything_flushed_and_report_says_cut_off(tmp_path
     assert "CUT OFF" in printed and "FAIL  recording.complete" in printed
     html = (tmp_path / "report" / "report.html").read_text()
     assert "CUT OFF" in html
+
+
+def test_writer_indexes_point_at_the_messages_and_the_crcs_hold(run_file):
+    """Check the file against the MCAP spec independently of the writer: every Message Index
+    entry points at a message record with that log time inside its decompressed chunk, entries
+    are sorted by log time, chunk and summary CRCs match."""
+    import struct
+    import zlib
+
+    import zstandard
+    from mcap.records import Chunk, Footer, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    data = run_file.read_bytes()
+    records = list(StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True).records)
+    chunks = [r for r in records if isinstance(r, Chunk)]
+    indexes = [r for r in records if isinstance(r, MessageIndex)]
+    assert chunks and indexes
+    checked = 0
+    # Message indexes follow their chunk; walk them in file order.
+    current = None
+    for r in records:
+        if isinstance(r, Chunk):
+            current = zstandard.ZstdDecompressor().decompress(r.data, max_output_size=r.uncompressed_size)
+            assert zlib.crc32(current) == r.uncompressed_crc
+        elif isinstance(r, MessageIndex):
+            times = [t for t, _ in r.records]
+            assert times == sorted(times)
+            for log_time, offset in r.records:
+                opcode, _length, channel, _seq, t = struct.unpack_from("<BQHIQ", current, offset)
+                assert (opcode, channel, t) == (0x05, r.channel_id, log_time)
+                checked += 1
+    assert checked == read_recording(run_file).messages_read
+    footer = next(r for r in records if isinstance(r, Footer))
+    footer_pos = len(data) - 8 - (1 + 8 + 8 + 8 + 4)
+    assert zlib.crc32(data[footer.summary_start : footer_pos + 1 + 8 + 8 + 8]) == footer.summary_crc
+    # An indexed reader filtering by topic (as Foxglove does) finds the messages through them.
+    with open(run_file, "rb") as f:
+        fb = list(make_reader(f).iter_messages(topics=["/feedback"], log_time_order=True))
+    assert len(fb) == read_recording(run_file).count("/feedback")
