@@ -6,6 +6,7 @@ is measured beside them for reference.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import signal
@@ -129,8 +130,6 @@ def run(quick: bool = False) -> str:
             for period in (0.010, 0.005, 0.002, 0.001, 0.0005):
                 cyc, over, p99_late = _paced(link, period, dig_s)
                 rate_rows.append((period, cyc, over, p99_late))
-                if over:
-                    break
     finally:
         scan_line = _stop(proc).strip().splitlines()[-1:] or [""]
 
@@ -188,14 +187,20 @@ def run(quick: bool = False) -> str:
         "| cycle (ms) | rate (Hz) | cycles | overruns | lateness p99 (ms) |",
         "|---|---|---|---|---|",
     ]
-    held = None
-    for period, cyc, over, p99_late in rate_rows:
+    held, broken = None, False
+    for period, cyc, over, p99_late in rate_rows:  # slowest first
         out.append(f"| {period * 1e3:g} | {1 / period:g} | {cyc} | {over} | {p99_late * 1e3:.3f} |")
-        if over == 0:
+        broken = broken or over > 0
+        if not broken:
             held = period
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     if held is not None:
-        out += ["", f"Highest rate held for the whole dig: **{1 / held:g} Hz ({held * 1e3:g} ms cycle)**, "
-                f"{PLC_CYCLE_S / held:g}× a PLC's 10 ms cycle."]
+        out += ["", f"Highest rate held for the whole dig (it and every slower rate without an overrun): "
+                f"**{1 / held:g} Hz ({held * 1e3:g} ms cycle)**, {PLC_CYCLE_S / held:g}× a PLC's 10 ms cycle. "
+                f"Load average during the run: {load} on {os.cpu_count()} cores."]
+    else:
+        out += ["", f"No rate held for the whole dig in this run: load average {load} on {os.cpu_count()} cores "
+                "(a shared machine); the p99 lateness shows the scheduler's delays, not the link's round trip."]
     if scan_line[0]:
         out += ["", f"Emulated PLC at the end: {scan_line[0]}."]
     return "\n".join(out) + "\n"
