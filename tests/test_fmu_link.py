@@ -112,3 +112,33 @@ def test_link_check_cli_on_fmu(fmu_path, capsys):
     assert main(["link", "check", f"fmu:{fmu_path}"]) == 0
     out = capsys.readouterr().out
     assert "status word   0x0021  (ready, stopped)" in out
+
+
+def test_emulate_plc_takes_surface_and_start_pose_from_files(tmp_path):
+    import argparse
+
+    import numpy as np
+
+    from hil.commands.emulate_plc import EmulateArgsError, plan_inputs
+    from planner.surface import Surface
+
+    surf = Surface(np.array([0.5, 0.1, -0.2]), 1.0, 2.0, 3.0, 1.5)
+    (tmp_path / "surface.json").write_text(json.dumps(surf.to_dict()))
+    (tmp_path / "plan.json").write_text(json.dumps({"surface": surf.to_dict(), "start": {"y_m": 2.4, "z_m": 0.1}}))
+    (tmp_path / "bad.json").write_text("{}")
+
+    def ns(**kw):
+        base = dict(plan=None, surface=None, start_y=None, start_z=None)
+        return argparse.Namespace(**(base | kw))
+
+    s, start = plan_inputs(ns(surface=str(tmp_path / "surface.json"), start_y=2.5, start_z=0.0))
+    assert s.to_dict() == surf.to_dict() and start == (2.5, 0.0)
+    s, start = plan_inputs(ns(plan=str(tmp_path / "plan.json")))
+    assert s.to_dict() == surf.to_dict() and start == (2.4, 0.1)
+    assert plan_inputs(ns()) == (None, None)
+    with pytest.raises(EmulateArgsError, match="both --start-y and --start-z"):
+        plan_inputs(ns(start_y=1.0))
+    with pytest.raises(EmulateArgsError, match="no surface and start pose"):
+        plan_inputs(ns(plan=str(tmp_path / "bad.json")))
+    with pytest.raises(EmulateArgsError, match="not found"):
+        plan_inputs(ns(surface=str(tmp_path / "none.json")))

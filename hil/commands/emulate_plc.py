@@ -55,10 +55,12 @@ def plan_inputs(args):
     surface, start = None, None
     if args.plan:
         plan = _read_json(args.plan, "plan")
-        if "surface" in plan:
+        try:
             surface = Surface.from_dict(plan["surface"])
-        if "start_yz_m" in plan:
-            start = tuple(float(v) for v in plan["start_yz_m"])
+            start = (float(plan["start"]["y_m"]), float(plan["start"]["z_m"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise EmulateArgsError(f"plan {args.plan}: no surface and start pose in it ({exc!r}); "
+                                   "expected the plan.json that `hil plan`/`hil run` write") from None
     if args.surface:
         try:
             surface = Surface.from_dict(_read_json(args.surface, "surface"))
