@@ -14,6 +14,7 @@ from fmu.plant import (
     CUTTING,
     ENABLED,
     HOIST_DEADBAND,
+    HOIST_POWER_LIMIT,
     HOIST_TORQUE_LIMIT,
     HOIST_WIRE_BREAK,
     PlantError,
@@ -93,6 +94,21 @@ def test_torque_limit_saturates_at_overload_times_rated_torque(fmu_path):
         assert saturated.sum() >= 10  # the limit held for a while, then the loop recovered
         assert not saturated[-1]
         assert out["hoist_speed_rpm"][-1] == pytest.approx(15.0 / 20.0 * 1460.0, rel=0.02)
+
+
+def test_power_limit_caps_torque_times_speed(fmu_path):
+    # a 1.5 kW hoist motor: the power limit 1.5 * 1.5 kW binds above 2250 W / 73.65 N m = 292 rpm
+    rig = parse_rig("[drives.hoist]\nramp_rpm_s = 1e6\nrated_power_W = 1500.0\n")
+    out = step_response(fmu_path, rig, "hoist", 15.0, t_end=1.5)
+    P_max = 1.5 * 1500.0
+    power = out["hoist_power_W"]
+    # the limit uses the speed sampled at the start of each 1 ms step; the motor accelerates at
+    # ~1300 rad/s^2 within it, so torque * end-of-step speed may exceed it by w_dot dt / w < 5 %
+    assert power.max() <= P_max * 1.05
+    limited = out["status_word"] & HOIST_POWER_LIMIT != 0
+    assert limited.sum() >= 20
+    assert np.median(power[limited]) == pytest.approx(P_max, rel=0.03)
+    np.testing.assert_allclose(power, out["hoist_torque_Nm"] * out["hoist_speed_rpm"] * RPM, rtol=1e-9, atol=1e-9)
 
 
 def test_energy_bookkeeping(fmu_path):

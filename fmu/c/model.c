@@ -341,6 +341,7 @@ static void inverter(ModelData *m, int w, double cmd, double speed, unsigned tq_
     d->x_i = clamp(d->x_i, -lim, lim);
     if (sat) m->sticky |= power_limited ? pw_bit : tq_bit;
     d->T_e += d->a_lag * (d->T_ref - d->T_e);
+    d->T_e = clamp(d->T_e, -lim, lim);  /* the limits act on the current itself, not only its reference */
 }
 
 int model_step(ModelData *m, int n_sub) {
