@@ -80,12 +80,14 @@ class DigState:
 
 
 def simulate(t_s, y_m, z_m, vy, vz, ay, az, geo: Geometry, section: Section | None,
-             material: Material) -> DigState:
+             material: Material, *, rope_length: bool = True) -> DigState:
     """Kinematics, rope, resistance, volume (Eq. 11) and Eq. 10 forces for a teeth trajectory.
 
-    section None means digging in free air (no resistance, no load)."""
+    section None means digging in free air (no resistance, no load); rope_length=False leaves
+    the rope length out (NaN), which the optimiser does not use."""
     joint = joint_motion(y_m, z_m, vy, vz, ay, az, geo)
-    rope = rope_state(joint.r_m, joint.theta_rad, joint.r_dot_m_s, joint.theta_dot_rad_s, geo)
+    rope = rope_state(joint.r_m, joint.theta_rad, joint.r_dot_m_s, joint.theta_dot_rad_s, geo,
+                      with_length=rope_length)
     if section is None:
         depth = np.zeros_like(y_m)
     else:

@@ -57,32 +57,37 @@ def joint_motion(y_m, z_m, vy_m_s, vz_m_s, ay_m_s2, az_m_s2, geo: Geometry) -> J
     return JointMotion(R - geo.L_d_m, theta, r_dot, w, r_ddot, th_ddot)
 
 
-def rope_state(r_m, theta_rad, r_dot_m_s, theta_dot_rad_s, geo: Geometry) -> RopeState:
+def rope_state(r_m, theta_rad, r_dot_m_s, theta_dot_rad_s, geo: Geometry, *,
+               with_length: bool = True) -> RopeState:
     """Rope from the sheave (centre B, radius r_h) to the handle end E = O + r e_r.
 
-    Free length sqrt(rho^2 - r_h^2) plus the arc wrapped from the boom-side entry point to the
-    tangent point T. u is the unit vector from E to T; the rope speed (reeling in positive) is
+    Free length l = sqrt(rho^2 - r_h^2) (rho = |E - B|) plus the arc wrapped from the boom-side
+    entry point to the tangent point T. With d = E - B and d_perp = d turned +90 degrees,
+    T - B = r_h (r_h d + l d_perp) / rho^2 (the rope leaves the front of the sheave), and u, the
+    unit vector from E to T, is (T - B - d) / l. The rope speed (reeling in positive) is
     v_r = u.E_dot = r sin(varpi) theta_dot - cos(varpi) r_dot with sin(varpi) = u.e_theta and
-    cos(varpi) = -u.e_r, exactly the generalised rope forces of Eq. 10.
+    cos(varpi) = -u.e_r, exactly the generalised rope forces of Eq. 10. with_length=False skips
+    the length (the optimiser does not need it).
     """
     s = np.sin(theta_rad)
     c = np.cos(theta_rad)
-    Ey = geo.O_y_m + r_m * s
-    Ez = geo.O_z_m - r_m * c
-    dy = Ey - geo.B_y_m
-    dz = Ez - geo.B_z_m
+    dy = geo.O_y_m + r_m * s - geo.B_y_m
+    dz = geo.O_z_m - r_m * c - geo.B_z_m
     rho2 = dy * dy + dz * dz
     rh = geo.sheave_radius_m
-    free = np.sqrt(np.maximum(rho2 - rh * rh, 0.0))
-    rho = np.sqrt(rho2)
-    phi_T = np.arctan2(dz, dy) + np.arccos(np.minimum(rh / rho, 1.0))
-    Ty = geo.B_y_m + rh * np.cos(phi_T)
-    Tz = geo.B_z_m + rh * np.sin(phi_T)
-    wrap = np.mod(geo.rope_entry_angle_rad - phi_T, TWO_PI)
-    inv = 1.0 / np.maximum(free, 1e-12)
-    uy = (Ty - Ey) * inv
-    uz = (Tz - Ez) * inv
+    free = np.sqrt(np.maximum(rho2 - rh * rh, 1e-24))
+    k = rh / rho2
+    ty = k * (rh * dy - free * dz)  # T - B
+    tz = k * (rh * dz + free * dy)
+    inv = 1.0 / free
+    uy = (ty - dy) * inv
+    uz = (tz - dz) * inv
     sin_w = uy * c + uz * s  # u . e_theta
-    cos_w = -(uy * s - uz * c)  # -u . e_r
+    cos_w = uz * c - uy * s  # -u . e_r
     v_r = r_m * sin_w * theta_dot_rad_s - cos_w * r_dot_m_s
-    return RopeState(free + rh * wrap, v_r, cos_w, sin_w)
+    if with_length:
+        wrap = np.mod(geo.rope_entry_angle_rad - np.arctan2(tz, ty), TWO_PI)
+        length = free + rh * wrap
+    else:
+        length = np.full_like(free, np.nan)
+    return RopeState(length, v_r, cos_w, sin_w)

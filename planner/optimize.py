@@ -65,11 +65,12 @@ class DigProblem:
         self._last_u: bytes | None = None
         self._last: tuple[float, np.ndarray] | None = None
 
-    def evaluate_x(self, x, n: int | None = None) -> Evaluation:
+    def evaluate_x(self, x, n: int | None = None, *, rope_length: bool = True) -> Evaluation:
         """The full model at decision vector x (not recorded in the history)."""
         path = self.method.path(np.asarray(x, dtype=float), self.start, n or self.n)
         st = simulate(path.t_s, path.y_m, path.z_m, path.vy_m_s, path.vz_m_s, path.ay_m_s2,
-                      path.az_m_s2, self.geo, self.section, self.rig.material)
+                      path.az_m_s2, self.geo, self.section, self.rig.material,
+                      rope_length=rope_length)
         obj = evaluate_objective(st, self.rig.limits.V_n_m3, self.rig.objective)
         cons = ConstraintSet(constraint_values(st, self.section,
                                                self.geo.dipper_bottom_offset_m),
@@ -80,7 +81,7 @@ class DigProblem:
         key = np.asarray(u, dtype=float).tobytes()
         if key == self._last_u and self._last is not None:
             return self._last
-        ev = self.evaluate_x(self.method.decode(np.clip(u, 0.0, 1.0)))
+        ev = self.evaluate_x(self.method.decode(np.clip(u, 0.0, 1.0)), rope_length=False)
         g = ev.constraints.scaled
         J = float(ev.objective.J)
         if not np.isfinite(J) or not np.all(np.isfinite(g)):

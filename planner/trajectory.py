@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -51,16 +52,26 @@ def _bump(s):
     """q(s) = s^3 (s - 1)^3 = s^6 - 3 s^5 + 3 s^4 - s^3 and its first two derivatives."""
     s2 = s * s
     s3 = s2 * s
-    return (s3 * (s - 1.0) ** 3, 6.0 * s3 * s2 - 15.0 * s2 * s2 + 12.0 * s3 - 3.0 * s2,
+    m = s - 1.0
+    return (s3 * m * m * m, 6.0 * s3 * s2 - 15.0 * s2 * s2 + 12.0 * s3 - 3.0 * s2,
             30.0 * s2 * s2 - 60.0 * s3 + 36.0 * s2 - 6.0 * s)
+
+
+@lru_cache(maxsize=16)
+def _ptp_basis(n: int):
+    """s on n points with sigma, q and their derivatives: fixed for a sample count, so the
+    optimiser's evaluations only combine them (read-only arrays)."""
+    s = np.linspace(0.0, 1.0, n)
+    out = (s, *_quintic(s), *_bump(s))
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 def ptp_path(x, start_yz_m, n: int) -> TeethPath:
     """Eq. 6-8: x = [c_y6, c_z6, p_y(t_f), p_z(t_f), t_f]; displacements from the start pose."""
     cy, cz, Py, Pz, T = (float(v) for v in x)
-    s = np.linspace(0.0, 1.0, n)
-    sg, sg1, sg2 = _quintic(s)
-    q, q1, q2 = _bump(s)
+    s, sg, sg1, sg2, q, q1, q2 = _ptp_basis(int(n))
     iT, iT2 = 1.0 / T, 1.0 / (T * T)
     return TeethPath(
         s * T,
