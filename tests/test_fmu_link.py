@@ -142,3 +142,15 @@ def test_emulate_plc_takes_surface_and_start_pose_from_files(tmp_path):
         plan_inputs(ns(plan=str(tmp_path / "bad.json")))
     with pytest.raises(EmulateArgsError, match="not found"):
         plan_inputs(ns(surface=str(tmp_path / "none.json")))
+
+
+def test_the_plants_geometry_fault_becomes_a_plc_plant_fault(link):
+    from fmu.plant import GEOMETRY_FAULT
+
+    for _ in range(3000):  # full speed on both drives drives the dipper out of its envelope
+        fb = cycle(link, Setpoints(20.0, 20.0, RUN))
+        if fb.fault_code:
+            break
+    assert fb.fault_code == FaultCode.PLANT and fb.status_word & STATUS_FAULT
+    assert int(fb.extra["plant_status_word"]) & GEOMETRY_FAULT
+    assert not fb.status_word & STATUS_RUNNING
