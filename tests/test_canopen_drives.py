@@ -1,0 +1,228 @@
+"""The CANopen master against the emulated CiA 402 drives with the real FMU plant behind them:
+the whole state machine, velocity mode, PDOs on SYNC, forces from torque, heartbeat loss, fault
+reset, out-of-range setpoints, and a profile streamed by the rig's own runner."""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+import pytest
+
+from fmu.plant import ShovelPlant
+from hil.rig import load_rig
+from hil.runner import FINISHED, Runner
+from planner.profile import SetpointProfile
+from planner.signal import mA_to_rpm, rpm_to_mA
+from plc_interface.canopen_link import CanopenRangeError
+from plc_interface.cia402 import ERR_HEARTBEAT, State
+from plc_interface.cia402_drive import EmulatedDrives
+from plc_interface.link import (
+    CTRL_ENABLE,
+    CTRL_FAULT_RESET,
+    CTRL_RUN,
+    CTRL_STOP,
+    STATUS_FAULT,
+    STATUS_READY,
+    STATUS_RUNNING,
+    STATUS_STOPPED,
+    STATUS_WATCHDOG,
+    Setpoints,
+    open_link,
+)
+
+RUN = CTRL_ENABLE | CTRL_RUN
+_n = itertools.count()
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return load_rig()
+
+
+@pytest.fixture
+def bench(rig, fmu_path):
+    """Plant + emulated drives + an open link on a fresh virtual channel."""
+    channel = f"test-drives-{time.monotonic_ns()}-{next(_n)}"
+    with ShovelPlant(fmu_path, rig, step_s=rig.plc.cycle_s) as plant:
+        with EmulatedDrives(rig, plant, channel=channel) as emu:
+            link = open_link(f"canopen://virtual/{channel}", rig)
+            link.open()
+            try:
+                yield link, emu, plant
+            finally:
+                link.close()
+
+
+def cycle(link, sp: Setpoints, heartbeat: bool = True):
+    """One cycle as the runner does it: write, heartbeat, read."""
+    link.write(sp)
+    if heartbeat:
+        link.heartbeat()
+    return link.read()
+
+
+def states(link):
+    return link.states["hoist"], link.states["crowd"]
+
+
+def test_the_whole_state_machine_with_the_fmu_plant(rig, bench):
+    link, emu, plant = bench
+    fb = link.read()
+    assert states(link) == (State.SWITCH_ON_DISABLED,) * 2
+    assert fb.status_word & STATUS_STOPPED and not fb.status_word & (STATUS_READY | STATUS_FAULT)
+    assert fb.fault_code == 0
+
+    # Enable: shutdown, then switch on -> ready (switched on), not yet running.
+    fb = cycle(link, Setpoints(0.0, 0.0, CTRL_ENABLE))
+    assert states(link) == (State.READY_TO_SWITCH_ON,) * 2
+    fb = cycle(link, Setpoints(0.0, 0.0, CTRL_ENABLE))
+    assert states(link) == (State.SWITCHED_ON,) * 2
+    assert fb.status_word & STATUS_READY and not fb.status_word & STATUS_RUNNING
+
+    # Run: enable operation; the drives follow the vl target the mA setpoint stands for.
+    h_mA, c_mA = 10.0, 8.0
+    h_rpm = float(mA_to_rpm(h_mA, rig.signal.hoist_full_scale_rpm, rig.signal))
+    c_rpm = float(mA_to_rpm(c_mA, rig.signal.crowd_full_scale_rpm, rig.signal))
+    fb = cycle(link, Setpoints(h_mA, c_mA, RUN))
+    assert states(link) == (State.OPERATION_ENABLED,) * 2
+    assert fb.status_word & STATUS_RUNNING and fb.status_word & STATUS_READY
+    assert emu.hoist.target_rpm == round(h_rpm) and emu.crowd.target_rpm == round(c_rpm)
+    counters, echoes, sent = [], [], []
+    for _ in range(150):
+        link.write(Setpoints(h_mA, c_mA, RUN))
+        sent.append(link.heartbeat())
+        fb = link.read()
+        counters.append(fb.cycle_counter)
+        echoes.append(fb.heartbeat_echo)
+    assert np.all(np.diff(counters) == 1)  # one plant step per SYNC, none lost or doubled
+    # The counter rides in the RPDO written before heartbeat(): the echo is the previous cycle's.
+    assert echoes[1:] == sent[:-1]
+    assert fb.hoist_speed_rpm == pytest.approx(h_rpm, rel=0.03)
+    assert fb.crowd_speed_rpm == pytest.approx(c_rpm, rel=0.03)
+    # Forces from torque actual through the drive train agree with the plant's rope and handle
+    # forces at steady speed (the per-mille torque quantises to ~26 N on the hoist).
+    out = emu.last_outputs
+    assert fb.extra["hoist_torque_Nm"] == pytest.approx(out["hoist_torque_Nm"], abs=rig.drives.hoist.rated_torque_Nm / 1000)
+    assert fb.hoist_force_N == pytest.approx(out["hoist_force_N"], rel=0.03, abs=40)
+    assert fb.crowd_force_N == pytest.approx(out["crowd_force_N"], rel=0.03, abs=40)
+    assert fb.hoist_force_N > 1000  # the hoist holds the dipper: a real load, not a zero
+
+    # Enable without run: disable operation -> switched on; the plant's brakes stop the motion.
+    fb = cycle(link, Setpoints(h_mA, c_mA, CTRL_ENABLE))
+    assert states(link) == (State.SWITCHED_ON,) * 2
+    assert fb.status_word & STATUS_READY and not fb.status_word & STATUS_RUNNING
+    for _ in range(100):
+        fb = cycle(link, Setpoints(h_mA, c_mA, CTRL_ENABLE))
+    assert abs(fb.hoist_speed_rpm) < 20 and abs(fb.crowd_speed_rpm) < 20
+
+    # Run again, then stop: quick stop, decelerate, switch on disabled.
+    for _ in range(80):
+        fb = cycle(link, Setpoints(h_mA, c_mA, RUN))
+    assert fb.hoist_speed_rpm == pytest.approx(h_rpm, rel=0.05)
+    fb = cycle(link, Setpoints(0.0, 0.0, CTRL_STOP))
+    assert states(link) == (State.QUICK_STOP_ACTIVE,) * 2
+    assert not fb.status_word & (STATUS_RUNNING | STATUS_STOPPED)
+    for _ in range(200):
+        fb = cycle(link, Setpoints(0.0, 0.0, CTRL_STOP))
+        if fb.status_word & STATUS_STOPPED:
+            break
+    assert states(link) == (State.SWITCH_ON_DISABLED,) * 2
+    # With both power stages off the plant applies its brakes: at rest from the next sample on.
+    fb = cycle(link, Setpoints(0.0, 0.0, CTRL_STOP))
+    assert abs(fb.hoist_speed_rpm) < 0.01 * rig.drives.hoist.rated_speed_rpm + 1
+    assert abs(fb.crowd_speed_rpm) < 0.01 * rig.drives.crowd.rated_speed_rpm + 1
+    assert fb.fault_code == 0 and fb.status_word & STATUS_STOPPED
+
+
+def _run_to_speed(link, h_mA=10.0, c_mA=8.0, n=60):
+    for cw in (CTRL_ENABLE, CTRL_ENABLE):
+        cycle(link, Setpoints(0.0, 0.0, cw))
+    for _ in range(n):
+        fb = cycle(link, Setpoints(h_mA, c_mA, RUN))
+    assert fb.status_word & STATUS_RUNNING
+    return fb
+
+
+def test_heartbeat_loss_trips_both_drives_until_a_fault_reset(rig, bench):
+    link, emu, plant = bench
+    fb = _run_to_speed(link)
+    assert fb.hoist_speed_rpm > 500
+    # The bench keeps cycling but stops sending its heartbeat for longer than the watchdog time.
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < rig.plc.watchdog_s * 1.5:
+        fb = cycle(link, Setpoints(10.0, 8.0, RUN), heartbeat=False)
+        time.sleep(0.005)
+    assert states(link) == (State.FAULT,) * 2
+    assert fb.status_word & STATUS_FAULT and fb.status_word & STATUS_WATCHDOG
+    assert fb.fault_code == ERR_HEARTBEAT
+    assert not fb.status_word & STATUS_RUNNING
+    # Zero speed: the tripped drives give the plant no reference and it brakes to a stand.
+    for _ in range(100):
+        fb = cycle(link, Setpoints(10.0, 8.0, RUN))
+    assert states(link) == (State.FAULT,) * 2  # running again needs a fault reset, not a heartbeat
+    assert abs(fb.hoist_speed_rpm) < 20 and abs(fb.crowd_speed_rpm) < 20
+
+    fb = cycle(link, Setpoints(0.0, 0.0, CTRL_FAULT_RESET))
+    assert states(link) == (State.SWITCH_ON_DISABLED,) * 2
+    assert fb.fault_code == 0 and not fb.status_word & (STATUS_FAULT | STATUS_WATCHDOG)
+    fb = _run_to_speed(link, n=80)
+    assert fb.hoist_speed_rpm > 500
+
+
+@pytest.mark.parametrize("bad", [20.5, -0.1, float("nan"), float("inf")])
+def test_an_out_of_range_setpoint_is_refused_and_nothing_is_sent(rig, bench, bad):
+    link, emu, plant = bench
+    _run_to_speed(link, n=5)
+    target = emu.hoist.target_rpm
+    with pytest.raises(CanopenRangeError, match=r"hoist setpoint .* outside 0-20 mA"):
+        link.write(Setpoints(bad, 8.0, RUN))
+    with pytest.raises(CanopenRangeError, match="crowd setpoint"):
+        link.write(Setpoints(10.0, bad, RUN))
+    link.heartbeat()
+    fb = link.read()
+    assert emu.hoist.target_rpm == target and fb.status_word & STATUS_RUNNING
+
+
+def test_the_rigs_runner_streams_a_profile_over_canopen(rig, bench):
+    link, emu, plant = bench
+    assert link.lockstep  # emulated drives step on SYNC: the runner may go as fast as it can
+    dt = rig.plc.cycle_s
+    t = np.arange(0.0, 2.0 + dt / 2, dt)
+    ramp = np.clip(np.minimum(t / 0.5, (2.0 - t) / 0.5), 0.0, 1.0)
+    h_rpm, c_rpm = 900.0 * ramp, 600.0 * ramp
+    cols = {
+        "time_s": t,
+        "hoist_setpoint_mA": rpm_to_mA(h_rpm, rig.signal.hoist_full_scale_rpm, rig.signal),
+        "crowd_setpoint_mA": rpm_to_mA(c_rpm, rig.signal.crowd_full_scale_rpm, rig.signal),
+        "hoist_speed_rpm": h_rpm, "crowd_speed_rpm": c_rpm,
+        "hoist_force_N": np.zeros_like(t), "crowd_force_N": np.zeros_like(t),
+    }
+    profile = SetpointProfile(cols, dt)
+
+    class Feedbacks:  # collects what the runner records
+        def __init__(self):
+            self.rows = []
+
+        def feedback(self, log_ns, **row):
+            self.rows.append(row)
+
+        def setpoint(self, *a, **k): ...
+        def timing(self, *a, **k): ...
+        def event(self, *a, **k): ...
+
+    rec = Feedbacks()
+    result = Runner(link, profile, cycle_s=dt, realtime=False, settle_s=0.5, recorder=rec,
+                    watchdog_s=rig.plc.watchdog_s, progress=False).run()
+    assert result.outcome == FINISHED, result.message
+    speed = np.array([r["hoist_speed_rpm"] for r in rec.rows])
+    ts = np.array([r["t_s"] for r in rec.rows])
+    planned = np.interp(ts, t, h_rpm, right=0.0)
+    # The drive follows the plan (a lag of a few cycles through ramp, filter and PI loop, and
+    # the PI loop's overshoot at the end of the ramp).
+    assert 0.95 * 900.0 < np.max(speed) < 1.10 * 900.0
+    assert np.sqrt(np.mean((speed - planned) ** 2)) < 0.1 * 900.0
+    # The runner's safe stop left both drives at rest with their power stages off.
+    assert states(link) == (State.SWITCH_ON_DISABLED,) * 2
+    assert abs(emu.hoist.speed_rpm) < 20
