@@ -13,7 +13,7 @@ from hil.rig import load_rig, parse_rig
 from planner.constraints import NAMES
 from planner.geometry import Geometry
 from planner.plan import PlanError, plan_dig
-from planner.profile import REQUIRED
+from planner.profile import REQUIRED, SetpointProfile
 from planner.resistance import Section
 from planner.start import StartPoseError, find_toe
 from planner.surface import Surface
@@ -156,3 +156,45 @@ def test_baselines_run_under_the_same_objective_and_constraints(method):
 def test_unknown_method_is_a_user_error():
     with pytest.raises(PlanError, match="unknown planning method"):
         plan_dig(pile(), RIG, "spline")
+
+
+def _cloud_file(tmp_path, surface: Surface):
+    x, y = np.meshgrid(np.linspace(-2.0, 4.0, 61), np.linspace(1.2, 4.2, 121))
+    z = surface(x, y)
+    path = tmp_path / "pile.npy"
+    np.save(path, np.column_stack([x.ravel(), y.ravel(), z.ravel()]))
+    return path
+
+
+def test_hil_plan_infeasible_dig_exits_2_and_writes_nothing(tmp_path, capsys):
+    from hil.cli import main
+
+    cloud = _cloud_file(tmp_path, pile(toe_y_m=2.2, width_m=0.4, crest_m=0.35))
+    out = tmp_path / "out"
+    assert main(["plan", str(cloud), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "infeasible" in err and "C4" in err and "nothing exported" in err
+    assert not out.exists()
+
+
+def test_hil_plan_all_on_the_sample_pile_writes_plan_setpoints_figures_and_table(tmp_path, capsys):
+    from hil.cli import main
+
+    rig = tmp_path / "rig.toml"
+    # the 50 rpm deadband allowance on C9 (docs/deviations.md): PTP is then feasible on the pile
+    rig.write_text("[limits]\nr_dot_min_m_s = -0.0069\n")
+    out = tmp_path / "out"
+    assert main(["plan", "--rig", str(rig), "--method", "all", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| PTP (6-D poly) |" in printed and "| TVP |" in printed and "| LS |" in printed
+    doc = json.loads((out / "plan.json").read_text())
+    assert doc["exported"] == "ptp" and [e["method"] for e in doc["plans"]] == ["ptp", "tvp", "ls"]
+    ptp = doc["plans"][0]
+    assert ptp["feasible"] and 0.8 <= ptp["fill_factor"] <= 1.1
+    assert ptp["surface_fit"]["k"] == 6 and ptp["surface_fit"]["r2"] > 0.95
+    assert set(ptp["constraints"]) == set(NAMES)
+    prof = SetpointProfile.read_csv(out / "setpoints.csv")
+    assert prof.duration_s == pytest.approx(ptp["t_f_s"], abs=1e-4)
+    for name in ("fig11_convergence.png", "fig12_ptp.png", "fig12_tvp.png", "fig12_ls.png", "table5.md"):
+        assert (out / name).stat().st_size > 1000 or name == "table5.md"
+    assert "PTP" in (out / "table5.md").read_text()
