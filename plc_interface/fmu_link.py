@@ -33,14 +33,16 @@ def fmu_fault_mask() -> int:
     return GEOMETRY_FAULT
 
 
-def fmu_plant_factory(rig: Rig, fmu_path: str | None, surface, start_yz_m) -> Callable[[], Any]:
-    """A factory of the FMU plant (fmu.plant.ShovelPlant), imported only when needed."""
+def fmu_plant_factory(rig: Rig, fmu_path: str | None, surface, start_yz_m,
+                      step_s: float | None = None) -> Callable[[], Any]:
+    """A factory of the FMU plant (fmu.plant.ShovelPlant), imported only when needed. The plant
+    steps `step_s` (default the PLC cycle, plc.cycle_s) per call: one step per PLC scan."""
 
     def make():
         from fmu.plant import ShovelPlant, ensure_fmu
 
         path = fmu_path or ensure_fmu()
-        return ShovelPlant(path, rig, surface=surface, start_yz_m=start_yz_m, step_s=rig.plc.cycle_s)
+        return ShovelPlant(path, rig, surface=surface, start_yz_m=start_yz_m, step_s=step_s or rig.plc.cycle_s)
 
     return make
 

@@ -140,7 +140,11 @@ class ModbusLink(Link):
             reason = self._unreachable_reason()
             self.close()
             raise LinkUnreachable(f"{self.device}: cannot connect: {reason}")
-        self.read()
+        try:
+            self.read()
+        except LinkError:
+            self.close()
+            raise
 
     def close(self) -> None:
         if self.client is not None:

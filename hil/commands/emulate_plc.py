@@ -79,8 +79,8 @@ def _run(args) -> int:
 
     rig = load_rig(args.rig)
     surface, start = plan_inputs(args)
-    factory = fmu_plant_factory(rig, args.fmu, surface, start)
     cycle_s = args.cycle_ms / 1000.0 if args.cycle_ms else None
+    factory = fmu_plant_factory(rig, args.fmu, surface, start, step_s=cycle_s)  # one plant step per scan
     plc = EmulatedPLC(rig, factory, host=args.host, port=args.port, rtu_port=args.rtu,
                       rtu_baudrate=args.baud, rtu_parity=args.parity, cycle_s=cycle_s,
                       plant_fault_mask=fmu_fault_mask())
