@@ -22,7 +22,7 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 
 from hil.runner import FINISHED, Runner, RunResult
-from hil.scenario import Scenario
+from hil.scenario import Scenario, ScenarioError
 from planner.profile import SetpointProfile
 from plc_interface.link import open_link
 
@@ -71,12 +71,51 @@ def sha256_file(path: Path | None) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def make_plan(scenario: Scenario, out_dir: Path):
-    """Plan the dig of the scenario (or load its setpoint table). Returns (plan or None, profile,
-    plan.json path or None). Nothing is written when planning fails."""
+@dataclass
+class Planned:
+    """What a run streams: the profile, and the plan it came from (or its plan.json) so that a
+    simulated plant digs the same pile from the same start pose."""
+
+    profile: SetpointProfile
+    plan: object | None = None  # planner.plan.Plan when planned in this process
+    plan_json: Path | None = None
+    surface: object | None = None  # planner.surface.Surface
+    start_yz_m: tuple[float, float] | None = None
+
+    @property
+    def method(self) -> str:
+        return self.profile.meta.get("method", "") if self.plan is None else self.plan.method
+
+
+def _plan_json_context(path: Path):
+    """Surface and start pose from a plan.json written by `hil plan` (one plan or --method all)."""
+    from planner.surface import Surface
+
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ScenarioError(f"{path}: cannot read plan: {exc}") from None
+    if "plans" in doc:
+        doc = next((e for e in doc["plans"] if e.get("method") == doc.get("exported")), doc["plans"][0])
+    try:
+        surface = Surface.from_dict(doc["surface"])
+        start = (float(doc["start"]["y_m"]), float(doc["start"]["z_m"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ScenarioError(f"{path}: no usable surface/start in the plan ({exc})") from None
+    return surface, start
+
+
+def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
+    """Plan the dig of the scenario, or load its setpoint table (with the plan.json beside it,
+    when there is one). Nothing is written when planning fails."""
     if scenario.setpoints is not None:
         profile = SetpointProfile.read_csv(scenario.setpoints)
-        return None, profile, None
+        pj = scenario.setpoints.with_name("plan.json")
+        if pj.exists():
+            surface, start = _plan_json_context(pj)
+            return Planned(profile, None, pj, surface, start)
+        log.warning("%s: no plan.json beside it; a simulated plant digs no pile", scenario.setpoints)
+        return Planned(profile)
     from planner.cloud import load_sample_pile, read_cloud
     from planner.plan import plan_dig
 
@@ -88,10 +127,11 @@ def make_plan(scenario: Scenario, out_dir: Path):
     plan_json = out_dir / "plan.json"
     plan_json.write_text(json.dumps(plan.to_json_dict(), indent=2, allow_nan=False) + "\n")
     plan.profile.write_csv(out_dir / "setpoints.csv")
-    return plan, plan.profile, plan_json
+    return Planned(plan.profile, plan, plan_json, plan.surface, tuple(plan.start_yz_m))
 
 
-def run_metadata(scenario: Scenario, link_url: str, plan, fmu_path: Path | None) -> dict[str, str]:
+def run_metadata(scenario: Scenario, link_url: str, planned: Planned, fmu_path: Path | None) -> dict[str, str]:
+    plan = planned.plan
     return {
         "project": "shovel-hil",
         "project_version": project_version(),
@@ -103,7 +143,8 @@ def run_metadata(scenario: Scenario, link_url: str, plan, fmu_path: Path | None)
         "rig_sha256": scenario.rig.sha256,
         "fmu_sha256": sha256_file(fmu_path),
         "link": link_url,
-        "planner": scenario.method if plan is not None else f"setpoints:{scenario.setpoints}",
+        "planner": planned.method or scenario.method,
+        "setpoints_source": str(scenario.setpoints) if scenario.setpoints else "planned in this run",
         "cycle_s": repr(scenario.cycle_s),
         "realtime": str(scenario.realtime).lower(),
         "host": socket.gethostname(),
@@ -117,9 +158,8 @@ def run_metadata(scenario: Scenario, link_url: str, plan, fmu_path: Path | None)
 
 
 def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | None = None,
-                progress: bool = True, plan=None, profile: SetpointProfile | None = None,
-                plan_json: Path | None = None) -> SessionResult:
-    """Run `scenario` and write everything to `out_dir`. `plan`/`profile` skip planning."""
+                progress: bool = True, planned: Planned | None = None) -> SessionResult:
+    """Run `scenario` and write everything to `out_dir`; `planned` skips planning."""
     from logs.compare import compare_run
     from logs.reader import read_recording
     from logs.recorder import Recorder
@@ -127,13 +167,15 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    if profile is None:
-        plan, profile, plan_json = make_plan(scenario, out)
+    if planned is None:
+        planned = make_plan(scenario, out)
+    profile, plan_json = planned.profile, planned.plan_json
     rig = scenario.rig
     kwargs = dict(link_kwargs or {})
-    if plan is not None:
-        kwargs.setdefault("surface", plan.surface)
-        kwargs.setdefault("start_yz_m", plan.start_yz_m)
+    if planned.surface is not None:
+        kwargs.setdefault("surface", planned.surface)
+    if planned.start_yz_m is not None:
+        kwargs.setdefault("start_yz_m", planned.start_yz_m)
     fmu_path = None
     if scenario.link.startswith("fmu"):
         from fmu.plant import ensure_fmu
@@ -141,7 +183,7 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
         fmu_path = ensure_fmu()
     link = open_link(scenario.link, rig, **kwargs)
     recording = out / "run.mcap"
-    meta = run_metadata(scenario, scenario.link, plan, fmu_path)
+    meta = run_metadata(scenario, scenario.link, planned, fmu_path)
     with Recorder(recording, meta) as rec:
         rec.attach("rig.toml", rig.to_toml().encode(), "application/toml")
         rec.attach("scenario.toml", scenario.text.encode(), "application/toml")

@@ -91,7 +91,8 @@ def _demo(args) -> int:
         scenario = _with(scenario, cloud=Path(args.cloud))
     scenario = _with(scenario, method=args.method)
     print(f"planning a {args.method.upper()} dig on {args.cloud or 'the bundled sample pile'} ...", flush=True)
-    plan, profile, plan_json = make_plan(scenario, out)
+    planned = make_plan(scenario, out)
+    plan, profile = planned.plan, planned.profile
     print(f"plan: J = {plan.J:.4f}, V = {plan.V_m3:.4f} m3 (fill {plan.fill_factor * 100:.1f} %), "
           f"t_f = {plan.t_f_s:.2f} s, E_per = {plan.E_per_kWh_m3:.4f} kWh/m3, {plan.evaluations} evaluations "
           f"in {plan.solve_time_s:.3f} s", flush=True)
@@ -106,7 +107,7 @@ def _demo(args) -> int:
             scenario = _with(scenario, link=f"modbus-tcp://127.0.0.1:{port}", realtime=True)
             print(f"emulated PLC (pid {proc.pid}) serving Modbus TCP on 127.0.0.1:{port}; "
                   f"running {profile.duration_s:.1f} s in real time ...", flush=True)
-        result = run_session(scenario, out, plan=plan, profile=profile, plan_json=plan_json)
+        result = run_session(scenario, out, planned=planned)
     finally:
         if proc is not None:
             stop_process(proc)

@@ -37,9 +37,10 @@ def print_session(result, stream=sys.stdout) -> None:
     comp = result.report.get("comparison")
     if comp is not None:
         for m in comp.metrics:
-            limit = "" if m.limit is None else f" (limit {m.limit:g})"
-            verdict = "    " if m.passed is None else ("PASS" if m.passed else "FAIL")
-            print(f"  {verdict}  {m.name:<32} {m.value:12.4g} {m.unit}{limit}", file=stream)
+            if m.checked:
+                note = f"  ({m.note})" if m.note else ""
+                print(f"  {m.status:4}  {m.name:28} {m.value_text():>12} {m.unit:7} limit {m.limit:g}{note}",
+                      file=stream)
     verdict = {None: "NOT COMPARED (run did not finish)", True: "PASS", False: "FAIL"}[result.passed]
     print(f"result: {verdict}", file=stream)
     print(f"recording: {result.recording}", file=stream)

@@ -1,0 +1,159 @@
+"""The main job end to end: plan -> link -> recording -> comparison, through the in-process FMU
+link and through the emulated PLC over Modbus TCP; the demo; crashes of the runner and of the PLC."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from hil.commands.demo import free_port, start_emulated_plc, stop_process
+from hil.runner import FINISHED, LINK_LOST
+from hil.scenario import load_scenario
+from hil.session import make_plan, run_session
+from logs.reader import read_recording
+
+HIL = [sys.executable, "-m", "hil"]
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    """One PTP plan of the sample pile, shared by the runs below (plan.json + setpoints.csv)."""
+    out = tmp_path_factory.mktemp("plan")
+    return make_plan(load_scenario(None), out), out
+
+
+def short_scenario(planned_dir: Path, tmp_path: Path, **changes):
+    """A scenario file that streams the planned setpoints.csv (with its plan.json)."""
+    text = ["[scenario]", f'setpoints = "{planned_dir / "setpoints.csv"}"', "settle_s = 0.5"]
+    for k, v in changes.items():
+        text.append(f"{k} = {v!r}".replace("'", '"').replace("True", "true").replace("False", "false"))
+    f = tmp_path / "scenario.toml"
+    f.write_text("\n".join(text) + "\n")
+    return f
+
+
+def test_fast_run_through_the_fmu_link_tracks_the_plan(planned, tmp_path):
+    plan_obj, _ = planned
+    scenario = replace(load_scenario(None), realtime=False)
+    result = run_session(scenario, tmp_path, planned=plan_obj, progress=False)
+    assert result.run.outcome == FINISHED, result.run.message
+    rec = read_recording(result.recording)
+    assert not rec.truncated
+    assert rec.count("/feedback") == result.run.cycles > 1000
+    assert rec.count("/plan") == len(plan_obj.profile)
+    assert {"rig.toml", "scenario.toml", "plan.json"} <= set(rec.attachments)
+    assert rec.metadata["link"] == "fmu:" and rec.metadata["rig_sha256"]
+    comp = result.report["comparison"]
+    failures = [m.name for m in comp.metrics if m.passed is False]
+    assert comp.passed, failures
+    assert result.exit_code == 0
+    for key in ("html", "junit"):
+        assert Path(result.report[key]).exists()
+
+
+def test_cli_run_of_a_setpoint_table_exits_zero_and_says_where_files_went(planned, tmp_path):
+    _, plan_dir = planned
+    scen = short_scenario(plan_dir, tmp_path)
+    out = tmp_path / "run"
+    p = subprocess.run(HIL + ["run", str(scen), "--fast", "--out", str(out)], capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "result: PASS" in p.stdout
+    assert f"recording: {out / 'run.mcap'}" in p.stdout
+    assert (out / "run.mcap").exists()
+
+
+def test_run_through_the_emulated_plc_over_modbus_tcp(planned, tmp_path):
+    plan_obj, _ = planned
+    port = free_port()
+    proc, log_file = start_emulated_plc(tmp_path, None, plan_obj.surface, plan_obj.start_yz_m, port)
+    try:
+        scenario = replace(load_scenario(None), link=f"modbus-tcp://127.0.0.1:{port}", realtime=True,
+                           duration_s=3.0)
+        result = run_session(scenario, tmp_path / "run", planned=plan_obj, progress=False)
+    finally:
+        stop_process(proc)
+        log_file.close()
+    assert proc.returncode == 0, (tmp_path / "emulated_plc.log").read_text()
+    assert result.run.outcome == FINISHED, result.run.message
+    rec = read_recording(result.recording)
+    assert rec.metadata["link"].startswith("modbus-tcp://127.0.0.1:")
+    fb = rec.feedback
+    # The PLC answered every cycle, echoing our heartbeat and advancing its own cycle counter.
+    assert len(fb["cycle"]) == result.run.cycles == 301
+    assert fb["cycle_counter"][-1] > fb["cycle_counter"][0]
+    assert fb["hoist_speed_rpm"].max() > 100.0  # the plant moved
+
+
+def test_killing_the_emulated_plc_mid_run_stops_within_three_cycles(planned, tmp_path):
+    plan_obj, _ = planned
+    port = free_port()
+    proc, log_file = start_emulated_plc(tmp_path, None, plan_obj.surface, plan_obj.start_yz_m, port)
+    out = tmp_path / "run"
+    run = subprocess.Popen(HIL + ["run", "--link", f"modbus-tcp://127.0.0.1:{port}", "--out", str(out)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(4.0)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        stdout, stderr = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        stop_process(proc)
+        log_file.close()
+    assert run.returncode == 3, stdout + stderr
+    assert "link lost" in stdout
+    rec = read_recording(out / "run.mcap")
+    assert not rec.truncated  # the runner finished its recording
+    kinds = [e["kind"] for e in rec.events]
+    assert kinds.count("missed_cycle") == 3
+    assert kinds[-1] == LINK_LOST
+
+
+def test_a_run_killed_mid_way_leaves_a_readable_recording(planned, tmp_path):
+    _, plan_dir = planned
+    scen = short_scenario(plan_dir, tmp_path)
+    out = tmp_path / "run"
+    run = subprocess.Popen(HIL + ["run", str(scen), "--out", str(out)], stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    mcap = out / "run.mcap"
+    try:
+        deadline = time.monotonic() + 60
+        # Wait for the run to be some seconds in (the recorder flushes about once a second).
+        while time.monotonic() < deadline and (not mcap.exists() or mcap.stat().st_size < 60_000):
+            time.sleep(0.1)
+        time.sleep(2.5)
+        os.kill(run.pid, signal.SIGKILL)
+        run.wait(10)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    rec = read_recording(mcap)
+    assert rec.truncated
+    assert rec.count("/feedback") >= 100  # at least a second of 10 ms cycles survived
+    p = subprocess.run(HIL + ["report", str(mcap), "--out", str(tmp_path / "report")], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode in (0, 1), p.stdout + p.stderr
+    assert "cut off" in p.stdout
+
+
+def test_demo_runs_the_whole_loop(tmp_path):
+    out = tmp_path / "demo"
+    p = subprocess.run(HIL + ["demo", "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "serving Modbus TCP on 127.0.0.1:" in p.stdout
+    assert "result: PASS" in p.stdout
+    for name in ("plan.json", "setpoints.csv", "run.mcap"):
+        assert (out / name).exists(), name
+    rec = read_recording(out / "run.mcap")
+    assert rec.metadata["link"].startswith("modbus-tcp://127.0.0.1:") and not rec.truncated
