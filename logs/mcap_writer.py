@@ -14,7 +14,9 @@ can read everything up to the last flush.
 
 from __future__ import annotations
 
+import queue
 import struct
+import threading
 import zlib
 from typing import BinaryIO
 
@@ -48,12 +50,24 @@ _MESSAGE_INDEX = struct.Struct("<BQHI")
 
 
 class McapWriter:
-    """One writer, one thread (no locking). Offsets are counted here, so `stream` need not be
-    seekable; it is flushed to the OS by `flush()`."""
+    """Called from one thread. Offsets are counted here, so `stream` need not be seekable.
 
-    def __init__(self, stream: BinaryIO, profile: str = "", library: str = "", zstd_level: int = 3):
+    With `background` (the default) `flush()` hands the closed chunk to a worker thread that
+    compresses it (zstd releases the GIL) and writes it with its indexes, so the caller's cycle
+    is not stalled for the compression; `messages_on_disk` counts what the worker has written
+    and flushed to the OS. `finish()` waits for the worker. Without `background` a flush
+    compresses and writes in the caller's thread."""
+
+    def __init__(self, stream: BinaryIO, profile: str = "", library: str = "", zstd_level: int = 3,
+                 background: bool = True):
         self._out = stream
         self._pos = 0
+        self._lock = threading.Lock()  # the stream and the offsets, shared with the worker
+        self._background = background
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._worker: threading.Thread | None = None
+        self._worker_error: BaseException | None = None
+        self.messages_on_disk = 0
         self._zstd = zstandard.ZstdCompressor(level=zstd_level)
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
@@ -69,11 +83,14 @@ class McapWriter:
         self._record(Header(profile=profile, library=library))
 
     # -- low level -------------------------------------------------------------------------
-    def _write(self, data: bytes) -> int:
-        offset = self._pos
-        self._out.write(data)
-        self._pos += len(data)
-        return offset
+    def _write(self, data: bytes, flush: bool = False) -> int:
+        with self._lock:
+            offset = self._pos
+            self._out.write(data)
+            self._pos += len(data)
+            if flush:
+                self._out.flush()
+            return offset
 
     @staticmethod
     def _encode(record: McapRecord) -> bytes:
@@ -81,9 +98,9 @@ class McapWriter:
         record.write(rb)
         return rb.end()
 
-    def _record(self, record: McapRecord) -> tuple[int, int]:
+    def _record(self, record: McapRecord, flush: bool = False) -> tuple[int, int]:
         data = self._encode(record)
-        return self._write(data), len(data)
+        return self._write(data, flush), len(data)
 
     def _reset_chunk(self) -> None:
         self._chunk = bytearray()
@@ -122,64 +139,111 @@ class McapWriter:
             self._chunk_end = log_time
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
-        offset, length = self._record(Metadata(name=name, metadata=dict(data)))
+        # Metadata and attachments are rare and precious: on disk at once.
+        offset, length = self._record(Metadata(name=name, metadata=dict(data)), flush=True)
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
 
     def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str, data: bytes) -> None:
         offset, length = self._record(Attachment(create_time=create_time, log_time=log_time, name=name,
-                                                 media_type=media_type, data=data))
+                                                 media_type=media_type, data=data), flush=True)
         self._attachment_indexes.append(AttachmentIndex(offset=offset, length=length, log_time=log_time,
                                                         create_time=create_time, data_size=len(data), name=name,
                                                         media_type=media_type))
 
-    @property
-    def open_chunk_messages(self) -> int:
-        return sum(len(v) for v in self._index.values()) // 2
-
-    def _finalize_chunk(self) -> None:
+    def _take_chunk(self):
+        """The open chunk as a job for `_write_chunk`, and a fresh one opened (None if empty)."""
         if not self._index:
-            return
-        raw = bytes(self._chunk)
+            return None
+        job = (bytes(self._chunk), self._index, int(self._chunk_start), int(self._chunk_end))
+        self._reset_chunk()
+        return job
+
+    def _write_chunk(self, job) -> None:
+        raw, index, start, end = job
         compressed = self._zstd.compress(raw)
-        start, end = int(self._chunk_start), int(self._chunk_end)
-        chunk_offset, chunk_length = self._record(Chunk(compression="zstd", data=compressed, message_start_time=start,
-                                                        message_end_time=end, uncompressed_crc=zlib.crc32(raw),
-                                                        uncompressed_size=len(raw)))
-        index_offsets: dict[int, int] = {}
+        chunk_bytes = self._encode(Chunk(compression="zstd", data=compressed, message_start_time=start,
+                                         message_end_time=end, uncompressed_crc=zlib.crc32(raw),
+                                         uncompressed_size=len(raw)))
         parts = []
-        pos = self._pos
-        n_messages = 0
-        for channel_id, flat in self._index.items():
+        relative: dict[int, int] = {}
+        rel = len(chunk_bytes)
+        counts = {}
+        for channel_id, flat in index.items():
             entries = np.asarray(flat, dtype="<u8").reshape(-1, 2)
             # Index entries sorted by log time, as readers that merge channels expect.
             entries = entries[np.argsort(entries[:, 0], kind="stable")]
             body = entries.tobytes()
             head = _MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id, len(body))
-            index_offsets[channel_id] = pos
-            pos += len(head) + len(body)
+            relative[channel_id] = rel
+            rel += len(head) + len(body)
             parts += (head, body)
-            self._channel_counts[channel_id] = self._channel_counts.get(channel_id, 0) + len(entries)
-            n_messages += len(entries)
+            counts[channel_id] = len(entries)
         block = b"".join(parts)
-        self._write(block)
-        self._chunk_indexes.append(ChunkIndex(message_start_time=start, message_end_time=end,
-                                              chunk_start_offset=chunk_offset, chunk_length=chunk_length,
-                                              message_index_offsets=index_offsets, message_index_length=len(block),
-                                              compression="zstd", compressed_size=len(compressed),
-                                              uncompressed_size=len(raw)))
-        self._message_count += n_messages
-        self._start_time = start if self._start_time is None else min(self._start_time, start)
-        self._end_time = max(self._end_time, end)
-        self._reset_chunk()
+        with self._lock:
+            # The chunk and its message indexes are contiguous, as the spec requires.
+            chunk_offset = self._pos
+            self._out.write(chunk_bytes)
+            self._out.write(block)
+            self._pos += len(chunk_bytes) + len(block)
+            self._out.flush()
+            self._chunk_indexes.append(ChunkIndex(
+                message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
+                chunk_length=len(chunk_bytes),
+                message_index_offsets={c: chunk_offset + r for c, r in relative.items()},
+                message_index_length=len(block), compression="zstd", compressed_size=len(compressed),
+                uncompressed_size=len(raw)))
+            for c, n in counts.items():
+                self._channel_counts[c] = self._channel_counts.get(c, 0) + n
+            n_messages = sum(counts.values())
+            self._message_count += n_messages
+            self._start_time = start if self._start_time is None else min(self._start_time, start)
+            self._end_time = max(self._end_time, end)
+            self.messages_on_disk += n_messages
+
+    def _work(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            try:
+                self._write_chunk(job)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+                self._worker_error = exc
+                return
+
+    def _check_worker(self) -> None:
+        if self._worker_error is not None:
+            exc, self._worker_error = self._worker_error, None
+            raise exc
 
     def flush(self) -> None:
-        """Close the open chunk (if it holds messages) and hand everything to the OS."""
-        self._finalize_chunk()
-        self._out.flush()
+        """Close the open chunk (if it holds messages) and write it, in the background or here."""
+        self._check_worker()
+        job = self._take_chunk()
+        if job is not None and self._background:
+            if self._worker is None:
+                self._worker = threading.Thread(target=self._work, name="mcap-writer", daemon=True)
+                self._worker.start()
+            self._jobs.put(job)
+        elif job is not None:
+            self._write_chunk(job)
+        with self._lock:
+            self._out.flush()
+
+    def _drain(self) -> None:
+        if self._worker is not None:
+            self._jobs.put(None)
+            self._worker.join()
+            self._worker = None
+        self._check_worker()
 
     def finish(self) -> None:
-        """Write the summary and footer: the file is complete. Does not close the stream."""
-        self._finalize_chunk()
+        """Write the remaining chunk, the summary and footer: the file is complete. Does not
+        close the stream."""
+        job = self._take_chunk()
+        self._drain()
+        if job is not None:
+            self._write_chunk(job)
         self._record(DataEnd(data_section_crc=0))
         summary_start = self._pos
         groups: list[tuple[int, list[McapRecord]]] = [

@@ -62,8 +62,8 @@ class Recorder:
         self._writer.add_metadata("run", {str(k): str(v) for k, v in (metadata or {}).items()})
         self._finished = False
         self._interrupted_logged = False
+        self._flushed_at = 0
         self.messages_written = 0
-        self.flushed_messages = 0  # messages on disk (handed to the OS) at the last flush
         self.flushes = 0
         # Schemas, channels and the run metadata reach the disk before the first cycle.
         self._file.flush()
@@ -86,12 +86,10 @@ class Recorder:
         """Store a file (the rig TOML, the scenario, the plan) in the recording."""
         now = time.time_ns()
         self._writer.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type, data=bytes(data))
-        self._file.flush()
 
     def add_metadata(self, name: str, data: dict[str, Any]) -> None:
         """A further MCAP metadata record (values are written as strings)."""
         self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
-        self._file.flush()
 
     def plan(self, profile, start_ns: int, attach: bool = True) -> None:
         """Write the planned reference: one `/plan` message per sample of `profile`
@@ -152,17 +150,22 @@ class Recorder:
         ns = int(log_time_ns)
         self._writer.add_message(channel, ns, encode(msg), seq)
         self.messages_written += 1
-        if (self.messages_written - self.flushed_messages >= self.flush_max_messages
+        if (self.messages_written - self._flushed_at >= self.flush_max_messages
                 or time.monotonic() - self._last_flush >= self.flush_interval_s):
             self.flush()
 
+    @property
+    def flushed_messages(self) -> int:
+        """Messages written to the file and handed to the OS (they survive a killed process)."""
+        return self._writer.messages_on_disk
+
     def flush(self) -> None:
-        """Close the open chunk and hand everything to the OS (survives a killed process)."""
+        """Close the open chunk; the writer's thread compresses it and hands it to the OS."""
         if self._finished:
             return
         self._writer.flush()
         self.flushes += 1
-        self.flushed_messages = self.messages_written
+        self._flushed_at = self.messages_written
         self._last_flush = time.monotonic()
 
     def finish(self) -> None:
