@@ -4,6 +4,12 @@ The bench is the CANopen master of two frequency converters in velocity mode (vl
 crowd, over any python-can interface (`canopen://socketcan/can0`, `canopen://pcan/PCAN_USBBUS1`;
 `canopen://virtual/hil0` for the in-process virtual bus the emulated drives join).
 
+URL options: `hoist_node` (1) and `crowd_node` (2), the drives' node ids; `master_node` (127),
+the bench's own id in its heartbeat; `bitrate` (bit/s, passed to python-can); `timeout` (s, the
+rig's `plc.timeout_s`); `lockstep` (1 on the virtual bus, whose emulated drives step the plant
+per SYNC, else 0); `emulate=1` starts the emulated drives and their FMU plant in this process
+(the plan's `surface` and `start_yz_m`, and `fmu_path`, come as keyword arguments).
+
 Connect (`open`, each step bounded by the timeout): enter pre-operational, read the device type
 (0x1000 must be a CiA 402 device), the supported modes (0x6502 must offer vl), set the mode of
 operation 0x6060 = 2 and read it back from 0x6061, read the motor rated torque 0x6076 and the vl
@@ -91,7 +97,7 @@ class CanopenLink(Link):
     def __init__(self, rig: Rig, *, interface: str, channel: str, hoist_node: int = 1, crowd_node: int = 2,
                  master_node: int = DEFAULT_MASTER_NODE, bitrate: int | None = None,
                  timeout_s: float | None = None, lockstep: bool | None = None, emulate: bool = False,
-                 surface=None, start_yz_m=None):
+                 surface=None, start_yz_m=None, fmu_path=None):
         super().__init__()
         ids = {"hoist_node": hoist_node, "crowd_node": crowd_node, "master_node": master_node}
         for key, value in ids.items():
@@ -109,7 +115,7 @@ class CanopenLink(Link):
         # On a virtual bus the drives are emulated and step once per SYNC: the plant is lock-step.
         self._lockstep = (interface == "virtual") if lockstep is None else lockstep
         self.emulate = emulate
-        self._plant_args = (surface, start_yz_m)
+        self._plant_args = (surface, start_yz_m, fmu_path)
         self.where = f"{interface}/{channel}"
         self.network: canopen.Network | None = None
         self.nodes: dict[str, canopen.RemoteNode] = {}
@@ -154,7 +160,7 @@ class CanopenLink(Link):
             args["lockstep"] = _bool(q["lockstep"], "lockstep")
         if "emulate" in q:
             args["emulate"] = _bool(q["emulate"], "emulate")
-        for key in ("surface", "start_yz_m"):
+        for key in ("surface", "start_yz_m", "fmu_path"):
             if key in kw:
                 args[key] = kw.pop(key)
         if kw:
@@ -173,7 +179,11 @@ class CanopenLink(Link):
         if self.network is not None:
             return
         if self.emulate:
-            self._start_emulation()
+            try:
+                self._start_emulation()
+            except BaseException:
+                self._stop_emulation()
+                raise
         kw: dict = {"interface": self.interface, "channel": self.channel}
         if self.interface == "virtual":
             kw["ignore_config"] = True
@@ -238,10 +248,9 @@ class CanopenLink(Link):
         from fmu.plant import ShovelPlant, ensure_fmu
         from plc_interface.cia402_drive import EmulatedDrives
 
-        surface, start_yz_m = self._plant_args
-        plant = ShovelPlant(ensure_fmu(), self.rig, surface=surface, start_yz_m=start_yz_m,
+        surface, start_yz_m, fmu_path = self._plant_args
+        plant = ShovelPlant(fmu_path or ensure_fmu(), self.rig, surface=surface, start_yz_m=start_yz_m,
                             step_s=self.rig.plc.cycle_s)
-        plant.__enter__()
         self._plant = plant
         self._emulated = EmulatedDrives(self.rig, plant, channel=self.channel, interface=self.interface,
                                         hoist_node=self.node_ids["hoist"], crowd_node=self.node_ids["crowd"],
@@ -254,7 +263,7 @@ class CanopenLink(Link):
         if emu is not None:
             emu.stop()
         if plant is not None:
-            plant.__exit__(None, None, None)
+            plant.close()
 
     # -- configuration by SDO --------------------------------------------------------------------
     def _sdo_read(self, drive: str, index: int, subindex: int | None = None) -> int:

@@ -28,6 +28,7 @@ from plc_interface.link import (
     STATUS_RUNNING,
     STATUS_STOPPED,
     STATUS_WATCHDOG,
+    LinkTimeout,
     Setpoints,
     open_link,
 )
@@ -226,3 +227,15 @@ def test_the_rigs_runner_streams_a_profile_over_canopen(rig, bench):
     # The runner's safe stop left both drives at rest with their power stages off.
     assert states(link) == (State.SWITCH_ON_DISABLED,) * 2
     assert abs(emu.hoist.speed_rpm) < 20
+
+
+def test_emulate_option_brings_its_own_drives_and_plant(rig, fmu_path):
+    channel = f"test-emulate-{time.monotonic_ns()}"
+    link = open_link(f"canopen://virtual/{channel}?emulate=1", rig, surface=None, start_yz_m=None,
+                     fmu_path=fmu_path)
+    with link:
+        fb = _run_to_speed(link, n=80)
+        assert fb.hoist_speed_rpm > 500
+    # Closed: the emulated drives left the bus with the link; nobody answers on the channel now.
+    with pytest.raises(LinkTimeout):
+        open_link(f"canopen://virtual/{channel}?timeout=0.05", rig).open()
