@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 C_DIR = Path(__file__).resolve().parent / "c"
 C_SOURCES = ("model.c", "fmi2Functions.c")
 C_HEADERS = ("model.h",)
-CFLAGS = ["-std=gnu99", "-O2", "-shared", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra",
+CFLAGS = ["-std=gnu99", "-O2", "-fno-math-errno", "-shared", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra",
           "-Wno-unused-parameter"]
 LDFLAGS = ["-lm", "-static-libgcc"]
 

@@ -104,7 +104,8 @@ static int mechanism(const ModelData *m, const double *x, const double Te[2], Me
     double M = mh + md;
     double I = mh * (r * r - Lh * r + Lh * Lh / 3.0) + md * (r * r + Ld * r + Ld * Ld / 3.0);
     double dI = 2.0 * M * r - (mh * Lh - md * Ld);
-    double G = grav * sin(th) * (mh * (r - Lh / 2.0) + md * (r + Ld / 2.0));
+    double sin_th = g->er_y, cos_th = -g->er_z;  /* e_r = (sin theta, -cos theta) */
+    double G = grav * sin_th * (mh * (r - Lh / 2.0) + md * (r + Ld / 2.0));
 
     /* digging resistance: F_t along -e_theta, F_n along -e_r (the handle frame of Eq. 10) */
     double vy = rd * g->er_y + (r + Ld) * thd * g->et_y;
@@ -138,7 +139,7 @@ static int mechanism(const ModelData *m, const double *x, const double Te[2], Me
     double M22 = M + Jh * mc->a_h[1] * mc->a_h[1] + Jc * mc->a_c[1] * mc->a_c[1];
     double Th = Te[HOIST] - dh->J * mc->adot_qd_h;
     double b1 = dh->eta * mc->a_h[0] * Th + dc->eta * mc->a_c[0] * Te[CROWD] - (dI * rd * thd + G + Ft * (Ld + r));
-    double b2 = dh->eta * mc->a_h[1] * Th + dc->eta * mc->a_c[1] * Te[CROWD] - (-0.5 * dI * thd * thd - M * grav * cos(th) + Fn);
+    double b2 = dh->eta * mc->a_h[1] * Th + dc->eta * mc->a_c[1] * Te[CROWD] - (-0.5 * dI * thd * thd - M * grav * cos_th + Fn);
     double det = M11 * M22 - M12 * M12;
     mc->qdd[0] = (b1 * M22 - b2 * M12) / det;
     mc->qdd[1] = (M11 * b2 - M12 * b1) / det;
