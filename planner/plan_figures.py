@@ -50,12 +50,15 @@ def fig12_states(plan, path) -> Path:
     geo = Geometry.from_structure(plan.rig.structure)
     fig, axs = plt.subplots(3, 2, figsize=(10, 10))
     ax = axs[0, 0]
-    yy = np.linspace(geo.O_y_m - 0.5, max(float(s["teeth_y_m"].max()) + 0.8, geo.O_y_m + 3.0), 300)
     from planner.resistance import Section
 
+    crop = plan.rig.surface.crop_y_m
+    lo = max(crop[0], geo.O_y_m - 0.3)
+    hi = min(crop[1], max(float(s["teeth_y_m"].max()) + 0.8, geo.O_y_m + 3.0))
+    yy = np.linspace(lo, max(hi, lo + 1.0), 300)
     sec = Section.of(plan.surface, plan.rig.dig.plane_x_m)
-    zz = sec.height_m(yy)
-    ax.fill_between(yy, np.minimum(zz, 0), zz, color="0.8", label="pile (fitted section)")
+    zz = np.maximum(sec.height_m(yy), 0.0)
+    ax.fill_between(yy, 0.0, zz, color="0.8", label="pile (fitted section)")
     ax.plot(s["teeth_y_m"], s["teeth_z_m"], "-", color="tab:red", label="teeth")
     ax.plot(s["teeth_y_m"], s["surface_z_m"], "-", color="gold", label="surface below the teeth")
     ax.plot(*geo.O, "o", color="tab:orange", label="crowd shaft O")
@@ -128,9 +131,9 @@ def geometry_figure(rig, path, teeth_yz_m=(2.6, 0.6), surface=None) -> Path:
     if surface is not None:
         from planner.resistance import Section
 
-        yy = np.linspace(0, 5, 300)
-        zz = Section.of(surface, rig.dig.plane_x_m).height_m(yy)
-        ax.fill_between(yy, 0, zz, color="0.85", label="pile")
+        yy = np.linspace(*rig.surface.crop_y_m, 300)
+        zz = np.clip(Section.of(surface, rig.dig.plane_x_m).height_m(yy), 0.0, None)
+        ax.fill_between(yy, 0, zz, color="0.85", label=f"pile (sample, fitted section x = {rig.dig.plane_x_m:g} m)")
     ax.plot([geo.foot_y_m, geo.B_y_m], [geo.foot_z_m, geo.B_z_m], "-", color="0.3", lw=4, label="boom")
     circle = plt.Circle(geo.B, geo.sheave_radius_m, fill=False, color="0.3")
     ax.add_patch(circle)
@@ -152,14 +155,43 @@ def geometry_figure(rig, path, teeth_yz_m=(2.6, 0.6), surface=None) -> Path:
     ax.plot([geo.O_y_m, geo.O_y_m], [geo.O_z_m, geo.O_z_m - 0.8], ":", color="k", lw=0.8)
     ax.annotate(f"theta = {np.degrees(th):.1f} deg\nr = {r:.2f} m\nvarpi = "
                 f"{np.degrees(np.arctan2(rope.sin_varpi[0], rope.cos_varpi[0])):.1f} deg",
-                (geo.O_y_m + 0.1, geo.O_z_m - 0.75), fontsize=8)
+                (0.0, 2.6), fontsize=8)
     ax.axhline(0, color="k", lw=0.6)
+    ax.set_xlim(-0.1, 4.5)
+    ax.set_ylim(-0.2, 3.4)
     ax.set_aspect("equal")
     ax.set_xlabel("y (m), forward")
     ax.set_ylabel("z (m), up")
     ax.set_title("Working device in the rig frame (default rig)", fontsize=10)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
+
+
+def main(argv=None) -> int:
+    """`python -m planner.plan_figures --geometry docs/geometry.png`: the docs' geometry figure."""
+    import argparse
+
+    from hil.rig import load_rig
+
+    ap = argparse.ArgumentParser(prog="python -m planner.plan_figures", description=main.__doc__)
+    ap.add_argument("--geometry", metavar="PNG", required=True)
+    ap.add_argument("--rig", metavar="FILE", default=None)
+    args = ap.parse_args(argv)
+    rig = load_rig(args.rig)
+    surface = None
+    try:
+        from planner.cloud import load_sample_pile
+        from planner.plan import fit_points
+
+        surface = fit_points(load_sample_pile(), rig).surface
+    except Exception:  # the figure is still useful without the pile
+        surface = None
+    print(geometry_figure(rig, args.geometry, surface=surface))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
