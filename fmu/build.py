@@ -96,7 +96,7 @@ def build_fmu(out_dir: str | Path, rig=None, cc: str | None = None) -> Path:
         if proc.stderr.strip():
             log.warning("gcc: %s", proc.stderr.strip())
         fmu_path = out_dir / f"{MODEL_IDENTIFIER}.fmu"
-        part = fmu_path.with_suffix(".fmu.part")
+        part = out_dir / f".{fmu_path.name}.{os.getpid()}.part"  # unique: parallel builds do not collide
         with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
             for f in sorted(stage.rglob("*")):
                 if f.is_file():

@@ -72,6 +72,16 @@ def test_model_description_and_c_header_agree_with_the_variable_table(fmu_path):
     assert md.guid in header
 
 
+def test_status_bits_agree_between_c_and_python():
+    from fmu import plant
+    from fmu.build import C_DIR
+
+    c_bits = {name: 1 << int(bit) for name, bit in
+              re.findall(r"#define ST_(\w+)\s+\(1u << (\d+)\)", (C_DIR / "model.h").read_text())}
+    assert c_bits == {name.upper(): bit for name, bit in plant.STATUS_BITS.items()}
+    assert all(getattr(plant, name) == bit for name, bit in c_bits.items())
+
+
 def test_parameter_defaults_are_the_embedded_rig(fmu_path):
     rig = load_rig()
     starts = {v.name: v.start for v in read_model_description(str(fmu_path)).modelVariables}
