@@ -163,7 +163,10 @@ class Recorder:
         """Close the open chunk; the writer's thread compresses it and hands it to the OS."""
         if self._finished:
             return
-        self._writer.flush()
+        try:
+            self._writer.flush()
+        except OSError as exc:  # from the writer thread: disk full, file system gone
+            raise RecorderError(f"{self.path}: cannot write recording: {exc}") from exc
         self.flushes += 1
         self._flushed_at = self.messages_written
         self._last_flush = time.monotonic()

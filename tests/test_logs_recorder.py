@@ -218,3 +218,27 @@ def test_writer_indexes_point_at_the_messages_and_the_crcs_hold(run_file):
     with open(run_file, "rb") as f:
         fb = list(make_reader(f).iter_messages(topics=["/feedback"], log_time_order=True))
     assert len(fb) == read_recording(run_file).count("/feedback")
+
+
+def test_a_full_disk_in_the_writer_thread_surfaces_as_a_recorder_error(tmp_path):
+    rec = Recorder(tmp_path / "full.mcap", {}, flush_interval_s=1e9, flush_max_messages=10**9)
+
+    class FullDisk:
+        def __init__(self, f):
+            self.f = f
+
+        def write(self, data):
+            raise OSError(28, "No space left on device")
+
+        def flush(self):
+            pass
+
+    rec._writer._out = FullDisk(rec._file)  # the disk fills up after the start of the run
+    rec.event(1, "start", "go")  # flushes: the chunk goes to the writer thread, which fails
+    with pytest.raises(RecorderError, match="No space left"):
+        for k in range(200):  # the error shows at the first flush after the thread met it
+            time.sleep(0.01)
+            rec.event(k + 2, "x", "y")
+    rec._writer._out = rec._file
+    rec._finished = True
+    rec._file.close()
