@@ -103,6 +103,44 @@ def _libmodbus_server(tmp: Path):
     return proc, f"modbus-tcp://127.0.0.1:{port}?timeout=1"
 
 
+PERIODS_S = (0.010, 0.005, 0.002, 0.001, 0.0005)
+
+
+def _measure(link, n: int):
+    """Back-to-back cycles, then separate write and read round trips (seconds)."""
+    _cycles(link, 50)  # warm up
+    t = _cycles(link, n)
+    w, r = np.empty(n), np.empty(n)
+    sp = Setpoints(0.0, 0.0, CTRL_ENABLE)
+    for k in range(n):
+        link.write(sp)
+        w[k] = link.last_write_rtt_s
+        link.read()
+        r[k] = link.last_read_rtt_s
+    return t, w, r
+
+
+def _rates(link, dig_s: float) -> dict[float, tuple[int, int, float]]:
+    """Paced runs for a whole dig at each period, slowest first, until one overruns in >1 % of cycles."""
+    out = {}
+    for period in PERIODS_S:
+        out[period] = _paced(link, period, dig_s)
+        n, over, _ = out[period]
+        if over > 0.01 * n:
+            break
+    return out
+
+
+def _held(rates: dict) -> float | None:
+    """The shortest period that, with every slower one, ran the whole dig without an overrun."""
+    held = None
+    for period in PERIODS_S:
+        if period not in rates or rates[period][1] > 0:
+            break
+        held = period
+    return held
+
+
 def run(quick: bool = False) -> str:
     from fmu.build import ensure_fmu
 
@@ -110,26 +148,13 @@ def run(quick: bool = False) -> str:
     n = 500 if quick else 5000
     dig_s = 2.0 if quick else 12.0  # a PTP dig of the default rig lasts 8-16 s (Table 3)
     fmu_path = ensure_fmu()
-    rows = []
+    rows, rates = [], {}
 
     proc, url = _start_emulator(fmu_path)
-    rate_rows = []
     try:
         with open_link(url, rig) as link:
-            _cycles(link, 50)  # warm up
-            t = _cycles(link, n)
-            w = np.empty(n)
-            r = np.empty(n)
-            sp = Setpoints(0.0, 0.0, CTRL_ENABLE)
-            for k in range(n):
-                link.write(sp)
-                w[k] = link.last_write_rtt_s
-                link.read()
-                r[k] = link.last_read_rtt_s
-            rows.append(("emulated PLC (pymodbus server, own process)", t, w, r))
-            for period in (0.010, 0.005, 0.002, 0.001, 0.0005):
-                cyc, over, p99_late = _paced(link, period, dig_s)
-                rate_rows.append((period, cyc, over, p99_late))
+            rows.append(("emulated PLC (pymodbus server, own process)", *_measure(link, n)))
+            rates["emulated PLC"] = _rates(link, dig_s)
     finally:
         scan_line = _stop(proc).strip().splitlines()[-1:] or [""]
 
@@ -139,70 +164,61 @@ def run(quick: bool = False) -> str:
             lproc, lurl = lm
             try:
                 with open_link(lurl, rig) as link:
-                    _cycles(link, 50)
-                    t = _cycles(link, n)
-                    w = np.empty(n)
-                    r = np.empty(n)
-                    for k in range(n):
-                        link.write(Setpoints(0.0, 0.0, CTRL_ENABLE))
-                        w[k] = link.last_write_rtt_s
-                        link.read()
-                        r[k] = link.last_read_rtt_s
-                    rows.append(("libmodbus C server", t, w, r))
+                    rows.append(("libmodbus C server", *_measure(link, n)))
+                    rates["libmodbus server"] = _rates(link, dig_s)
             finally:
                 lproc.kill()
                 lproc.wait(5)
 
     with open_link(f"fmu:{fmu_path}", rig) as link:
         _cycles(link, 50)
-        t = _cycles(link, n)
-        rows.append(("fmu: in-process (PLC logic + FMU step, no wire)", t, None, None))
+        rows.append(("fmu: in-process (PLC logic + FMU step, no wire)", _cycles(link, n), None, None))
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
 
     out = [
         "## Modbus TCP round trip (loopback)",
         "",
         f"{n} back-to-back cycles per server; a cycle = one write of holding 0-3 (function 16) + one read "
-        "of input 0-19 (function 4), through `ModbusTcpLink`. A PLC's usual cycle is 10 ms.",
+        f"of input 0-19 (function 4), through `ModbusTcpLink`. A PLC's usual cycle is 10 ms. Load average "
+        f"at the end: {load} on {os.cpu_count()} cores.",
         "",
-        "| server | cycle median (ms) | cycle p99 (ms) | write median (ms) | read median (ms) | share of a 10 ms PLC cycle |",
+        "| server | cycle median (ms) | cycle p99 (ms) | write median (ms) | read median (ms) | median share of a 10 ms PLC cycle |",
         "|---|---|---|---|---|---|",
     ]
-    base = None
     for name, t, w, r in rows:
         med, p99 = _stats_ms(t)
-        base = med if base is None else base
         wm = f"{np.median(w) * 1e3:.3f}" if w is not None else "–"
         rm = f"{np.median(r) * 1e3:.3f}" if r is not None else "–"
         out.append(f"| {name} | {med:.3f} | {p99:.3f} | {wm} | {rm} | {med / (PLC_CYCLE_S * 1e3) * 100:.1f} % |")
-    if len(rows) >= 2 and rows[1][0].startswith("libmodbus"):
+    if len(rows) == 3:
         ratio = np.median(rows[0][1]) / np.median(rows[1][1])
-        out += ["", f"The emulated PLC's cycle takes {ratio:.1f}× the libmodbus server's (the asyncio pymodbus "
-                "server and its scan task dominate; the client is the same)."]
+        out += ["", f"The emulated PLC's cycle takes {ratio:.1f}× the libmodbus server's with the same client "
+                "(the asyncio pymodbus server and the scan task sharing its loop dominate)."]
     out += [
         "",
-        f"### Highest cycle rate over a whole dig ({dig_s:g} s, emulated PLC)",
+        f"### Highest cycle rate over a whole dig ({dig_s:g} s)",
         "",
-        "Paced cycles on an absolute schedule; an overrun is a cycle that ends after the next one is due.",
+        "Paced cycles on an absolute schedule (sleep, then spin the last 0.5 ms); an overrun is a cycle that "
+        "ends after the next one is due. Shorter periods are tried until one overruns in more than 1 % of "
+        "its cycles.",
         "",
-        "| cycle (ms) | rate (Hz) | cycles | overruns | lateness p99 (ms) |",
-        "|---|---|---|---|---|",
+        "| server | cycle (ms) | rate (Hz) | cycles | overruns | lateness p99 (ms) |",
+        "|---|---|---|---|---|---|",
     ]
-    held, broken = None, False
-    for period, cyc, over, p99_late in rate_rows:  # slowest first
-        out.append(f"| {period * 1e3:g} | {1 / period:g} | {cyc} | {over} | {p99_late * 1e3:.3f} |")
-        broken = broken or over > 0
-        if not broken:
-            held = period
-    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-    if held is not None:
-        out += ["", f"Highest rate held for the whole dig (it and every slower rate without an overrun): "
-                f"**{1 / held:g} Hz ({held * 1e3:g} ms cycle)**, {PLC_CYCLE_S / held:g}× a PLC's 10 ms cycle. "
-                f"Load average during the run: {load} on {os.cpu_count()} cores."]
-    else:
-        out += ["", f"No rate held for the whole dig in this run: load average {load} on {os.cpu_count()} cores "
-                "(a shared machine); the p99 lateness shows the scheduler's delays, not the link's round trip."]
+    for name, rr in rates.items():
+        for period, (cyc, over, p99_late) in rr.items():
+            out.append(f"| {name} | {period * 1e3:g} | {1 / period:g} | {cyc} | {over} | {p99_late * 1e3:.3f} |")
+    out.append("")
+    for name, rr in rates.items():
+        held = _held(rr)
+        if held is None:
+            out.append(f"- {name}: no rate held a whole dig without an overrun in this run (load average {load}: "
+                       "the scheduler's delays, not the round trip, decide on a shared machine).")
+        else:
+            out.append(f"- {name}: **{1 / held:g} Hz ({held * 1e3:g} ms cycle)** held the whole dig, "
+                       f"{PLC_CYCLE_S / held:g}× a PLC's 10 ms rate.")
     if scan_line[0]:
-        out += ["", f"Emulated PLC at the end: {scan_line[0]}."]
+        out += ["", f"The emulated PLC's own 10 ms scan over the run: {scan_line[0]}."]
     return "\n".join(out) + "\n"
 
 
