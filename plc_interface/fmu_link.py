@@ -8,7 +8,9 @@ exactly as over Modbus; the feedback comes back as float64 with every plant outp
 
 URLs: `fmu:` (the project's FMU, built on first use) or `fmu:PATH/TO/ShovelDrive.fmu`.
 open_link() passes the plan's `surface=` (planner.surface.Surface) and `start_yz_m=(y, z)`;
-without them the plant uses its defaults (the sample pile).
+without a surface the plant has no pile (free motion, no resistance), without a start pose it
+starts at the rig's dig.start_y_m/start_z_m. `cycle_s=` sets the scan (= plant step) length
+when the runner's cycle differs from plc.cycle_s.
 """
 
 from __future__ import annotations
@@ -51,12 +53,13 @@ def fmu_plant_factory(rig: Rig, fmu_path: str | None, surface, start_yz_m,
 class FmuLink(Link):
     """The FMU plant in-process, behind PlcLogic; one write+read = one scan = one plant step."""
 
-    def __init__(self, rig: Rig, plant_factory: Callable[[], Any], *, url: str = "fmu:", plant_fault_mask: int | None = None):
+    def __init__(self, rig: Rig, plant_factory: Callable[[], Any], *, url: str = "fmu:",
+                 plant_fault_mask: int | None = None, cycle_s: float | None = None):
         super().__init__()
         self.rig = rig
         self.url = url
         self.codec = RegisterCodec.from_rig(rig)
-        self.cycle_s = rig.plc.cycle_s
+        self.cycle_s = cycle_s or rig.plc.cycle_s
         self._plant_factory = plant_factory
         self._fault_mask = plant_fault_mask
         self._plant_cm = None
@@ -67,14 +70,17 @@ class FmuLink(Link):
         self.scans = 0
 
     @classmethod
-    def from_url(cls, url: str, rig: Rig, *, surface=None, start_yz_m=None, plant_factory=None, **_other) -> FmuLink:
+    def from_url(cls, url: str, rig: Rig, *, surface=None, start_yz_m=None, cycle_s: float | None = None,
+                 plant_factory=None, **_other) -> FmuLink:
+        """`cycle_s`: the runner's cycle when it differs from plc.cycle_s (one scan = one plant
+        step of this length)."""
         rest = url.split(":", 1)[1] if ":" in url else ""
         if rest.startswith("//"):
             rest = rest[2:]
         fmu_path = rest or None
         if plant_factory is None:
-            plant_factory = fmu_plant_factory(rig, fmu_path, surface, start_yz_m)
-        return cls(rig, plant_factory, url=url)
+            plant_factory = fmu_plant_factory(rig, fmu_path, surface, start_yz_m, step_s=cycle_s)
+        return cls(rig, plant_factory, url=url, cycle_s=cycle_s)
 
     # -- lifecycle ------------------------------------------------------------------------------
     def open(self) -> None:

@@ -154,3 +154,10 @@ def test_the_plants_geometry_fault_becomes_a_plc_plant_fault(link):
     assert fb.fault_code == FaultCode.PLANT and fb.status_word & STATUS_FAULT
     assert int(fb.extra["plant_status_word"]) & GEOMETRY_FAULT
     assert not fb.status_word & STATUS_RUNNING
+
+
+def test_the_scan_follows_the_runners_cycle(fmu_path):
+    with open_link(f"fmu:{fmu_path}", RIG, cycle_s=0.005) as lk:
+        for _ in range(4):
+            cycle(lk, Setpoints(0.0, 0.0, CTRL_ENABLE))
+        assert lk.plant.time_s == pytest.approx(0.020)
