@@ -297,19 +297,55 @@ def fill_factors(rec: Recording) -> tuple[float | None, float | None]:
     return planned, actual
 
 
-def energies_J(rec: Recording) -> tuple[float | None, float | None]:
-    """(planned, actual) E_h + E_c (Eq. 15-16) up to the last feedback with both energies; the
-    plan's cumulative energies are read at that same time, so a cut-off run compares like
-    with like."""
-    h = _actual_at_end(rec, "hoist_energy_J")
-    c = _actual_at_end(rec, "crowd_energy_J")
-    if h is None or c is None:
-        return None, None
-    t_end = min(h[0], c[0])
+def _cumulative(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t, ∫y dt) by the trapezoidal rule over the finite samples."""
+    ok = np.isfinite(t) & np.isfinite(y)
+    t, y = t[ok], y[ok]
+    if len(t) < 2:
+        return t, np.zeros_like(t)
+    return t, np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))])
+
+
+def _planned_energy_J(rec: Recording, t_end: float) -> float | None:
+    """Planned E_h + E_c up to t_end: the plan's cumulative energy columns if it has them, else
+    Eq. 15-16 from its columns, E_h = ∫F_h v_r dt and E_c = ∫F_c ṙ dt (trapezoidal)."""
     ph = _planned_at(rec, "hoist_energy_J", t_end)
     pc = _planned_at(rec, "crowd_energy_J", t_end)
-    planned = ph + pc if ph is not None and pc is not None else None
-    return planned, h[1] + c[1]
+    if ph is not None and pc is not None:
+        return ph + pc
+    plan = rec.plan
+    need = ("t_s", "hoist_force_N", "rope_speed_m_s", "crowd_force_N", "handle_speed_m_s")
+    if not all(k in plan for k in need):
+        return None
+    t = plan["t_s"]
+    power_W = plan["hoist_force_N"] * plan["rope_speed_m_s"] + plan["crowd_force_N"] * plan["handle_speed_m_s"]
+    tc, e = _cumulative(t, power_W)
+    return float(np.interp(t_end, tc, e)) if len(tc) >= 2 else None
+
+
+def _actual_energy_J(rec: Recording) -> tuple[float, float] | None:
+    """(t_end, actual E_h + E_c): the link's cumulative energies (extra.hoist_energy_J,
+    extra.crowd_energy_J), else the integral of its powers (extra.hoist_power_W, ...)."""
+    h = _actual_at_end(rec, "hoist_energy_J")
+    c = _actual_at_end(rec, "crowd_energy_J")
+    if h is not None and c is not None:
+        return min(h[0], c[0]), h[1] + c[1]
+    fb = rec.feedback
+    if all(k in fb for k in ("t_s", "extra.hoist_power_W", "extra.crowd_power_W")):
+        tc, e = _cumulative(fb["t_s"], fb["extra.hoist_power_W"] + fb["extra.crowd_power_W"])
+        if len(tc) >= 2:
+            return float(tc[-1]), float(e[-1])
+    return None
+
+
+def energies_J(rec: Recording) -> tuple[float | None, float | None]:
+    """(planned, actual) E_h + E_c (Eq. 15-16) up to the last feedback that has them; the plan
+    is read at that same time, so a cut-off run compares like with like."""
+    act = _actual_energy_J(rec)
+    if act is None:
+        return None, None
+    t_end, actual = act
+    return _planned_energy_J(rec, t_end), actual
 
 
 def actual_volume_m3(rec: Recording) -> float | None:

@@ -149,3 +149,29 @@ def test_summary_of_several_runs_against_the_first(tmp_path, good):
     assert s[0].J == pytest.approx(0.61) and s[0].t_f_s == pytest.approx(4.0)
     assert s[1].fill_factor == pytest.approx(s[0].fill_factor - 0.05, abs=0.002)
     assert s[0].energy_per_volume_kWh_m3 > 0
+
+
+def test_energy_from_forces_and_speeds_when_no_energy_columns(tmp_path):
+    """Eq. 15-16 on the plan (E_h = ∫F_h v_r dt, E_c = ∫F_c ṙ dt) against the integral of the
+    powers a link reports, when neither side records cumulative energies."""
+    from logs.recorder import Recorder
+    from planner.profile import SetpointProfile
+
+    t = np.arange(0.0, 2.0 + 1e-9, 0.01)
+    one = np.ones_like(t)
+    prof = SetpointProfile({"time_s": t, "hoist_setpoint_mA": one, "crowd_setpoint_mA": one,
+                            "hoist_speed_rpm": 100 * np.sin(t), "crowd_speed_rpm": 50 * np.sin(t),
+                            "hoist_force_N": 1000 * one, "crowd_force_N": 500 * one,
+                            "rope_speed_m_s": 0.1 * one, "handle_speed_m_s": 0.2 * one}, 0.01)
+    path = tmp_path / "e.mcap"
+    with Recorder(path, {}) as rec:
+        rec.plan(prof, 0)
+        for k, ts in enumerate(t.tolist()):
+            rec.feedback(k, cycle=k, t_s=ts, hoist_speed_rpm=0.0, crowd_speed_rpm=0.0, hoist_force_N=0.0,
+                         crowd_force_N=0.0, status_word=0, fault_code=0, heartbeat_echo=0, cycle_counter=k,
+                         extra={"hoist_power_W": 100.0, "crowd_power_W": 130.0})
+    comp = compare_run(read_recording(path), LIMITS)
+    assert comp["energy.planned_J"].value == pytest.approx(2.0 * (1000 * 0.1 + 500 * 0.2))
+    assert comp["energy.actual_J"].value == pytest.approx(2.0 * 230.0)
+    assert comp["energy.error_pct"].value == pytest.approx(15.0)
+    assert comp["energy.error_pct"].passed is False  # limit 10 %
