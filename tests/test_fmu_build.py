@@ -13,6 +13,8 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from fmu.build import ensure_fmu, fmi2_include_dir
 from fmu.plant import OUTPUT_NAMES, PlantError, ShovelPlant
@@ -131,6 +133,11 @@ class Raw:
         for f in ("fmi2SetReal", "fmi2GetReal"):
             getattr(self.lib, f).argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
                                              ctypes.POINTER(ctypes.c_double)]
+        for f in ("fmi2SetInteger", "fmi2GetInteger", "fmi2SetBoolean", "fmi2GetBoolean"):
+            getattr(self.lib, f).argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
+                                             ctypes.POINTER(ctypes.c_int)]
+        self.lib.fmi2SetupExperiment.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_double,
+                                                 ctypes.c_int, ctypes.c_double]
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
 
     def instantiate(self, guid=None, kind=1):
@@ -221,3 +228,62 @@ def test_hil_fmu_build_prints_the_path_last(tmp_path, capsys):
     assert main(["fmu", "build", "--out", str(tmp_path)]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last.endswith("ShovelDrive.fmu") and validate_fmu(last) == []
+
+
+@pytest.fixture(scope="module")
+def raw_lib(fmu_path, tmp_path_factory):
+    return Raw(fmu_path, tmp_path_factory.mktemp("raw"))
+
+
+_REAL = st.sampled_from([0.0, 1.0, -1.0, 5.0, 25.0, 1e-6, 1e9, float("nan"), float("inf"), -float("inf")])
+_OPS = st.lists(st.one_of(
+    st.tuples(st.sampled_from(["enter", "exit", "terminate", "reset", "setup"])),
+    st.tuples(st.just("step"), st.sampled_from([0.0, 0.01, 0.5, -1.0, float("nan")]),
+              st.sampled_from([0.01, 0.0105, 0.0, -0.01, 1.0, float("nan"), 1e-12])),
+    st.tuples(st.just("set_real"), st.integers(0, 200), _REAL),
+    st.tuples(st.just("get_real"), st.integers(0, 200)),
+    st.tuples(st.just("set_int"), st.integers(0, 5), st.sampled_from([0, 3, 10, 11, -1, 2**31 - 1])),
+    st.tuples(st.just("set_bool"), st.integers(0, 5), st.integers(0, 2)),
+), max_size=25)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ops=_OPS)
+def test_any_call_sequence_returns_a_status_and_never_crashes(raw_lib, ops):
+    lib = raw_lib.lib
+    c = raw_lib.instantiate()
+    assert c
+    t = 0.0
+    d = (ctypes.c_double * 1)()
+    i = (ctypes.c_int * 1)()
+    try:
+        for op in ops:
+            if op[0] == "enter":
+                rc = lib.fmi2EnterInitializationMode(c)
+            elif op[0] == "exit":
+                rc = lib.fmi2ExitInitializationMode(c)
+            elif op[0] == "terminate":
+                rc = lib.fmi2Terminate(c)
+            elif op[0] == "reset":
+                rc = lib.fmi2Reset(c)
+                t = 0.0
+            elif op[0] == "setup":
+                rc = lib.fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0)
+            elif op[0] == "step":
+                rc = lib.fmi2DoStep(c, t + op[1], op[2], 1)
+                if rc == 0:
+                    t += op[2]
+            elif op[0] == "set_real":
+                d[0] = op[2]
+                rc = lib.fmi2SetReal(c, (ctypes.c_uint * 1)(op[1]), 1, d)
+            elif op[0] == "get_real":
+                rc = lib.fmi2GetReal(c, (ctypes.c_uint * 1)(op[1]), 1, d)
+            elif op[0] == "set_int":
+                i[0] = op[2]
+                rc = lib.fmi2SetInteger(c, (ctypes.c_uint * 1)(op[1]), 1, i)
+            else:
+                i[0] = op[2]
+                rc = lib.fmi2SetBoolean(c, (ctypes.c_uint * 1)(op[1]), 1, i)
+            assert rc in (0, 3), (op, rc)
+    finally:
+        lib.fmi2FreeInstance(c)

@@ -42,6 +42,7 @@ void model_reset(ModelData *m) {
     memcpy(m->i, I_START, sizeof m->i);
     memcpy(m->b, B_START, sizeof m->b);
     m->n_steps = 0;
+    m->k = 0;
     memset(m->x, 0, sizeof m->x);
     memset(m->d, 0, sizeof m->d);
     m->braked = 1;
@@ -81,7 +82,7 @@ static double rope_length(const ModelData *m, const Geometry *g) {
 }
 
 static double surface_height(const ModelData *m, double y) {
-    int k = m->i[I_surface_k];
+    int k = m->k;
     double w = (y - P(surface_y_c_m)) / P(surface_y_s_m), f = 0.0;
     for (int j = k - 1; j >= 0; --j) f = f * w + m->prof[j];
     return f;
@@ -111,7 +112,7 @@ static int mechanism(const ModelData *m, const double *x, const double Te[2], Me
     double vy = rd * g->er_y + (r + Ld) * thd * g->et_y;
     double vz = rd * g->er_z + (r + Ld) * thd * g->et_z;
     double h = 0.0, Ft = 0.0;
-    if (m->i[I_surface_k] > 0) {
+    if (m->k > 0) {
         h = surface_height(m, g->D_y) - g->D_z;
         if (h < 0.0) h = 0.0;
     }
@@ -196,7 +197,8 @@ void model_prepare(ModelData *m) {
 
     int k = m->i[I_surface_k];
     if (k < 0) k = 0;
-    if (k > MAX_K) k = MAX_K;
+    if (k > MAX_K) k = MAX_K;  /* rejected at initialisation; clamped for outputs read before it */
+    m->k = k;
     double u0 = (P(plane_x_m) - P(surface_x_c_m)) / P(surface_x_s_m);
     for (int j = 0; j < MAX_K; ++j) {
         double c = 0.0;
@@ -417,7 +419,7 @@ void model_outputs(ModelData *m, int with_noise) {
         Th = Tc = 0.0;  /* the brakes hold the load, the motors carry no torque */
         mc.w_h = mc.w_c = 0.0;
         mc.F_t = mc.F_n = 0.0;
-        if (m->i[I_surface_k] > 0) { double h = surface_height(m, mc.g.D_y) - mc.g.D_z; mc.h = h > 0 ? h : 0.0; } else mc.h = 0.0;
+        if (m->k > 0) { double h = surface_height(m, mc.g.D_y) - mc.g.D_z; mc.h = h > 0 ? h : 0.0; } else mc.h = 0.0;
     } else {
         double Te[2] = {m->d[HOIST].T_e, m->d[CROWD].T_e};
         mechanism(m, m->x, Te, &mc, NULL);

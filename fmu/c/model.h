@@ -78,6 +78,7 @@ typedef struct {
 
     /* geometry constants */
     double O_y, O_z, B_y, B_z, phi_ref;
+    int k;                           /* PRS order in use, 0..MAX_K */
     double prof[MAX_K];              /* f_s(plane_x, y) = sum_j prof[j] w^j */
     double field_k[N_FIELD], field_phase[N_FIELD], field_w[N_FIELD];
 
