@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import re
 import shutil
+import signal
 import subprocess
+import sys
 import time
 
 import pytest
@@ -63,13 +65,32 @@ def test_rtu_link_writes_and_reads_the_emulated_plc(rtu_plc):
         assert tcp.read_holding()[0] == Setpoints(0.0, 0.0, 8)  # the RTU link's stop() on exit
 
 
-def test_mbpoll_over_rtu_reads_the_same_registers(rtu_plc):
-    plc, tty = rtu_plc
-    out = subprocess.run(["mbpoll", "-m", "rtu", "-b", "19200", "-P", "none", "-a", "1", "-0", "-1", "-r", "8",
-                          "-c", "2", "-t", "3", tty], capture_output=True, text=True, timeout=10)
-    assert out.returncode == 0, out.stdout + out.stderr
-    regs = {int(a): int(v) for a, v in re.findall(r"^\[(\d+)\]:\s+(\S+)", out.stdout, re.M)}
-    assert regs[8] == plc.last_scan.feedback.status_word and regs[9] == 0
+def test_mbpoll_over_rtu_against_hil_emulate_plc_rtu(pty_pair, fmu_path):
+    plc_end, bench_end = pty_pair
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "emulate-plc", "--port", "0", "--rtu", plc_end,
+                             "--fmu", str(fmu_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        m = re.search(r"serving (modbus-tcp://[^\s;]+) and Modbus RTU on " + re.escape(plc_end), line)
+        assert m, line + proc.stderr.read()
+        out = subprocess.run(["mbpoll", "-m", "rtu", "-b", "19200", "-P", "none", "-a", "1", "-0", "-1", "-r", "0",
+                              "-t", "4", bench_end, "7000", "3000", "0", "42"], capture_output=True, text=True, timeout=10)
+        assert out.returncode == 0, out.stdout + out.stderr
+        out = subprocess.run(["mbpoll", "-m", "rtu", "-b", "19200", "-P", "none", "-a", "1", "-0", "-1", "-r", "8",
+                              "-c", "3", "-t", "3", bench_end], capture_output=True, text=True, timeout=10)
+        assert out.returncode == 0, out.stdout + out.stderr
+        regs = {int(a): int(v) for a, v in re.findall(r"^\[(\d+)\]:\s+(\S+)", out.stdout, re.M)}
+        link = open_link(m.group(1), RIG)
+        link.open()  # the same registers over TCP
+        try:
+            assert link.read_holding() == (Setpoints(7.0, 3.0, 0), 42)
+            fb = link.read()
+        finally:
+            link.close()
+        assert regs == {8: fb.status_word, 9: 0, 10: 42}
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(10) == 0
 
 
 def test_rtu_wrong_unit_and_missing_port(rtu_plc, tmp_path):
