@@ -10,12 +10,12 @@ flattened with dots (`extra.fill_factor`), plus `log_time_ns` from the MCAP reco
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import orjson
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
@@ -152,8 +152,8 @@ def read_recording(path: str | Path) -> Recording:
                     if topic is None:
                         continue
                     try:
-                        msg = json.loads(record.data)
-                    except ValueError:
+                        msg = orjson.loads(record.data)
+                    except orjson.JSONDecodeError:
                         log.warning("%s: skipped a %s message that is not JSON", path, topic)
                         continue
                     rows[topic].append(_flatten(msg))
