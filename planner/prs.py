@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.polynomial import legendre as L
 from scipy.linalg import LinAlgError, cho_factor, cho_solve, lstsq, qr
+from threadpoolctl import threadpool_limits
 
 from planner.errors import UserError
 from planner.surface import Surface
@@ -275,6 +276,14 @@ def fit_surface(points, k: int, holdout_fraction: float = 0.2, seed: int = 0, me
     on the rest; seeded, so repeatable). Raises `SurfaceError` naming ``source`` (a file name) for
     too few points, a degenerate extent or a rank-deficient design. See the module docstring for
     the solver (``method``: "auto", "gram" or "qr")."""
+    # The blocks are narrow (k^2 + 1 <= 101 columns): BLAS threads only add synchronisation, and
+    # on a loaded computer (the cycle runner, other processes) spinning OpenBLAS threads made the
+    # fit 10-25 times slower in measurements (docs/surface.md). One thread is faster and steadier.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _fit(points, k, holdout_fraction, seed, method, source, block_rows)
+
+
+def _fit(points, k, holdout_fraction, seed, method, source, block_rows) -> SurfaceFit:
     label = source or "point cloud"
     if method not in ("auto", "gram", "qr"):
         raise ValueError(f"method must be 'auto', 'gram' or 'qr', not {method!r}")
