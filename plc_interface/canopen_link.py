@@ -203,6 +203,7 @@ class CanopenLink(Link):
                 node.sdo.RESPONSE_TIMEOUT = self.timeout_s
                 node.sdo.MAX_RETRIES = 1  # canopen counts attempts: one request, no retry
                 net.add_node(node)
+                node.emcy.add_callback(self._emcy_logger(drive))
                 self.nodes[drive] = node
             net.connect()
             self.network = net
@@ -241,6 +242,16 @@ class CanopenLink(Link):
         self.nodes = {}
         self._cobs = {}
         self._stop_emulation()
+
+    def _emcy_logger(self, drive: str):
+        def on_emcy(err) -> None:
+            if err.code:
+                log.warning("%s: EMCY 0x%04X (%s), error register 0x%02X", self._label(drive), err.code,
+                            err.get_desc(), err.register)
+            else:
+                log.info("%s: EMCY error reset", self._label(drive))
+
+        return on_emcy
 
     def _start_emulation(self) -> None:
         # `?emulate=1` (virtual bus): the drives and their FMU plant in this process, for a bench

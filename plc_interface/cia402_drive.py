@@ -215,6 +215,7 @@ class Cia402Drive:
             log.debug("%s drive: %s -> %s (controlword 0x%04X)", self.name, self.state.value, new.value, cw)
             if self.state is State.FAULT:
                 self.error_code = cia402.ERR_NONE
+                self._emcy(cia402.ERR_NONE)
         self.state = new
         self.controlword = cw
 
@@ -225,6 +226,19 @@ class Cia402Drive:
         log.warning("%s drive (node %d): fault 0x%04X: %s", self.name, self.node.id, error_code, why)
         self.error_code = error_code
         self.state = State.FAULT  # the reaction (disable the power stage) completes within the SYNC
+        self._emcy(error_code)
+
+    def _emcy(self, error_code: int) -> None:
+        # The emergency message a CiA 301 device sends on entering (or clearing) a fault.
+        if not self.node.has_network():
+            return
+        try:
+            if error_code:
+                self.node.emcy.send(error_code, 0x01)  # error register bit 0: generic error
+            else:
+                self.node.emcy.reset()
+        except (can.CanError, RuntimeError) as exc:
+            log.warning("%s drive: EMCY not sent: %s", self.name, exc)
 
     def check_heartbeat(self, now: float) -> None:
         if self.consumer_time_s <= 0 or self.last_master_heartbeat is None:

@@ -123,3 +123,31 @@ def test_the_projects_eds_declares_the_same_pdo_mapping_and_objects(node_id):
     assert od[0x6502].default & cia402.SUPPORTED_MODE_VL_BIT
     assert od[0x6042].data_type == canopen.objectdictionary.INTEGER16  # vl target velocity, rpm
     assert od[0x6044].data_type == canopen.objectdictionary.INTEGER16  # vl velocity actual, rpm
+
+
+def test_the_eds_object_lists_match_its_object_sections():
+    import configparser
+    import re
+
+    eds = configparser.RawConfigParser(inline_comment_prefixes=(";",))
+    eds.optionxform = str
+    eds.read(eds_path())
+    listed = set()
+    for section in ("MandatoryObjects", "OptionalObjects", "ManufacturerObjects"):
+        n = int(eds.get(section, "SupportedObjects"))
+        entries = {int(eds.get(section, str(i)), 16) for i in range(1, n + 1)}
+        assert len(entries) == n, section
+        listed |= entries
+    defined = {int(s, 16) for s in eds.sections() if re.fullmatch(r"[0-9A-F]{4}", s)}
+    assert listed == defined
+    for index in defined:
+        sec = f"{index:04X}"
+        subs = [s for s in eds.sections() if s.startswith(sec + "sub")]
+        if int(eds.get(sec, "ObjectType"), 0) in (0x8, 0x9):
+            assert int(eds.get(sec, "SubNumber")) == len(subs), sec
+        else:
+            assert not subs, sec
+    # CiA 301 mandatory objects, and the manufacturer range holds only manufacturer objects.
+    assert {0x1000, 0x1001, 0x1018} <= defined
+    assert all(0x2000 <= int(eds.get("ManufacturerObjects", str(i)), 16) < 0x6000
+               for i in range(1, int(eds.get("ManufacturerObjects", "SupportedObjects")) + 1))

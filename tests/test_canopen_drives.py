@@ -146,7 +146,7 @@ def _run_to_speed(link, h_mA=10.0, c_mA=8.0, n=60):
     return fb
 
 
-def test_heartbeat_loss_trips_both_drives_until_a_fault_reset(rig, bench):
+def test_heartbeat_loss_trips_both_drives_until_a_fault_reset(rig, bench, caplog):
     link, emu, plant = bench
     fb = _run_to_speed(link)
     assert fb.hoist_speed_rpm > 500
@@ -159,6 +159,9 @@ def test_heartbeat_loss_trips_both_drives_until_a_fault_reset(rig, bench):
     assert fb.status_word & STATUS_FAULT and fb.status_word & STATUS_WATCHDOG
     assert fb.fault_code == ERR_HEARTBEAT
     assert not fb.status_word & STATUS_RUNNING
+    # Each drive announced its fault with an emergency message, which the master logs.
+    emcy = [r.getMessage() for r in caplog.records if "EMCY 0x8130" in r.getMessage()]
+    assert any("node 1 (hoist)" in m for m in emcy) and any("node 2 (crowd)" in m for m in emcy)
     # Zero speed: the tripped drives give the plant no reference and it brakes to a stand.
     for _ in range(100):
         fb = cycle(link, Setpoints(10.0, 8.0, RUN))
