@@ -448,7 +448,8 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
 @dataclass(frozen=True)
 class RunSummary:
     label: str
-    J: float | None
+    J: float | None  # the plan's objective, as the planner recorded it
+    J_actual: float | None  # Eq. 17 on the actual t_f, V and energy (weights and bounds of the rig)
     V_m3: float | None
     fill_factor: float | None
     t_f_s: float | None
@@ -457,9 +458,35 @@ class RunSummary:
     truncated: bool
 
 
+def _attached_rig(rec: Recording) -> dict:
+    for name, data in rec.attachments.items():
+        if name.endswith(".toml") and name.startswith("rig"):
+            try:
+                return tomllib.loads(data.decode())
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError):
+                return {}
+    return {}
+
+
+def objective_J(t_f_s: float, V_m3: float, energy_J: float, rig: dict) -> float | None:
+    """Eq. 17 with the normalisation of Eq. 27: J = Σ w_i (J_i − J_i,min)/(J_i,max − J_i,min),
+    J1 = t_f (Eq. 12), J2 = |1 − V/V_n| (Eq. 13), J3 = (E_h + E_c)/V in kWh/m³ (Eq. 14).
+    Weights, bounds and V_n from a rig table ([objective], [limits]); None if it lacks them."""
+    try:
+        obj, vn = rig["objective"], float(rig["limits"]["V_n_m3"])
+        w = [float(x) for x in obj["weights"]]
+        bounds = [obj["J1_s"], obj["J2"], obj["J3_kWh_m3"]]
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not V_m3 or V_m3 <= 0:
+        return None
+    js = (t_f_s, abs(1.0 - V_m3 / vn), energy_J / J_PER_KWH / V_m3)
+    return float(sum(wi * (j - lo) / (hi - lo) for wi, j, (lo, hi) in zip(w, js, bounds)))
+
+
 def summarise_runs(recs: list[Recording]) -> list[RunSummary]:
-    """The Table 5 columns per run (J from the metadata when the planner put it there, actual V,
-    fill factor, t_f, energy per volume) and each run's RMSE against the first run's actual."""
+    """The Table 5 columns per run (J as planned and as achieved, actual V, fill factor, t_f,
+    energy per volume) and each run's RMSE against the first run's actual."""
     out = []
     ref = recs[0].feedback if recs else {}
     for rec in recs:
@@ -469,12 +496,13 @@ def summarise_runs(recs: list[Recording]) -> list[RunSummary]:
         t_f = _meta_float(rec, "t_f_s")
         if t_f is None and rec.plan.get("t_s") is not None and len(rec.plan["t_s"]):
             t_f = float(np.nanmax(rec.plan["t_s"]))
+        j_act = objective_J(t_f, vol, e_a, _attached_rig(rec)) if None not in (t_f, vol, e_a) else None
         rm = {}
         fb = rec.feedback
         for name in SIGNALS:
             if name in fb and name in ref and "t_s" in fb and "t_s" in ref:
                 t, p, a = align(ref["t_s"], ref[name], fb["t_s"], fb[name])
                 rm[name] = rmse(p, a)
-        out.append(RunSummary(rec.label, _meta_float(rec, "J"), vol, ff, t_f,
+        out.append(RunSummary(rec.label, _meta_float(rec, "J"), j_act, vol, ff, t_f,
                               e_a / J_PER_KWH / vol if e_a is not None and vol else None, rm, rec.truncated))
     return out

@@ -175,3 +175,18 @@ def test_energy_from_forces_and_speeds_when_no_energy_columns(tmp_path):
     assert comp["energy.actual_J"].value == pytest.approx(2.0 * 230.0)
     assert comp["energy.error_pct"].value == pytest.approx(15.0)
     assert comp["energy.error_pct"].passed is False  # limit 10 %
+
+
+def test_objective_of_an_actual_run_by_eq_17_with_the_rig_bounds():
+    import tomllib
+
+    from hil.rig import default_rig_text
+    from logs.compare import objective_J
+
+    rig = tomllib.loads(default_rig_text())
+    # Table 5, 6-D poly: t_f 13.2 s, V 0.1452 m3, E_per 0.1061 kWh/m3.
+    E_J = 0.1061 * 0.1452 * 3.6e6
+    J = objective_J(13.2, 0.1452, E_J, rig)
+    expected = 0.4 * (13.2 - 8) / 8 + 0.3 * abs(1 - 0.1452 / 0.16) / 2 + 0.3 * 0.1061 / 0.03
+    assert J == pytest.approx(expected)
+    assert objective_J(13.2, 0.1452, E_J, {}) is None  # no rig attached: not computable
