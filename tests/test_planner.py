@@ -198,3 +198,25 @@ def test_hil_plan_all_on_the_sample_pile_writes_plan_setpoints_figures_and_table
     for name in ("fig11_convergence.png", "fig12_ptp.png", "fig12_tvp.png", "fig12_ls.png", "table5.md"):
         assert (out / name).stat().st_size > 1000 or name == "table5.md"
     assert "PTP" in (out / "table5.md").read_text()
+
+
+def test_plan_dig_on_points_fits_the_surface_and_reports_the_fit():
+    x, y = np.meshgrid(np.linspace(-2.0, 4.0, 61), np.linspace(1.2, 4.2, 121))
+    surf = pile()
+    points = np.column_stack([x.ravel(), y.ravel(), surf(x, y).ravel()])
+    p = plan_dig(points, RIG_LONG, "ptp", k=8, check=False)
+    assert p.surface_fit is not None and p.surface_fit.k == 8 and p.surface_fit.r2 > 0.99
+    fit = p.to_json_dict()["surface_fit"]
+    assert fit["k"] == 8 and fit["rmse_m"] < 0.05
+    assert p.surface.k == 8
+
+
+def test_hil_plan_start_option_is_checked(tmp_path, capsys):
+    from hil.cli import main
+
+    cloud = _cloud_file(tmp_path, pile())
+    assert main(["plan", str(cloud), "--start", "1.9", "--out", str(tmp_path / "a")]) == 2
+    assert "expected Y,Z" in capsys.readouterr().err
+    assert main(["plan", str(cloud), "--start", "3.3,0.0", "--out", str(tmp_path / "b")]) == 2
+    assert "from the toe" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
