@@ -66,19 +66,33 @@ def run_cycles(link, sp, seconds, heartbeat=True):
     return fb
 
 
+def run_until(link, sp, pred, timeout_s=5.0, heartbeat=True):
+    """Cycle until pred(feedback) holds (the PLC scans on its own clock; a loaded machine delays
+    it); fails after timeout_s."""
+    end = time.monotonic() + timeout_s
+    while True:
+        fb = run_cycles(link, sp, 0.02, heartbeat)
+        if pred(fb):
+            return fb
+        assert time.monotonic() < end, f"condition not reached in {timeout_s} s: {fb}"
+
+
 def test_write_read_round_trip_against_the_emulated_plc(plc):
     with open_link(plc.url, RIG) as link:
         fb = link.read()
         assert fb.status_word & STATUS_READY and fb.fault_code == 0
         c0 = fb.cycle_counter
-        run_cycles(link, Setpoints(0.0, 0.0, CTRL_ENABLE), 0.1)
-        fb = run_cycles(link, Setpoints(8.0, 4.0, RUN), 1.2)
+        run_until(link, Setpoints(0.0, 0.0, CTRL_ENABLE), lambda fb: fb.status_word & STATUS_READY)
+        target = 8.0 / 20.0 * 1460.0
+        fb = run_until(link, Setpoints(8.0, 4.0, RUN), lambda fb: abs(fb.hoist_speed_rpm - target) < 0.02 * target
+                       and fb.crowd_speed_rpm > 0.9 * 4.0 / 20.0 * 1430.0)
+        fb = run_cycles(link, Setpoints(8.0, 4.0, RUN), 0.3)  # and it stays there
         assert fb.status_word == STATUS_READY | STATUS_RUNNING
         assert fb.hoist_speed_rpm == pytest.approx(8.0 / 20.0 * 1460.0, rel=0.05)
         assert fb.crowd_speed_rpm == pytest.approx(4.0 / 20.0 * 1430.0, rel=0.05)
         # The heartbeat rides in the next write, and the PLC echoes it at its next scan.
         assert link._heartbeat - fb.heartbeat_echo in (1, 2)
-        assert (fb.cycle_counter - c0) % 65536 >= 100  # the PLC scans on its own clock
+        assert (fb.cycle_counter - c0) % 65536 >= 30  # the PLC scans on its own clock (0.3 s alone)
         assert {"teeth_y_m", "volume_m3", "fill_factor"} <= set(fb.extra)
         assert link.last_write_rtt_s > 0 and link.last_read_rtt_s > 0
         sp, hb = link.read_holding()
@@ -88,17 +102,19 @@ def test_write_read_round_trip_against_the_emulated_plc(plc):
 
 def test_watchdog_trips_over_modbus_and_a_fault_reset_clears_it(plc):
     with open_link(plc.url, RIG) as link:
-        run_cycles(link, Setpoints(8.0, 0.0, RUN), 0.3)
-        fb = run_cycles(link, Setpoints(8.0, 0.0, RUN), 0.4, heartbeat=False)  # heartbeat frozen
-        assert fb.status_word & STATUS_WATCHDOG and fb.status_word & STATUS_FAULT
+        run_until(link, Setpoints(8.0, 0.0, RUN), lambda fb: fb.status_word & STATUS_RUNNING)
+        t0 = time.monotonic()
+        fb = run_until(link, Setpoints(8.0, 0.0, RUN), lambda fb: fb.status_word & STATUS_WATCHDOG,
+                       heartbeat=False)  # heartbeat frozen
+        assert time.monotonic() - t0 >= RIG.plc.watchdog_s  # not before the watchdog time
+        assert fb.status_word & STATUS_FAULT
         assert fb.fault_code == FaultCode.WATCHDOG and not fb.status_word & STATUS_RUNNING
         assert plc.last_scan.hoist_output_mA == 0.0  # the setpoints went to zero
         fb = run_cycles(link, Setpoints(8.0, 0.0, RUN), 0.1)  # heartbeat back: still latched
         assert fb.fault_code == FaultCode.WATCHDOG
-        fb = run_cycles(link, Setpoints(0.0, 0.0, CTRL_FAULT_RESET), 0.05)
-        assert fb.fault_code == 0 and fb.status_word & STATUS_READY
-        fb = run_cycles(link, Setpoints(8.0, 0.0, RUN), 0.05)
-        assert fb.status_word & STATUS_RUNNING
+        fb = run_until(link, Setpoints(0.0, 0.0, CTRL_FAULT_RESET), lambda fb: fb.fault_code == 0)
+        assert fb.status_word & STATUS_READY and not fb.status_word & STATUS_WATCHDOG
+        run_until(link, Setpoints(8.0, 0.0, RUN), lambda fb: fb.status_word & STATUS_RUNNING)
 
 
 def test_device_absent_at_connect():

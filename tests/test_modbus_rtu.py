@@ -16,7 +16,7 @@ import pytest
 from hil.rig import load_rig
 from plc_interface.emulated_plc import EmulatedPLC
 from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
-from plc_interface.link import CTRL_ENABLE, STATUS_READY, LinkError, Setpoints, open_link
+from plc_interface.link import STATUS_READY, LinkError, Setpoints, open_link
 from plc_interface.modbus_link import LinkUnreachable, ModbusRtuLink, WrongUnitId
 
 RIG = load_rig()
@@ -53,13 +53,14 @@ def test_rtu_link_writes_and_reads_the_emulated_plc(rtu_plc):
     assert isinstance(link, ModbusRtuLink) and link.port == tty
     with link:
         for _ in range(5):
-            link.write(Setpoints(6.0, 3.0, CTRL_ENABLE))
+            link.write(Setpoints(6.0, 3.0, 0))  # stopped: the plant rests on its brakes
             link.heartbeat()
             fb = link.read()
             time.sleep(0.01)
         assert fb.status_word & STATUS_READY and fb.fault_code == 0
-        assert link.read_holding() == (Setpoints(6.0, 3.0, CTRL_ENABLE), link._heartbeat - 1)
+        assert link.read_holding() == (Setpoints(6.0, 3.0, 0), link._heartbeat - 1)
         assert fb.hoist_force_N == pytest.approx(plc.last_scan.feedback.hoist_force_N, rel=1e-3)
+        assert fb.hoist_force_N > 100
     # RTU and TCP serve one register image.
     with open_link(plc.url, RIG) as tcp:
         assert tcp.read_holding()[0] == Setpoints(0.0, 0.0, 8)  # the RTU link's stop() on exit
