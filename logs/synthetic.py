@@ -98,8 +98,9 @@ def record_synthetic_run(
 ) -> Path:
     """Record a synthetic run. realtime_factor > 0 paces cycles at cycle_s * factor of wall
     time (the SIGKILL test needs flushes to happen mid-run); 0 runs as fast as possible.
-    events: (t_s, level, kind, message). progress_path: a file that gets a line after each
-    flush (so a test knows how much is on disk)."""
+    events: (t_s, level, kind, message). progress_path: a file that gets a line
+    "messages_on_disk cycles_played" whenever more messages have reached the disk (so a test
+    knows how much a kill must leave readable)."""
     profile = profile or synthetic_profile()
     resp = response or Response()
     act = actual_columns(profile, resp)
@@ -118,7 +119,7 @@ def record_synthetic_run(
         rec.plan(profile, start_ns)
         rec.event(start_ns, "start", "synthetic run", t_s=0.0)
         wall0 = time.monotonic()
-        flushes = rec.flushes
+        on_disk = rec.flushed_messages
         sp_h, sp_c = profile["hoist_setpoint_mA"].tolist(), profile["crowd_setpoint_mA"].tolist()
         a = {k: v.tolist() for k, v in act.items()}
         for i, t_s in enumerate(t.tolist()):
@@ -135,10 +136,10 @@ def record_synthetic_run(
             )
             rec.timing(ns, cycle=i, scheduled_s=t_s, lateness_s=float(lateness[i]), write_rtt_s=2e-4, read_rtt_s=2e-4,
                        work_s=5e-4, overrun=bool(overrun[i]))
-            if progress_path is not None and rec.flushes != flushes:
-                flushes = rec.flushes
+            if progress_path is not None and rec.flushed_messages != on_disk:
+                on_disk = rec.flushed_messages
                 with open(progress_path, "a") as f:
-                    f.write(f"{rec.flushed_messages} {t_s}\n")
+                    f.write(f"{on_disk} {i + 1}\n")
             if realtime_factor > 0:
                 delay = wall0 + (i + 1) * profile.cycle_s * realtime_factor - time.monotonic()
                 if delay > 0:

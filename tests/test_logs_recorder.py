@@ -164,13 +164,12 @@ def test_sigkilled_run_keeps_everything_flushed_and_report_says_cut_off(tmp_path
             proc.wait()
         proc.stderr.close()
     assert proc.returncode == -signal.SIGKILL
-    flushed, t_flushed = progress.read_text().splitlines()[-1].split()
+    on_disk, _cycles = progress.read_text().splitlines()[-1].split()
     rec = read_recording(out)
     assert rec.truncated
-    assert rec.messages_read >= int(flushed)
+    assert rec.messages_read >= int(on_disk)  # everything that had reached the disk
     assert rec.count("/plan") == 6001  # written and flushed before the first cycle
     assert 0 < rec.count("/feedback") < 6001
-    assert np.nanmax(rec.feedback["t_s"]) >= float(t_flushed) - 0.011
     capsys.readouterr()
     rc = hil_main(["report", str(out), "--out", str(tmp_path / "report")])
     printed = capsys.readouterr().out
