@@ -133,6 +133,7 @@ class CanopenLink(Link):
         self._hb_sent_s = -math.inf
         self._emulated = None
         self._plant = None
+        self._prev_sample: dict[str, tuple[float, int]] = {}
 
     # -- construction ----------------------------------------------------------------------------
     @classmethod
@@ -216,6 +217,7 @@ class CanopenLink(Link):
             for drive in DRIVES:
                 self.states[drive] = cia402.state_of(self._sdo_read(drive, 0x6041))
             self.sent_controlword = {d: 0 for d in DRIVES}
+            self._prev_sample = {}
             log.info("canopen link open on %s: hoist node %d, crowd node %d (%s, %s)", self.where,
                      self.node_ids["hoist"], self.node_ids["crowd"], self.states["hoist"].value,
                      self.states["crowd"].value)
@@ -460,6 +462,16 @@ class CanopenLink(Link):
             rx = dict(self._rx)
         return self._feedback(rx)
 
+    def _acceleration_rad_s2(self, drive: str, speed_rpm: float, count: int) -> float:
+        """Motor acceleration from successive velocity actual samples, one SYNC (one rig PLC
+        cycle) apart per cycle-counter step; 0 for the first sample or a restarted counter."""
+        prev = self._prev_sample.get(drive)
+        self._prev_sample[drive] = (speed_rpm, count)
+        if prev is None or count <= prev[1]:
+            return 0.0
+        dt = (count - prev[1]) * self.rig.plc.cycle_s
+        return (speed_rpm - prev[0]) * (2.0 * math.pi / 60.0) / dt
+
     def _feedback(self, rx: dict[int, bytes]) -> Feedback:
         vals: dict[str, dict[str, float]] = {}
         for drive in DRIVES:
@@ -473,9 +485,11 @@ class CanopenLink(Link):
             self.states[drive] = state
             p = getattr(self.rig.drives, drive)
             torque_Nm = torque_pm / 1000.0 * self.rated_torque_Nm[drive]
+            accel = self._acceleration_rad_s2(drive, float(speed), count)
+            k = p.gear_ratio * p.efficiency / p.radius_m
             vals[drive] = dict(sw=sw, state=state, speed=float(speed), torque=torque_Nm,
-                               force=torque_Nm * p.gear_ratio * p.efficiency / p.radius_m,
-                               err=err, echo=echo, count=count)
+                               statics=torque_Nm * k, force=(torque_Nm - p.inertia_kgm2 * accel) * k,
+                               accel=accel, err=err, echo=echo, count=count)
         h, c = vals["hoist"], vals["crowd"]
         states = (h["state"], c["state"])
         faulted = any(s in (State.FAULT, State.FAULT_REACTION_ACTIVE) for s in states)
@@ -493,6 +507,8 @@ class CanopenLink(Link):
         extra = {}
         for drive, v in vals.items():
             extra[f"{drive}_torque_Nm"] = v["torque"]
+            extra[f"{drive}_force_statics_N"] = v["statics"]  # T i eta / r, motor inertia not removed
+            extra[f"{drive}_accel_rad_s2"] = v["accel"]
             extra[f"{drive}_statusword"] = float(v["sw"])
             extra[f"{drive}_error_code"] = float(v["err"])
             extra[f"{drive}_heartbeat_echo"] = float(v["echo"])

@@ -322,6 +322,11 @@ class EmulatedDrives:
     def __exit__(self, *exc) -> None:
         self.stop()
 
+    def outputs(self):
+        """The plant's outputs after the last SYNC's step (waits for a step in progress)."""
+        with self._lock:
+            return self.last_outputs
+
     @property
     def hoist(self) -> Cia402Drive:
         return self.drives["hoist"]

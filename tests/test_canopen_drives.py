@@ -90,13 +90,15 @@ def test_the_whole_state_machine_with_the_fmu_plant(rig, bench):
     assert states(link) == (State.OPERATION_ENABLED,) * 2
     assert fb.status_word & STATUS_RUNNING and fb.status_word & STATUS_READY
     assert emu.hoist.target_rpm == round(h_rpm) and emu.crowd.target_rpm == round(c_rpm)
-    counters, echoes, sent = [], [], []
+    counters, echoes, sent, forces, plant_forces = [], [], [], [], [emu.outputs()["hoist_force_N"]]
     for _ in range(150):
         link.write(Setpoints(h_mA, c_mA, RUN))
         sent.append(link.heartbeat())
         fb = link.read()
         counters.append(fb.cycle_counter)
         echoes.append(fb.heartbeat_echo)
+        forces.append((fb.hoist_force_N, fb.extra["hoist_force_statics_N"]))
+        plant_forces.append(emu.outputs()["hoist_force_N"])
     assert np.all(np.diff(counters) == 1)  # one plant step per SYNC, none lost or doubled
     # The counter rides in the RPDO written before heartbeat(): the echo is the previous cycle's.
     assert echoes[1:] == sent[:-1]
@@ -109,6 +111,13 @@ def test_the_whole_state_machine_with_the_fmu_plant(rig, bench):
     assert fb.hoist_force_N == pytest.approx(out["hoist_force_N"], rel=0.03, abs=40)
     assert fb.crowd_force_N == pytest.approx(out["crowd_force_N"], rel=0.03, abs=40)
     assert fb.hoist_force_N > 1000  # the hoist holds the dipper: a real load, not a zero
+    # While the motor accelerates, its torque also accelerates its own inertia: removing J dw/dt
+    # (w from successive velocity samples) brings the estimate to the plant's rope force.
+    # Sample k carries the plant's state after step k - 1, hence the shift by one.
+    est, statics = np.array(forces[:40]).T
+    rope = np.array(plant_forces[:40])
+    err_comp, err_statics = np.sqrt(np.mean((est - rope) ** 2)), np.sqrt(np.mean((statics - rope) ** 2))
+    assert err_comp < 0.5 * err_statics, (err_comp, err_statics)
 
     # Enable without run: disable operation -> switched on; the plant's brakes stop the motion.
     fb = cycle(link, Setpoints(h_mA, c_mA, CTRL_ENABLE))
