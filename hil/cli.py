@@ -14,6 +14,7 @@ from planner.errors import UserError
 # Modules under hil.commands, each with register(subparsers). Keep one line per module.
 COMMANDS = [
     "rig",
+    "surface",
     "fmu",
     "plan",
     "run",
