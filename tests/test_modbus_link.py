@@ -11,6 +11,7 @@ import time
 import pytest
 from pymodbus.client import ModbusTcpClient
 
+from hil.cli import main
 from hil.rig import load_rig, parse_rig
 from plc_interface.emulated_plc import EmulatedPLC, EmulatedPlcError
 from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
@@ -108,6 +109,7 @@ def test_watchdog_trips_over_modbus_and_a_fault_reset_clears_it(plc):
                        heartbeat=False)  # heartbeat frozen
         assert time.monotonic() - t0 >= RIG.plc.watchdog_s  # not before the watchdog time
         assert fb.status_word & STATUS_FAULT
+        assert main(["link", "check", plc.url]) == 1  # a check against a faulted PLC fails
         assert fb.fault_code == FaultCode.WATCHDOG and not fb.status_word & STATUS_RUNNING
         assert plc.last_scan.hoist_output_mA == 0.0  # the setpoints went to zero
         fb = run_cycles(link, Setpoints(8.0, 0.0, RUN), 0.1)  # heartbeat back: still latched
@@ -189,3 +191,13 @@ def test_connection_lost_then_one_reconnect_when_the_plc_comes_back(fmu_path):
 def test_a_port_in_use_is_a_clear_error(plc, fmu_path):
     with pytest.raises(EmulatedPlcError, match="port in use"):
         start_plc(fmu_path, port=plc.address[1])
+
+
+def test_a_heartbeat_without_a_write_goes_out_on_its_own(plc):
+    with open_link(plc.url, RIG) as link:
+        link.write(Setpoints(1.0, 2.0, 0))
+        assert link.read_holding()[1] == 0
+        hb = link.heartbeat()  # rides in the next write
+        assert link.read_holding()[1] == 0
+        hb = link.heartbeat()  # no write since the last heartbeat: sent now
+        assert link.read_holding() == (Setpoints(1.0, 2.0, 0), hb)
