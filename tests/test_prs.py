@@ -179,3 +179,43 @@ def test_rank_deficient_cloud_is_refused():
     with pytest.raises(SurfaceError, match=r"scan\.las: the points do not determine a k = 6 surface"):
         fit_surface(pts, 6, source="scan.las")
     assert fit_surface(pts, 3, source="scan.las").r2 > 0.9  # three lines do carry a k = 3 surface
+
+
+# --- hil surface -------------------------------------------------------------------------------
+
+
+def test_hil_surface_writes_table_json_and_figures(tmp_path, capsys):
+    import json
+
+    from hil.cli import main
+
+    xy = lidar_like(6000, seed=12)
+    cloud = tmp_path / "pile.xyz"
+    np.savetxt(cloud, np.column_stack([xy, pile_z(xy[:, 0], xy[:, 1])]), fmt="%.4f")
+    rig = tmp_path / "rig.toml"
+    rig.write_text("[surface]\nk_grid = [2, 4, 6]\n")
+    out = tmp_path / "out"
+    assert main(["surface", str(cloud), "--rig", str(rig), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "chosen k =" in text and "hold-out R2" in text and str(out / "surface.json") in text
+    doc = json.loads((out / "surface.json").read_text())
+    assert [r["k"] for r in doc["table"]] == [2, 4, 6] and doc["k_from"] == "rule"
+    s = Surface.from_dict(doc["surface"])
+    assert s.k == doc["chosen_k"]
+    assert np.abs(s(xy[:, 0], xy[:, 1]) - pile_z(xy[:, 0], xy[:, 1])).mean() < 0.1
+    for png in ("fig9_surface_residual.png", "fig10_r2_time.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # --k writes that order even when the rule would pick another
+    assert main(["surface", str(cloud), "--rig", str(rig), "--k", "3", "--out", str(out), "--no-figures"]) == 0
+    doc = json.loads((out / "surface.json").read_text())
+    assert doc["k"] == 3 and doc["k_from"] == "--k" and Surface.from_dict(doc["surface"]).k == 3
+
+
+def test_hil_surface_bad_cloud_exits_2_with_the_reason(tmp_path, capsys):
+    from hil.cli import main
+
+    bad = tmp_path / "scan.csv"
+    bad.write_text("x,y,z\n1,2,3\n1,nan,3\n")
+    assert main(["surface", str(bad), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "scan.csv" in err and "NaN or inf" in err and "Traceback" not in err
