@@ -11,13 +11,15 @@ flattened with dots (`extra.fill_factor`), plus `log_time_ns` from the MCAP reco
 from __future__ import annotations
 
 import logging
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import orjson
-from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+import zstandard
+from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from planner.errors import UserError
 
@@ -122,6 +124,34 @@ def _columns(rows: list[dict], log_times: list[int]) -> dict[str, np.ndarray]:
     return cols
 
 
+_HEAD = struct.Struct("<BQ")
+_MESSAGE = struct.Struct("<HIQQ")
+
+
+def _chunk_records(chunk: Chunk):
+    """The records of a chunk. Chunks of messages only (what `logs.recorder` writes) are parsed
+    here with struct, about three times faster than the generic record reader; anything else
+    goes to the `mcap` package."""
+    if chunk.compression == "zstd":
+        raw = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "":
+        raw = chunk.data
+    else:
+        return breakup_chunk(chunk)
+    out = []
+    pos, end = 0, len(raw)
+    while pos < end:
+        opcode, length = _HEAD.unpack_from(raw, pos)
+        if opcode != 0x05:
+            return breakup_chunk(chunk)
+        channel_id, sequence, log_time, publish_time = _MESSAGE.unpack_from(raw, pos + 9)
+        body = pos + 9 + 22
+        out.append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time, publish_time=publish_time,
+                           data=raw[body : pos + 9 + length]))
+        pos += 9 + length
+    return out
+
+
 def read_recording(path: str | Path) -> Recording:
     """Read a recording, complete or cut off. Raises RecordingError for a file that is not an
     MCAP recording at all (missing, empty, wrong magic)."""
@@ -144,21 +174,34 @@ def read_recording(path: str | Path) -> Recording:
     cut_reason = ""
     n = 0
     with path.open("rb") as f:
-        reader = StreamReader(f, record_size_limit=path.stat().st_size + 1)
+        reader = StreamReader(f, emit_chunks=True, record_size_limit=path.stat().st_size + 1)
+
+        def add(message: Message) -> None:
+            nonlocal n
+            topic = channels.get(message.channel_id)
+            if topic is None:
+                return
+            try:
+                msg = orjson.loads(message.data)
+            except orjson.JSONDecodeError:
+                log.warning("%s: skipped a %s message that is not JSON", path, topic)
+                return
+            rows[topic].append(_flatten(msg))
+            times[topic].append(message.log_time)
+            n += 1
+
         try:
             for record in reader.records:
-                if isinstance(record, Message):
-                    topic = channels.get(record.channel_id)
-                    if topic is None:
-                        continue
-                    try:
-                        msg = orjson.loads(record.data)
-                    except orjson.JSONDecodeError:
-                        log.warning("%s: skipped a %s message that is not JSON", path, topic)
-                        continue
-                    rows[topic].append(_flatten(msg))
-                    times[topic].append(record.log_time)
-                    n += 1
+                if isinstance(record, Chunk):
+                    for r in _chunk_records(record):
+                        if isinstance(r, Message):
+                            add(r)
+                        elif isinstance(r, Channel):
+                            channels[r.id] = r.topic
+                            rows.setdefault(r.topic, [])
+                            times.setdefault(r.topic, [])
+                elif isinstance(record, Message):
+                    add(record)
                 elif isinstance(record, Channel):
                     channels[record.id] = record.topic
                     rows.setdefault(record.topic, [])
@@ -169,8 +212,6 @@ def read_recording(path: str | Path) -> Recording:
                     attachments[record.name] = bytes(record.data)
                 elif isinstance(record, Footer):
                     complete = True
-                elif isinstance(record, Schema):
-                    pass
         except Exception as exc:  # noqa: BLE001 - a cut record ends in struct.error, EOFError, zstd errors ...
             cut_reason = f"reading stopped at a cut record ({type(exc).__name__})"
             log.debug("%s: stream ended early: %r", path, exc)
