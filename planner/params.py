@@ -90,6 +90,19 @@ class Bounds(Range):
     p_y_tf_m: tuple[float, float]
     p_z_tf_m: tuple[float, float]
     t_f_s: tuple[Pos, Pos]
+    # the baselines (the paper gives no bounds for them; docs/deviations.md)
+    tvp_switch_1_frac: tuple[Annotated[float, Field(gt=0, lt=1)], Annotated[float, Field(gt=0, lt=1)]] = (0.05, 0.45)
+    tvp_switch_2_frac: tuple[Annotated[float, Field(gt=0, lt=1)], Annotated[float, Field(gt=0, lt=1)]] = (0.55, 0.95)
+    ls_rho0_frac: tuple[Pos, Pos] = (0.5, 1.0)
+    ls_sweep_deg: tuple[Pos, Pos] = (30.0, 120.0)
+    ls_cutting_angle_deg: tuple[Annotated[float, Field(gt=0, lt=90)], Annotated[float, Field(gt=0, lt=90)]] = (45.0, 89.0)
+
+    @model_validator(mode="after")
+    def _tvp_order(self):
+        if self.tvp_switch_1_frac[1] >= self.tvp_switch_2_frac[0]:
+            raise ValueError("tvp_switch_1_frac must end below the start of tvp_switch_2_frac "
+                             "(acceleration ends before deceleration starts)")
+        return self
 
 
 class Objective(Range):

@@ -150,14 +150,6 @@ def ls_path(x, start_yz_m, n: int, pivot_yz_m) -> TeethPath:
                      d2y * phid * phid + d1y * phidd, d2z * phid * phid + d1z * phidd)
 
 
-# Bounds of the baselines: the paper gives none ([X]); the end pose and t_f use Table 3's.
-TVP_SWITCH_1 = (0.05, 0.45)  # t_1 / t_f: end of the acceleration phase
-TVP_SWITCH_2 = (0.55, 0.95)  # t_2 / t_f: start of the deceleration phase
-LS_RHO0_FRACTION = (0.5, 1.0)  # rho_0 / |start - O|: pole between the start pose and the shaft
-LS_SWEEP_DEG = (30.0, 120.0)  # theta_p, polar angle swept
-LS_CUTTING_ANGLE_DEG = (45.0, 89.0)  # delta, between the spiral's tangent and its radius
-
-
 @dataclass(frozen=True)
 class Method:
     """A planner: its decision variables, their box, and the path they describe."""
@@ -178,7 +170,8 @@ class Method:
 
 
 def make_method(name: str, bounds: Bounds, start_yz_m, pivot_yz_m) -> Method:
-    """The PTP, TVP or LS method with its box (Table 3 for PTP and the shared end pose/t_f)."""
+    """The PTP, TVP or LS method with its box: Table 3 for PTP and for the end pose and t_f that
+    all share; rig bounds.tvp_* and bounds.ls_* ([X]) for the baselines' own variables."""
     py, pz, tf = bounds.p_y_tf_m, bounds.p_z_tf_m, bounds.t_f_s
     if name == "ptp":
         lo = np.array([bounds.c_y6[0], bounds.c_z6[0], py[0], pz[0], tf[0]])
@@ -186,18 +179,16 @@ def make_method(name: str, bounds: Bounds, start_yz_m, pivot_yz_m) -> Method:
         return Method("ptp", ("c_y6", "c_z6", "p_y_tf_m", "p_z_tf_m", "t_f_s"), lo, hi,
                       ptp_path, np.full(5, 0.5))
     if name == "tvp":
-        lo = np.array([TVP_SWITCH_1[0], TVP_SWITCH_2[0], py[0], TVP_SWITCH_1[0], TVP_SWITCH_2[0],
-                       pz[0], tf[0]])
-        hi = np.array([TVP_SWITCH_1[1], TVP_SWITCH_2[1], py[1], TVP_SWITCH_1[1], TVP_SWITCH_2[1],
-                       pz[1], tf[1]])
+        s1, s2 = bounds.tvp_switch_1_frac, bounds.tvp_switch_2_frac
+        lo = np.array([s1[0], s2[0], py[0], s1[0], s2[0], pz[0], tf[0]])
+        hi = np.array([s1[1], s2[1], py[1], s1[1], s2[1], pz[1], tf[1]])
         return Method("tvp", ("t_y1_frac", "t_y2_frac", "p_y_tf_m", "t_z1_frac", "t_z2_frac",
                               "p_z_tf_m", "t_f_s"), lo, hi, tvp_path, np.full(7, 0.5))
     if name == "ls":
         dist = math.hypot(pivot_yz_m[0] - start_yz_m[0], pivot_yz_m[1] - start_yz_m[1])
-        lo = np.array([LS_RHO0_FRACTION[0] * dist, math.radians(LS_SWEEP_DEG[0]),
-                       math.radians(LS_CUTTING_ANGLE_DEG[0]), tf[0]])
-        hi = np.array([LS_RHO0_FRACTION[1] * dist, math.radians(LS_SWEEP_DEG[1]),
-                       math.radians(LS_CUTTING_ANGLE_DEG[1]), tf[1]])
+        rf, sw, ca = bounds.ls_rho0_frac, bounds.ls_sweep_deg, bounds.ls_cutting_angle_deg
+        lo = np.array([rf[0] * dist, math.radians(sw[0]), math.radians(ca[0]), tf[0]])
+        hi = np.array([rf[1] * dist, math.radians(sw[1]), math.radians(ca[1]), tf[1]])
         pivot = (float(pivot_yz_m[0]), float(pivot_yz_m[1]))
 
         def path(x, start, n):
