@@ -7,11 +7,11 @@
         rec.event(ns, "fault", "hoist inverter fault 7", level="error", t_s=3.2)
 
 Crash tolerance: run metadata and attachments are written outside chunks at once; messages go
-into zstd chunks that are closed and flushed to the OS about once a second (or every
-`flush_max_messages`, whichever comes first), so a run killed with SIGKILL loses at most the
-last second (`logs.reader` recovers the rest). `finish()` (in
+into chunks that are closed about once a second (or every `flush_max_messages`, whichever comes
+first) and then compressed and handed to the OS by the writer's thread, so a run killed with
+SIGKILL loses at most the last second (`logs.reader` recovers the rest). `finish()` (in
 `__exit__`, also on an exception) writes the summary and footer that make the file complete.
-One writer, one thread: the MCAP writer has no locking.
+Call a Recorder from one thread (the runner's cycle); the file format is in `logs.mcap_writer`.
 """
 
 from __future__ import annotations
@@ -43,9 +43,8 @@ class Recorder:
                  flush_max_messages: int = 1000):
         self.path = Path(path)
         self.flush_interval_s = float(flush_interval_s)
-        # A flush stalls the cycle for a time proportional to the open chunk (compression and
-        # index); at a 1 ms cycle (3000 messages a second) a cap of 1000 messages keeps the
-        # stall to a fraction of a cycle and out of the p99 (one cycle in 333).
+        # Bounds the chunk (and the data a crash can lose) at fast cycles: at 1 ms, 3000
+        # messages a second, a chunk is closed every third of a second.
         self.flush_max_messages = int(flush_max_messages)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
