@@ -21,6 +21,10 @@ from planner.surface import Surface
 
 MODEL_IDENTIFIER = "ShovelDrive"
 MAX_K = 10  # largest PRS order the FMU carries (Eq. 2, k <= 10)
+# FMI 3.0 value references are unique across types: Float64 keep their index, the others are offset
+VR3_INT_BASE = 10000
+VR3_BOOL_BASE = 20000
+VR3_TIME = 30000  # FMI 3.0's independent variable "time"
 INF = math.inf
 
 
@@ -287,6 +291,9 @@ def c_header(table: tuple[Variable, ...], guid: str) -> str:
         "#include <math.h>",
         f'#define MODEL_GUID "{guid}"',
         f"#define MAX_K {MAX_K}",
+        f"#define VR3_INT_BASE {VR3_INT_BASE}u",
+        f"#define VR3_BOOL_BASE {VR3_BOOL_BASE}u",
+        f"#define VR3_TIME {VR3_TIME}u",
     ]
     for typ, prefix, ctype in (("Real", "R", "double"), ("Integer", "I", "int"), ("Boolean", "B", "int")):
         vs = _by_type(table, typ)
@@ -378,6 +385,73 @@ def model_description_xml(table: tuple[Variable, ...], guid: str, step_s: float 
     out += [f'      <Unknown index="{i}"/>' for i in outputs]
     out += ["    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>"]
     return "\n".join(out) + "\n"
+
+
+def vr3(v: Variable) -> int:
+    """The variable's FMI 3.0 value reference."""
+    return v.vr + {"Real": 0, "Integer": VR3_INT_BASE, "Boolean": VR3_BOOL_BASE}[v.type]
+
+
+FMI3_TYPE = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
+
+
+def model_description_xml3(table: tuple[Variable, ...], token: str, step_s: float = 0.01, internal_step_s: float = 0.001,
+                           description: str = "Hoist and crowd drives of an electric rope shovel") -> str:
+    """modelDescription.xml (FMI 3.0 co-simulation) for the variable table."""
+    used_units = sorted({v.unit for v in table if v.unit and v.type == "Real"} | {"s"})
+    out = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        "<fmiModelDescription",
+        '  fmiVersion="3.0"',
+        f'  modelName="{MODEL_IDENTIFIER}"',
+        f'  instantiationToken="{token}"',
+        f"  description={quoteattr(description)}",
+        '  generationTool="shovel-hil fmu/build.py"',
+        '  variableNamingConvention="flat">',
+        f'  <CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" canHandleVariableCommunicationStepSize="true"',
+        f'    fixedInternalStepSize="{internal_step_s!r}" hasEventMode="false" canGetAndSetFMUState="false"',
+        '    canSerializeFMUState="false" providesDirectionalDerivatives="false" providesAdjointDerivatives="false"',
+        '    canBeInstantiatedOnlyOncePerProcess="false"/>',
+        "  <UnitDefinitions>",
+    ]
+    for u in used_units:
+        exps, factor = UNITS[u]
+        attrs = "".join(f' {k}="{e}"' for k, e in exps.items())
+        if factor != 1.0:
+            attrs += f' factor="{factor!r}"'
+        out.append(f'    <Unit name="{u}"><BaseUnit{attrs}/></Unit>')
+    out += [
+        "  </UnitDefinitions>",
+        "  <LogCategories>",
+        '    <Category name="logStatusError" description="errors: rejected parameters, bad call sequences"/>',
+        '    <Category name="logEvents" description="drive events: faults, brakes"/>',
+        "  </LogCategories>",
+        f'  <DefaultExperiment startTime="0.0" stopTime="14.0" stepSize="{step_s!r}"/>',
+        "  <ModelVariables>",
+        f'    <Float64 name="time" valueReference="{VR3_TIME}" causality="independent" variability="continuous" '
+        'unit="s" description="simulation time"/>',
+    ]
+    outputs = []
+    for v in table:
+        variability = "fixed" if v.causality == "parameter" else ("continuous" if v.type == "Real" else "discrete")
+        if v.causality == "output":
+            outputs.append(vr3(v))
+        unit = f' unit="{v.unit}"' if (v.unit and v.type == "Real") else ""
+        out.append(f'    <{FMI3_TYPE[v.type]} name="{v.name}" valueReference="{vr3(v)}" causality="{v.causality}" '
+                   f'variability="{variability}"{unit}{_start_attr(v)} description={quoteattr(v.description)}/>')
+    out += ["  </ModelVariables>", "  <ModelStructure>"]
+    out += [f'    <Output valueReference="{r}"/>' for r in outputs]
+    out += [f'    <InitialUnknown valueReference="{r}"/>' for r in outputs]
+    out += ["  </ModelStructure>", "</fmiModelDescription>"]
+    return "\n".join(out) + "\n"
+
+
+def build_description_xml3(sources: tuple[str, ...]) -> str:
+    """sources/buildDescription.xml of an FMI 3.0 source FMU."""
+    files = "\n".join(f'      <SourceFile name="{f}"/>' for f in sources)
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
+            f'  <BuildConfiguration modelIdentifier="{MODEL_IDENTIFIER}">\n    <SourceFileSet language="C99">\n'
+            f"{files}\n    </SourceFileSet>\n  </BuildConfiguration>\n</fmiBuildDescription>\n")
 
 
 def table_digest(table: tuple[Variable, ...]) -> str:

@@ -1,4 +1,4 @@
-"""`hil fmu build [--out DIR]` and `hil fmu validate [FMU]`."""
+"""`hil fmu build [--out DIR] [--fmi 2|3]` and `hil fmu validate [FMU]`."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ def register(sub) -> None:
     fs = p.add_subparsers(dest="fmu_command", metavar="ACTION", required=True)
     b = fs.add_parser("build", help="build ShovelDrive.fmu with gcc; prints its path as the last line")
     b.add_argument("--out", metavar="DIR", default=None, help="output directory (default: build/fmu)")
+    b.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="FMI version: 2 (ShovelDrive.fmu, default) or 3 (ShovelDrive-fmi3.fmu)")
     b.set_defaults(func=_build)
     v = fs.add_parser("validate", help="check an FMU with fmpy's validator; exit 1 if it finds problems")
     v.add_argument("fmu", metavar="FMU", nargs="?", default=None, help="the FMU (default: build it first)")
@@ -19,7 +21,7 @@ def register(sub) -> None:
 def _build(args) -> int:
     from fmu.build import build_fmu, default_out_dir
 
-    path = build_fmu(Path(args.out) if args.out else default_out_dir())
+    path = build_fmu(Path(args.out) if args.out else default_out_dir(), fmi_version=args.fmi)
     print(path.resolve())
     return 0
 
