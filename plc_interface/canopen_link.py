@@ -21,8 +21,10 @@ Per cycle: `write()` turns the setpoints (mA, as the PLC's analog references) in
 velocities with the rig's one scaling (`planner.signal.mA_to_rpm`) and the control word into
 the CiA 402 controlword that moves each drive one transition towards what was asked; one RPDO
 per drive. `read()` sends SYNC and waits for both drives' TPDOs. Forces come from the torque
-actual value through the drive train: F = T·i·η/r with T = 0x6077/1000 · 0x6076 (rig
-`drives.*`), i.e. the motor's air-gap torque at the rope or rack, inertia included.
+actual value through the drive train, F = (T - J dw/dt) i eta / r, with T = 0x6077/1000 * 0x6076,
+J, i, eta, r from the rig's `drives.*` and dw/dt from successive velocity actual samples (one rig
+PLC cycle apart per cycle-counter step): the rope and rack forces of Eq. 10, which the plant and
+the planner report. The plain statics T i eta / r (motor inertia included) is in `extra`.
 
 Round trip: `last_write_rtt_s` is the time to queue the RPDOs (CAN has no write confirmation);
 `last_read_rtt_s` runs from SYNC to the last TPDO of the cycle.
