@@ -82,23 +82,35 @@ def fig16_overlay(recs: list[Recording], path: str | Path, labels: list[str] | N
 
 
 def timing_histogram(rec: Recording, path: str | Path, cycle_s: float | None = None) -> Path:
-    """Histogram of the cycle lateness (ms), log count axis, with p50/p99 and the cycle marked."""
-    late = rec.timing.get("lateness_s")
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    if late is not None and np.any(np.isfinite(late)):
-        ms = late[np.isfinite(late)] * 1e3
-        ax.hist(ms, bins=60, color="tab:gray", log=True)
-        for q, style in ((50, ":"), (99, "--")):
-            v = float(np.percentile(ms, q))
-            ax.axvline(v, color="black", ls=style, lw=1, label=f"p{q} = {v:.3f} ms")
-        if cycle_s:
-            ax.axvline(cycle_s * 1e3, color="tab:red", lw=1, label=f"cycle {cycle_s * 1e3:g} ms")
-        ax.legend(fontsize=8)
-    else:
-        ax.text(0.5, 0.5, "no /timing messages", ha="center", va="center", transform=ax.transAxes)
-    ax.set_xlabel("lateness / ms")
-    ax.set_ylabel("cycles")
-    ax.set_title("Cycle lateness", loc="left", fontsize=10)
+    """Histograms of the cycle lateness (ms) and of the work per cycle and the link's round
+    trips, log count axes, p50/p99 and the cycle marked."""
+    tm = rec.timing
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    panels = ((axes[0], "Cycle lateness", (("lateness_s", "lateness", "tab:gray"),)),
+              (axes[1], "Work per cycle and link round trips",
+               (("work_s", "work", "tab:gray"), ("write_rtt_s", "write RTT", "tab:blue"),
+                ("read_rtt_s", "read RTT", "tab:red"))))
+    for ax, title, series in panels:
+        drawn = False
+        for name, label, colour in series:
+            x = tm.get(name)
+            if x is None or not np.any(np.isfinite(x)):
+                continue
+            ms = x[np.isfinite(x)] * 1e3
+            p50, p99 = np.percentile(ms, [50, 99])
+            ax.hist(ms, bins=60, color=colour, alpha=0.6, log=True,
+                    label=f"{label}: p50 {p50:.3f}, p99 {p99:.3f} ms")
+            ax.axvline(p99, color=colour, ls="--", lw=1)
+            drawn = True
+        if drawn:
+            if cycle_s:
+                ax.axvline(cycle_s * 1e3, color="black", lw=1, label=f"cycle {cycle_s * 1e3:g} ms")
+            ax.legend(fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "no /timing messages", ha="center", va="center", transform=ax.transAxes)
+        ax.set_xlabel("ms")
+        ax.set_ylabel("cycles")
+        ax.set_title(title, loc="left", fontsize=10)
     fig.tight_layout()
     fig.savefig(Path(path), dpi=110)
     plt.close(fig)
