@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import os
 import statistics
 import tempfile
 import time
@@ -40,6 +41,7 @@ def run(quick: bool = False) -> str:
     from hil.rig import load_rig
 
     reps = 5 if quick else 21
+    load_before = os.getloadavg()[0]
     rig = load_rig()
     t, hoist, crowd = _dig_setpoints()
     n = len(t)
@@ -96,7 +98,8 @@ def run(quick: bool = False) -> str:
         "## FMU plant (ShovelDrive.fmu)",
         "",
         f"A {DIG_S:.0f} s dig ({n} communication steps of {STEP_S * 1e3:.0f} ms, 1 ms internal step, pile contact "
-        f"all along), {reps} repetitions; target: ≥ 500× real time (a dig in under 30 ms).",
+        f"all along), {reps} repetitions; target: ≥ 500× real time (a dig in under 30 ms). Load average "
+        f"{load_before:.1f} before / {os.getloadavg()[0]:.1f} after the run on {os.cpu_count()} cores.",
         "",
         "| what | median | p99 | real-time factor |",
         "|---|---|---|---|",
