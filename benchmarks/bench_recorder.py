@@ -1,6 +1,6 @@
 """Recording cost per cycle: what `Recorder.setpoint + feedback + timing` adds to one cycle of
-the runner, including the once-a-second flush (closing and compressing the chunk), against the
-target of ≤ 5 % of a 10 ms and a 1 ms cycle. Also the reader's throughput."""
+the runner, including the flushes (closing the chunk; the writer thread compresses it), against
+the target of ≤ 5 % of a 10 ms and a 1 ms cycle. Also the reader's throughput."""
 
 from __future__ import annotations
 
@@ -102,9 +102,10 @@ def run(quick: bool = False) -> str:
         )
     lines += [
         "",
-        "The max is a flush cycle (closing and zstd-compressing the chunk): at 10 ms one cycle in 100 "
-        "(at the p99), at 1 ms one in 333 (above it). The mean includes the flushes amortised. "
-        "Cycles far above the flush cost are the shared machine pre-empting the process.",
+        "A flush cycle only closes the chunk and hands it to the writer thread (the flush-cycle column); "
+        "compression and indexing run there, zstd without the GIL. The max and the gap between mean and "
+        "median come from the shared machine pre-empting the process (see the load average), not from the "
+        "recorder; the reader figure is `read_recording` on the file just written.",
     ]
     return "\n".join(lines) + "\n"
 
