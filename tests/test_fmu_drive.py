@@ -172,7 +172,7 @@ def test_disable_applies_the_brakes_and_release_does_not_sag(fmu_path):
 
 def test_ne43_wire_break_trips_the_drives(fmu_path):
     rig = parse_rig('[signal]\nrange = "4-20mA"\n')
-    with ShovelPlant(fmu_path, rig) as p:
+    with ShovelPlant(fmu_path, rig, logging_on=True) as p:
         out = p.run(np.full(50, 4.0), np.full(50, 4.0))
         assert not np.any(out["status_word"] & HOIST_WIRE_BREAK) and np.all(out["status_word"][1:] & ENABLED)
         assert abs(out["hoist_speed_rpm"][-1]) < 0.5  # 4 mA is zero speed
@@ -180,6 +180,7 @@ def test_ne43_wire_break_trips_the_drives(fmu_path):
         assert out["hoist_speed_rpm"][-1] == pytest.approx(0.5 * 1460.0, rel=0.02)
         out = p.run(np.full(50, 1.0), np.full(50, 4.0))  # broken wire: below 3.6 mA
         assert np.all(out["status_word"] & HOIST_WIRE_BREAK) and np.all(out["status_word"] & BRAKED)
+        assert any("hoist reference 1 mA" in m and "wire break" in m for m in p.messages)  # logged once
         assert np.all(out["hoist_speed_rpm"] == 0.0)
         out = p.run(np.full(50, 4.0), np.full(50, 4.0))  # latched until enable is removed
         assert np.all(out["status_word"] & HOIST_WIRE_BREAK)

@@ -274,6 +274,7 @@ static int check_range(ModelData *m, model_log_fn log, const char *name, double 
 
 int model_initialize(ModelData *m, model_log_fn log) {
     int bad = 0;
+    m->log = log;
     for (int v = 0; v < N_R; ++v)
         if (R_CAUSALITY[v] == 0) bad += check_range(m, log, R_NAME[v], m->r[v], R_LO[v], R_HI[v], R_OPEN[v]);
     for (int v = 0; v < N_I; ++v)
@@ -313,7 +314,11 @@ static double analog_command(ModelData *m, int w, double mA, unsigned wb_bit, un
     double zero = 0.0;
     if (m->b[B_signal_4_20mA]) {
         zero = 4.0;
-        if (!(mA >= P(ne43_fault_low_mA) && mA <= P(ne43_fault_high_mA))) d->wire_break = 1;
+        if (!(mA >= P(ne43_fault_low_mA) && mA <= P(ne43_fault_high_mA)) && !d->wire_break) {
+            d->wire_break = 1;
+            if (m->log) m->log(m, 0, "t = %.3f s: %s reference %g mA outside %g..%g mA (NAMUR NE43): wire break, brakes applied",
+                               (double)m->n_steps * m->dt, w == HOIST ? "hoist" : "crowd", mA, P(ne43_fault_low_mA), P(ne43_fault_high_mA));
+        }
         mA = clamp(mA, P(ne43_valid_low_mA), P(ne43_valid_high_mA));
     } else {
         mA = clamp(isfinite(mA) ? mA : 0.0, 0.0, 20.0);
@@ -347,6 +352,13 @@ static void inverter(ModelData *m, int w, double cmd, double speed, unsigned tq_
     d->T_e = clamp(d->T_e, -lim, lim);  /* the limits act on the current itself, not only its reference */
 }
 
+static void geometry_fault(ModelData *m) {
+    if (!m->geometry_fault && m->log)
+        m->log(m, 0, "t = %.3f s: the motion leaves the modelled envelope at r = %.4f m, theta = %.4f rad: brakes applied",
+               (double)m->n_steps * m->dt, m->x[1], m->x[0]);
+    m->geometry_fault = 1;
+}
+
 int model_step(ModelData *m, int n_sub) {
     double dt = m->dt;
     for (int s = 0; s < n_sub; ++s, ++m->n_steps) {
@@ -370,12 +382,12 @@ int model_step(ModelData *m, int n_sub) {
             /* brake release with torque proving: the integrators start at the holding torque,
              * so the front end does not sag when the brakes open */
             double T[2];
-            if (holding_torques(m, T, &mc) != 0) { m->geometry_fault = 1; continue; }
+            if (holding_torques(m, T, &mc) != 0) { geometry_fault(m); continue; }
             for (int w = 0; w < 2; ++w) m->d[w].x_i = m->d[w].T_ref = m->d[w].T_e = T[w];
             m->braked = 0;
         }
         double k1[NX], k2[NX], k3[NX], k4[NX], xs[NX], w_h, w_c;
-        if (motor_speeds(m, m->x, &w_h, &w_c) != 0) { m->geometry_fault = 1; continue; }
+        if (motor_speeds(m, m->x, &w_h, &w_c) != 0) { geometry_fault(m); continue; }
         inverter(m, HOIST, cmd_h, w_h, ST_HOIST_TORQUE_LIMIT, ST_HOIST_POWER_LIMIT);
         inverter(m, CROWD, cmd_c, w_c, ST_CROWD_TORQUE_LIMIT, ST_CROWD_POWER_LIMIT);
         double Te[2] = {m->d[HOIST].T_e, m->d[CROWD].T_e};
@@ -397,7 +409,7 @@ int model_step(ModelData *m, int n_sub) {
             bad = mechanism(m, xs, Te, &tmp, k4);
         }
         if (bad) {  /* the motion left the modelled envelope: stop there with the brakes */
-            m->geometry_fault = 1;
+            geometry_fault(m);
             m->braked = 1;
             m->x[2] = m->x[3] = 0.0;
             continue;

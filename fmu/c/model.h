@@ -60,7 +60,10 @@ typedef struct {
     double w_h, w_c;                 /* motor speeds, rad/s */
 } Mechanism;
 
-typedef struct {
+struct ModelData;
+typedef void (*model_log_fn)(struct ModelData *m, int is_error, const char *fmt, ...);
+
+typedef struct ModelData {
     double r[N_R];
     int i[N_I];
     int b[N_B];
@@ -71,6 +74,7 @@ typedef struct {
     char *instance_name;
     int logging_on;
     int state;
+    model_log_fn log;                /* events (is_error = 0) reach the importer only with logging on */
 
     /* solver */
     double dt;
@@ -89,7 +93,6 @@ typedef struct {
     uint64_t noise_rng;
 } ModelData;
 
-typedef void (*model_log_fn)(ModelData *m, int is_error, const char *fmt, ...);
 
 /* model.c */
 void model_reset(ModelData *m);
