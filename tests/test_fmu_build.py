@@ -287,3 +287,38 @@ def test_any_call_sequence_returns_a_status_and_never_crashes(raw_lib, ops):
             assert rc in (0, 3), (op, rc)
     finally:
         lib.fmi2FreeInstance(c)
+
+
+def test_two_instances_of_one_loaded_library_do_not_share_state(raw_lib):
+    """Both instances live in the same shared object (one dlopen): no global state between them."""
+    lib, vr = raw_lib.lib, raw_lib.vr
+    outs = (ctypes.c_uint * 2)(vr["hoist_speed_rpm"], vr["hoist_force_N"])
+
+    def start(gear_ratio):
+        c = raw_lib.instantiate()
+        assert lib.fmi2EnterInitializationMode(c) == 0
+        assert raw_lib.set_real(c, "hoist_gear_ratio", gear_ratio) == 0
+        assert lib.fmi2ExitInitializationMode(c) == 0
+        assert raw_lib.set_real(c, "hoist_setpoint_mA", 8.0) == 0
+        return c
+
+    def step(c, k):
+        assert lib.fmi2DoStep(c, k * 0.01, 0.01, 1) == 0
+        v = (ctypes.c_double * 2)()
+        assert lib.fmi2GetReal(c, outs, 2, v) == 0
+        return tuple(v)
+
+    solo = {}
+    for g in (60.0, 40.0):
+        c = start(g)
+        solo[g] = [step(c, k) for k in range(100)]
+        lib.fmi2FreeInstance(c)
+    a, b = start(60.0), start(40.0)
+    try:
+        both = [(step(a, k), step(b, k)) for k in range(100)]
+    finally:
+        lib.fmi2FreeInstance(a)
+        lib.fmi2FreeInstance(b)
+    assert [x for x, _ in both] == solo[60.0]
+    assert [y for _, y in both] == solo[40.0]
+    assert solo[60.0] != solo[40.0]
