@@ -15,7 +15,7 @@ from hil.runner import Runner
 from planner.profile import SetpointProfile
 from planner.signal import rpm_to_mA
 from plc_interface.cia402_drive import EmulatedDrives
-from plc_interface.link import CTRL_ENABLE, CTRL_RUN, Setpoints, open_link
+from plc_interface.link import open_link
 
 PLC_CYCLE_S = 0.010
 _ch = itertools.count()
@@ -40,29 +40,22 @@ class _Bench:
         self.plant.close()
 
 
-def _enable(link, n_run: int = 50) -> None:
-    for cw in (CTRL_ENABLE, CTRL_ENABLE):
-        link.write(Setpoints(0.0, 0.0, cw))
-        link.heartbeat()
-        link.read()
-    for _ in range(n_run):
-        link.write(Setpoints(10.0, 8.0, CTRL_ENABLE | CTRL_RUN))
-        link.heartbeat()
-        link.read()
+class _Collect:
+    """Keeps what the runner records about timing and events."""
 
+    def __init__(self):
+        self.work, self.write, self.read, self.missed = [], [], [], 0
 
-def _cycles(link, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """n back-to-back running cycles; (cycle s, write s, read s) per cycle."""
-    cyc, wr, rd = np.empty(n), np.empty(n), np.empty(n)
-    sp = Setpoints(10.0, 8.0, CTRL_ENABLE | CTRL_RUN)
-    for k in range(n):
-        t0 = time.perf_counter()
-        link.write(sp)
-        link.heartbeat()
-        link.read()
-        cyc[k] = time.perf_counter() - t0
-        wr[k], rd[k] = link.last_write_rtt_s, link.last_read_rtt_s
-    return cyc, wr, rd
+    def timing(self, log_ns, **row):
+        self.work.append(row["work_s"])
+        self.write.append(row["write_rtt_s"])
+        self.read.append(row["read_rtt_s"])
+
+    def event(self, log_ns, kind, message, **kw):
+        self.missed += kind == "missed_cycle"
+
+    def setpoint(self, *a, **k): ...
+    def feedback(self, *a, **k): ...
 
 
 def _plant_step_s(fmu_path, rig, n: int) -> np.ndarray:
@@ -95,11 +88,12 @@ def dig_profile(rig, duration_s: float, cycle_s: float) -> SetpointProfile:
     return SetpointProfile(cols, cycle_s, {"method": "bench bell"})
 
 
-def _dig(fmu_path, rig, cycle_s: float, duration_s: float, realtime: bool):
+def _dig(fmu_path, rig, cycle_s: float, duration_s: float, realtime: bool, rec: _Collect):
     bench = _Bench(fmu_path, rig, cycle_s)
     try:
         runner = Runner(bench.link, dig_profile(rig, duration_s, PLC_CYCLE_S), cycle_s=cycle_s,
-                        realtime=realtime, settle_s=0.0, watchdog_s=rig.plc.watchdog_s, progress=False)
+                        realtime=realtime, settle_s=0.0, recorder=rec, watchdog_s=rig.plc.watchdog_s,
+                        progress=False)
         result = runner.run()
         return result, bench.emu.plant_error
     finally:
@@ -115,28 +109,31 @@ def run(quick: bool = False) -> str:
 
     fmu_path = ensure_fmu()
     rig = load_rig()
-    n = 1000 if quick else 5000
     dig_s = 2.0 if quick else 12.0  # a PTP dig of the default rig lasts 8-16 s (Table 3)
+    n_digs = 1 if quick else 4
 
-    bench = _Bench(fmu_path, rig, PLC_CYCLE_S)
-    try:
-        _enable(bench.link)
-        cyc, wr, rd = _cycles(bench.link, n)
-    finally:
-        bench.close()
-    step = _plant_step_s(fmu_path, rig, n)
+    rec = _Collect()
+    outcomes = []
+    for _ in range(n_digs):
+        res, err = _dig(fmu_path, rig, PLC_CYCLE_S, dig_s, realtime=False, rec=rec)
+        outcomes.append(res.outcome if err is None else f"{res.outcome} (plant: {err})")
+    cyc, wr, rd = np.array(rec.work), np.array(rec.write), np.array(rec.read)
+    step = _plant_step_s(fmu_path, rig, len(cyc))
     med, p99 = np.median(cyc), np.percentile(cyc, 99)
     step_med = np.median(step)
 
     out = [
         "## CANopen link round trip (virtual bus, emulated CiA 402 drives)",
         "",
-        f"{n} back-to-back running cycles through `canopen://virtual/…`; a cycle = `write` (two RPDOs: "
-        "controlword, vl target velocity, heartbeat counter) + `heartbeat` (the CANopen heartbeat "
-        "frame, at most every watchdog/4) + `read` (SYNC, then the four TPDOs: statusword, velocity "
-        "actual, torque actual, error code; heartbeat echo, cycle counter). The emulated drives step "
-        "the FMU plant once per SYNC in their own receive thread, so a cycle includes one plant step "
-        "(10 ms of plant time). A PLC's usual cycle is 10 ms.",
+        f"{len(cyc)} cycles: {n_digs} dig(s) of {dig_s:g} s (a dig-shaped profile, hoist to 1000 rpm, "
+        "crowd to 700 rpm) streamed by the rig's `Runner` as fast as possible through "
+        "`canopen://virtual/…` (outcomes: " + ", ".join(sorted(set(outcomes))) + "). A cycle = `write` "
+        "(two RPDOs: controlword, vl target velocity, heartbeat counter) + `heartbeat` (the CANopen "
+        "heartbeat frame, at most every watchdog/4) + `read` (SYNC, then the four TPDOs: statusword, "
+        "velocity actual, torque actual, error code; heartbeat echo, cycle counter). The emulated drives "
+        "step the FMU plant once per SYNC in their own receive thread, so a cycle includes one plant "
+        "step (10 ms of plant time). The virtual bus has no bit time: on a 500 kbit/s bus add about "
+        "1.5 ms of frames per cycle (docs/canopen.md). A PLC's usual cycle is 10 ms.",
         "",
         "| measure | median (ms) | p99 (ms) | max (ms) | share of a 10 ms PLC cycle (median, p99) |",
         "|---|---|---|---|---|",
@@ -150,40 +147,34 @@ def run(quick: bool = False) -> str:
         f"The plant step is {step_med / med:.1%} of the median cycle; the rest is python-can's "
         "virtual bus, the two receive threads and canopen's dispatch (7 frames a cycle).",
         "",
-        f"### Highest cycle rate over a whole dig ({dig_s:g} s of setpoints)",
+        f"### Highest cycle rate over a whole dig ({dig_s:g} s, real time)",
         "",
-        "The rig's `Runner` streams a dig-shaped profile (hoist to 1000 rpm, crowd to 700 rpm). "
-        "As fast as possible first (lock-step: every cycle's work time), then in real time on an "
-        "absolute schedule at decreasing cycle times (the plant steps the same cycle time); an "
-        "overrun is a cycle that ends after the next one is due.",
+        "The same dig in real time on the runner's absolute schedule at decreasing cycle times (the "
+        "plant steps the same cycle time). An overrun is a cycle that ends after the next one is due; "
+        "a missed cycle is one whose TPDOs did not arrive within the timeout (the runner goes on, "
+        "three in a row end the run).",
         "",
-    ]
-    fast, err = _dig(fmu_path, rig, PLC_CYCLE_S, dig_s, realtime=False)
-    work = fast.work_s
-    out += [
-        "| run | cycles | work median (ms) | work p99 (ms) | work max (ms) | outcome |",
-        "|---|---|---|---|---|---|",
-        f"| as fast as possible | {fast.cycles} | {_ms(np.median(work))} | {_ms(np.percentile(work, 99))} | "
-        f"{_ms(work.max())} | {fast.outcome}{'' if err is None else f' (plant: {err})'} |",
-        "",
-        "| cycle (ms) | rate (Hz) | cycles | overruns | lateness p99 (ms) | outcome |",
-        "|---|---|---|---|---|---|",
+        "| cycle (ms) | rate (Hz) | cycles | overruns | missed | lateness p99 (ms) | work p99 (ms) | outcome |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     held, ok_so_far = None, True
     for period in (0.010, 0.005, 0.002, 0.001):
-        res, err = _dig(fmu_path, rig, period, dig_s, realtime=True)
-        lat = res.timing_summary()["lateness_p99_s"]
-        out.append(f"| {period * 1e3:g} | {1 / period:g} | {res.cycles} | {res.overruns} | {_ms(lat)} | "
+        rec = _Collect()
+        res, err = _dig(fmu_path, rig, period, dig_s, realtime=True, rec=rec)
+        summary = res.timing_summary()
+        out.append(f"| {period * 1e3:g} | {1 / period:g} | {res.cycles} | {res.overruns} | {rec.missed} | "
+                   f"{_ms(summary['lateness_p99_s'])} | {_ms(summary['work_p99_s'])} | "
                    f"{res.outcome}{'' if err is None else f' (plant: {err})'} |")
-        ok_so_far = ok_so_far and res.overruns == 0 and res.outcome == "finished"
+        ok_so_far = ok_so_far and res.overruns == 0 and rec.missed == 0 and res.outcome == "finished"
         if ok_so_far:
             held = period
     load = os.getloadavg()[0]
     if held is not None:
         out += ["", f"Highest rate held for the whole dig in this run (it and every slower rate without an "
-                f"overrun): **{1 / held:g} Hz ({held * 1e3:g} ms cycle)**, "
+                f"overrun or a missed cycle): **{1 / held:g} Hz ({held * 1e3:g} ms cycle)**, "
                 f"{PLC_CYCLE_S / held:g}× a PLC's 10 ms cycle. Load average at the end: {load:.1f} on "
-                f"{os.cpu_count()} cores."]
+                f"{os.cpu_count()} cores (the machine is shared; the as-fast-as-possible cycle above "
+                "is the bound an idle machine approaches)."]
     else:
         out += ["", f"No rate held for the whole dig without an overrun in this run (load average {load:.1f} "
                 f"on {os.cpu_count()} cores; the machine is shared)."]

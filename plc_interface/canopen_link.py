@@ -136,6 +136,8 @@ class CanopenLink(Link):
         self._emulated = None
         self._plant = None
         self._prev_sample: dict[str, tuple[float, int]] = {}
+        self.basic: dict[str, bool] = {d: False for d in DRIVES}  # drive lacks 0x2100-0x2102
+        self._answered: dict[str, int] = {}
 
     # -- construction ----------------------------------------------------------------------------
     @classmethod
@@ -220,6 +222,7 @@ class CanopenLink(Link):
                 self.states[drive] = cia402.state_of(self._sdo_read(drive, 0x6041))
             self.sent_controlword = {d: 0 for d in DRIVES}
             self._prev_sample = {}
+            self._answered = {}
             log.info("canopen link open on %s: hoist node %d, crowd node %d (%s, %s)", self.where,
                      self.node_ids["hoist"], self.node_ids["crowd"], self.states["hoist"].value,
                      self.states["crowd"].value)
@@ -337,9 +340,21 @@ class CanopenLink(Link):
                 f"rig signal.{drive}_full_scale_rpm = {fs:g} rpm exceeds what {label} accepts "
                 f"(vl velocity max amount 0x6046:02 = {self.vl_max_rpm[drive]} rpm; 0x6042 is INTEGER16)")
         try:
-            self._write_pdo(node, node.rpdo[cia402.RPDO1.number], cia402.RPDO1)
+            self.basic[drive] = False
+            try:
+                self._write_pdo(node, node.rpdo[cia402.RPDO1.number], cia402.RPDO1)
+            except SdoAbortedError as exc:
+                # A drive without the bench heartbeat objects: standard objects only, no echo.
+                log.warning("%s refuses to map 0x2100 (%s): running without heartbeat echo and drive "
+                            "cycle counter (docs/canopen.md, 'Using a real drive')", label, exc)
+                self.basic[drive] = True
+                self._write_pdo(node, node.rpdo[cia402.RPDO1.number], cia402.RPDO1_BASIC)
             self._write_pdo(node, node.tpdo[cia402.TPDO1.number], cia402.TPDO1)
-            self._write_pdo(node, node.tpdo[cia402.TPDO2.number], cia402.TPDO2)
+            if self.basic[drive]:
+                tpdo2 = node.tpdo[cia402.TPDO2.number]
+                tpdo2.com_record[1].raw = cia402.TPDO2.cob_id(node.id) | (1 << 31)  # not valid
+            else:
+                self._write_pdo(node, node.tpdo[cia402.TPDO2.number], cia402.TPDO2)
         except SdoCommunicationError as exc:
             raise LinkTimeout(f"{label} stopped answering while its PDOs were configured") from exc
         except SdoAbortedError as exc:
@@ -369,7 +384,7 @@ class CanopenLink(Link):
         self._cobs = {}
         for drive in DRIVES:
             nid = self.node_ids[drive]
-            for layout in (cia402.TPDO1, cia402.TPDO2):
+            for layout in (cia402.TPDO1,) if self.basic[drive] else (cia402.TPDO1, cia402.TPDO2):
                 self._cobs[layout.cob_id(nid)] = (drive, layout.number)
         for cob in self._cobs:
             self.network.subscribe(cob, self._on_tpdo)
@@ -412,7 +427,8 @@ class CanopenLink(Link):
                 raise CanopenRangeError(f"{drive} target {rpm} rpm exceeds {self._label(drive)}'s vl limit "
                                         f"{self.vl_max_rpm[drive]} rpm")
             cw = self._controlword(drive, setpoints.control_word)
-            frames.append((drive, cia402.RPDO1.cob_id(self.node_ids[drive]), cia402.RPDO1.pack(cw, rpm, hb), cw))
+            data = cia402.RPDO1_BASIC.pack(cw, rpm) if self.basic[drive] else cia402.RPDO1.pack(cw, rpm, hb)
+            frames.append((drive, cia402.RPDO1.cob_id(self.node_ids[drive]), data, cw))
         try:
             for drive, cob, data, cw in frames:
                 net.send_message(cob, data)
@@ -479,7 +495,12 @@ class CanopenLink(Link):
         for drive in DRIVES:
             nid = self.node_ids[drive]
             sw, speed, torque_pm, err = cia402.TPDO1.unpack(rx[cia402.TPDO1.cob_id(nid)])
-            echo, count = cia402.TPDO2.unpack(rx[cia402.TPDO2.cob_id(nid)])
+            if self.basic[drive]:
+                # No echo to report; the count of SYNCs this drive answered stands in for its own.
+                self._answered[drive] = count_prev = self._answered.get(drive, 0) + 1
+                echo, count = 0, count_prev
+            else:
+                echo, count = cia402.TPDO2.unpack(rx[cia402.TPDO2.cob_id(nid)])
             try:
                 state = cia402.state_of(sw)
             except ValueError as exc:
@@ -519,7 +540,7 @@ class CanopenLink(Link):
             hoist_force_N=h["force"], crowd_force_N=c["force"],
             status_word=status,
             fault_code=int(h["err"] or c["err"]),
-            heartbeat_echo=int(min(h["echo"], c["echo"])),
+            heartbeat_echo=int(min([v["echo"] for d, v in vals.items() if not self.basic[d]], default=0)),
             cycle_counter=int(min(h["count"], c["count"])),
             extra=extra,
         )

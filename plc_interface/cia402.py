@@ -250,6 +250,9 @@ TPDO2 = PdoLayout(2, 0x280, (
     PdoEntry(0x2101, 0, "H"),  # bench heartbeat echo
     PdoEntry(0x2102, 0, "I"),  # SYNC cycle counter (plant steps taken)
 ))
+# For a drive without the project's manufacturer objects 0x2100-0x2102: standard objects only.
+RPDO1_BASIC = PdoLayout(1, 0x200, RPDO1.entries[:2])
+MANUFACTURER_OBJECTS = (0x2100, 0x2101, 0x2102)
 SYNC_COB_ID = 0x080
 HEARTBEAT_COB_BASE = 0x700
 NMT_STATE_OPERATIONAL = 0x05

@@ -130,7 +130,9 @@ class Cia402Drive:
 
     def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
         # Runs for SDO downloads (and the link's PDO configuration); a raise becomes an SDO abort.
-        if index == 0x6060:
+        if (0x1600 <= index <= 0x17FF or 0x1A00 <= index <= 0x1BFF) and subindex >= 1:
+            self._check_mapping_entry(struct.unpack("<I", data)[0], tx=index >= 0x1A00)
+        elif index == 0x6060:
             (mode,) = struct.unpack("<b", data)
             if mode != cia402.MODE_VELOCITY:
                 raise SdoAbortedError(ABORT_VALUE_RANGE)
@@ -148,6 +150,23 @@ class Cia402Drive:
             self.last_master_heartbeat = None  # monitoring starts with the next heartbeat
         elif index == 0x605A:
             self.quick_stop_option = struct.unpack("<h", data)[0]
+
+    def _check_mapping_entry(self, entry: int, tx: bool) -> None:
+        """Refuse a mapping entry as CiA 301 says: unknown object, not mappable, wrong length."""
+        if entry == 0:
+            return
+        idx, sidx, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+        od = self.node.object_dictionary
+        if idx not in od:
+            raise SdoAbortedError(0x06020000)  # object does not exist
+        obj = od[idx]
+        if not hasattr(obj, "pdo_mappable"):
+            if sidx not in obj:
+                raise SdoAbortedError(0x06090011)  # subindex does not exist
+            obj = obj[sidx]
+        readable_for_tx = obj.readable if tx else obj.writable
+        if not obj.pdo_mappable or not readable_for_tx or len(obj) != bits:
+            raise SdoAbortedError(0x06040041)  # object cannot be mapped to the PDO
 
     # -- PDO configuration (read back from the object dictionary when NMT starts the node) -------
     def load_pdo_config(self) -> None:

@@ -251,3 +251,32 @@ def test_emulate_option_brings_its_own_drives_and_plant(rig, fmu_path):
     # Closed: the emulated drives left the bus with the link; nobody answers on the channel now.
     with pytest.raises(LinkTimeout):
         open_link(f"canopen://virtual/{channel}?timeout=0.05", rig).open()
+
+
+def test_a_drive_without_the_bench_objects_runs_on_standard_objects_only(rig, fmu_path, tmp_path, caplog):
+    # A third-party drive: 0x2100-0x2102 cannot be mapped (here: the EDS says so, and the drive
+    # refuses the mapping entry with SDO abort 0x06040041 as CiA 301 has it).
+    from plc_interface.cia402 import eds_path
+
+    text = open(eds_path()).read()
+    for index in ("2100", "2101", "2102"):
+        head = f"[{index}]\n"
+        start = text.index(head)
+        end = text.index("PDOMapping=1", start)
+        text = text[:end] + "PDOMapping=0" + text[end + len("PDOMapping=1"):]
+    eds = tmp_path / "third_party.eds"
+    eds.write_text(text)
+    channel = f"test-basic-{time.monotonic_ns()}"
+    with ShovelPlant(fmu_path, rig, step_s=rig.plc.cycle_s) as plant:
+        with EmulatedDrives(rig, plant, channel=channel, eds=str(eds)) as emu:
+            with open_link(f"canopen://virtual/{channel}", rig) as link:
+                assert link.basic == {"hoist": True, "crowd": True}
+                assert any("refuses to map 0x2100" in r.getMessage() for r in caplog.records)
+                counters = []
+                for _ in range(80):
+                    fb = cycle(link, Setpoints(10.0, 8.0, RUN))
+                    counters.append(fb.cycle_counter)
+                assert fb.status_word & STATUS_RUNNING and fb.hoist_speed_rpm > 500
+                assert fb.heartbeat_echo == 0  # nothing to echo: reported as 0, not invented
+                assert np.all(np.diff(counters) == 1)  # SYNCs answered, for the runner's liveness check
+                assert emu.hoist.sync_count >= 80
