@@ -22,6 +22,7 @@ COMMANDS = [
     "report",
     "compare",
     "emulate_plc",
+    "emulate_drives",
     "link",
 ]
 

@@ -280,3 +280,37 @@ def test_a_drive_without_the_bench_objects_runs_on_standard_objects_only(rig, fm
                 assert fb.heartbeat_echo == 0  # nothing to echo: reported as 0, not invented
                 assert np.all(np.diff(counters) == 1)  # SYNCs answered, for the runner's liveness check
                 assert emu.hoist.sync_count >= 80
+
+
+def test_hil_emulate_drives_starts_reports_and_stops_on_sigterm(fmu_path):
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "emulate-drives", "--interface", "virtual",
+                             "--channel", f"cli-{time.monotonic_ns()}", "--hoist-node", "3", "--crowd-node", "4",
+                             "--fmu", str(fmu_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        banner = proc.stdout.readline()
+        assert "emulated CiA 402 drives on virtual/cli-" in banner and "hoist node 3, crowd node 4" in banner
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert "stopped after 0 SYNCs" in out
+    assert "reaches only this process" in err  # the virtual bus warning
+
+
+def test_hil_emulate_drives_reports_an_unknown_interface(fmu_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "hil", "emulate-drives", "--interface", "no-such-can",
+                        "--fmu", str(fmu_path)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "cannot open CAN interface no-such-can/can0" in r.stderr and "Traceback" not in r.stderr
