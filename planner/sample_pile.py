@@ -54,7 +54,7 @@ class PileParams:
     dig_x_m: float = 1.0  # the dig plane (rig.dig.plane_x_m) where the face was last cut
     toe_y_m: float = 2.05  # toe at the dig plane, forward of the slew axis
     toe_curve_per_m: float = 0.03  # toe recedes by this times (x - dig_x)^2 on the flanks
-    face_deg: float = 65.0  # face angle at the dig plane (freshly cut face)
+    face_deg: float = 66.5  # face angle at the dig plane (freshly cut face)
     repose_deg: float = 38.0  # angle of repose of the loose material (flanks)
     face_width_m: float = 2.5  # half width over which the face relaxes to the repose angle
     crest_m: float = 1.40  # height of the crest (top line at the toe) at the dig plane
