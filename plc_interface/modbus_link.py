@@ -172,12 +172,14 @@ class ModbusLink(Link):
         for attempt in (0, 1):
             try:
                 rr = fn(*args, device_id=self.unit_id, **kwargs)
-            except ModbusIOException:
+            except ModbusIOException as exc:
                 # Drop the connection: a late answer must not be read as the next request's.
                 self.client.close()
+                if "received" in str(exc):  # an answer for another unit or transaction
+                    raise LinkError(f"{self.device}: {what}: mismatched answer: {exc}") from None
                 hint = " (wrong unit id, baud rate or parity?)" if isinstance(self, ModbusRtuLink) else ""
                 raise LinkTimeout(f"{self.device}: {what}: no answer within {self.timeout_s} s{hint}") from None
-            except ConnectionException:
+            except (ConnectionException, OSError):  # a reset socket surfaces as a bare OSError
                 if attempt == 0 and self._reconnect():
                     continue
                 self.client.close()
