@@ -31,10 +31,11 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from numpy.polynomial import legendre as L
-from scipy.linalg import LinAlgError, cho_factor, cho_solve, lstsq, qr
+from scipy.linalg import LinAlgError, cho_factor, cho_solve, lstsq
 from threadpoolctl import threadpool_limits
 
 from planner.errors import UserError
@@ -42,7 +43,8 @@ from planner.surface import Surface
 
 log = logging.getLogger(__name__)
 
-BLOCK_ROWS = 4096  # rows per block: keeps each block of [D | z] in cache (k = 10: 3.3 MB)
+BLOCK_ROWS = 4096  # rows per QR block: keeps each block of [D | z] in cache (k = 10: 3.3 MB)
+MOMENT_BLOCK_ROWS = 16384  # rows per block of the moment sums (2k - 1 Legendre rows each)
 GRAM_COND_MAX = 1e6  # cond(D) above this: 1e12 for D^T D would leave < 4 digits; use QR instead
 RANK_RCOND = 1e-12  # singular values below this fraction of the largest count as rank loss
 
@@ -141,6 +143,22 @@ def legendre_columns(a: np.ndarray, k: int) -> np.ndarray:
     return V
 
 
+def legendre_rows(a: np.ndarray, k: int) -> np.ndarray:
+    """(k, m) matrix of P_0(a) .. P_{k-1}(a), each row contiguous (the fast layout for the
+    recurrence and for the moment products)."""
+    V = np.empty((k, a.size))
+    V[0] = 1.0
+    if k > 1:
+        V[1] = a
+    t = np.empty(a.size)
+    for n in range(1, k - 1):
+        np.multiply(a, V[n], out=t)
+        t *= (2 * n + 1) / (n + 1)
+        np.multiply(V[n - 1], n / (n + 1), out=V[n + 1])
+        np.subtract(t, V[n + 1], out=V[n + 1])
+    return V
+
+
 def monomial_columns(a: np.ndarray, k: int) -> np.ndarray:
     """(m, k) Vandermonde matrix 1, a, .. a^{k-1} by repeated multiplication (no pow)."""
     V = np.empty((a.size, k))
@@ -186,8 +204,50 @@ def _blocks(u, w, z, k, block_rows):
         yield tensor_design(u[s:e], w[s:e], k, "legendre", z[s:e])
 
 
+@lru_cache(maxsize=32)
+def _linearisation(k: int) -> np.ndarray:
+    """L[i, i2, a] with P_i P_i2 = sum_a L[i, i2, a] P_a for i, i2 < k, a < 2k - 1 (the
+    Adams-Neumann linearisation; computed with legmul, the coefficients are O(1))."""
+    out = np.zeros((k, k, 2 * k - 1))
+    eye = np.eye(k)
+    for i in range(k):
+        for i2 in range(i, k):
+            c = L.legmul(eye[i], eye[i2])
+            out[i, i2, : c.size] = out[i2, i, : c.size] = c
+    return out
+
+
+def _gram_moments(u, w, z, k, block_rows=MOMENT_BLOCK_ROWS) -> np.ndarray:
+    """[D | z]^T [D | z] of the tensor Legendre design from moments, without forming D.
+
+    A Gram entry is sum_p P_i(u) P_j(w) P_i2(u) P_j2(w); each product P_i P_i2 is a short sum of
+    Legendre polynomials of degree < 2k - 1, so the whole Gram matrix is a fixed linear map of the
+    (2k - 1)^2 moments m[a, b] = sum_p P_a(u_p) P_b(w_p): one (2k-1) x (2k-1) matrix product over
+    the points instead of a k^2 x k^2 one (k = 6: 121 against 666 products per point)."""
+    m2 = 2 * k - 1
+    M = np.zeros((m2, m2))
+    Dz = np.zeros((k, k))
+    zz = 0.0
+    for s in range(0, u.size, block_rows):
+        e = s + block_rows
+        Vu = legendre_rows(u[s:e], m2)
+        Vw = legendre_rows(w[s:e], m2)
+        zb = z[s:e]
+        M += Vu @ Vw.T
+        Dz += Vu[:k] @ (Vw[:k] * zb).T
+        zz += float(zb @ zb)
+    Lc = _linearisation(k)
+    n = k * k
+    G = np.empty((n + 1, n + 1))
+    G[:n, :n] = np.einsum("ika,jlb,ab->ijkl", Lc, Lc, M, optimize=True).reshape(n, n)
+    G[:n, n] = G[n, :n] = Dz.reshape(n)
+    G[n, n] = zz
+    return G
+
+
 def _gram(u, w, z, k, block_rows=BLOCK_ROWS) -> np.ndarray:
-    """[D | z]^T [D | z] accumulated block by block."""
+    """[D | z]^T [D | z] accumulated block by block from the design itself (the reference for
+    `_gram_moments`)."""
     n = k * k + 1
     G = np.zeros((n, n))
     for A in _blocks(u, w, z, k, block_rows):
@@ -199,10 +259,11 @@ def _tsqr(u, w, z, k, block_rows=BLOCK_ROWS) -> np.ndarray:
     """Upper-triangular R with R^T R = [D | z]^T [D | z], by Householder QR of each block and
     once more of the stacked block factors (tall-skinny QR)."""
     n = k * k + 1
-    Rs = [qr(A, mode="r", overwrite_a=True, check_finite=False)[0][:n] for A in _blocks(u, w, z, k, block_rows)]
+    # numpy returns the (min(m, n), n) factor; scipy's mode="r" returns (m, n), mostly zeros
+    Rs = [np.linalg.qr(A, mode="r") for A in _blocks(u, w, z, k, block_rows)]
     if not Rs:
         return np.zeros((n, n))
-    R = qr(np.vstack(Rs), mode="r", overwrite_a=True, check_finite=False)[0][:n]
+    R = np.linalg.qr(np.vstack(Rs), mode="r")
     if R.shape[0] < n:  # fewer rows than columns: pad to square (rank is checked by the caller)
         R = np.vstack([R, np.zeros((n - R.shape[0], n))])
     return np.triu(R)
@@ -315,7 +376,7 @@ def _fit(points, k, holdout_fraction, seed, method, source, block_rows) -> Surfa
 
     used = "qr"
     if method in ("auto", "gram"):
-        Gs = [_gram(*p, k, block_rows) for p in parts]
+        Gs = [_gram_moments(*p, k) for p in parts]
         G_all = Gs[0] + Gs[1] if n_hold else Gs[0]
         res = _solve_gram(G_all)
         if res is not None:
@@ -333,7 +394,7 @@ def _fit(points, k, holdout_fraction, seed, method, source, block_rows) -> Surfa
             log.info("%s: k = %d: normal equations unsafe, refitting by QR", label, k)
     if used == "qr":
         Rs = [_tsqr(*p, k, block_rows) for p in parts]
-        R_all = np.triu(qr(np.vstack(Rs), mode="r", check_finite=False)[0][: n + 1]) if n_hold else Rs[0]
+        R_all = np.linalg.qr(np.vstack(Rs), mode="r") if n_hold else Rs[0]
         c_all, cond = _solve_r(R_all, k, label)
         rss_all = _rss(R_all, c_all, False)
         holdout_r2 = float("nan")
