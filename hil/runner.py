@@ -126,6 +126,7 @@ class Runner:
         lost_after_cycles: int = 3,
         enable_timeout_s: float = 2.0,
         zero_mA: float = 0.0,
+        on_run_start=None,
         progress: bool = True,
         clock_ns=time.monotonic_ns,
         wall_ns=time.time_ns,
@@ -155,6 +156,7 @@ class Runner:
         self.hoist_mA[np.isnan(self.hoist_mA)] = zero_mA
         self.crowd_mA[np.isnan(self.crowd_mA)] = zero_mA
         self.zero_mA = zero_mA
+        self.on_run_start = on_run_start  # called with the wall time (ns) of cycle 0
         self.progress = Progress(total) if progress else None
 
     # -- helpers ---------------------------------------------------------------------------------
@@ -225,6 +227,8 @@ class Runner:
             self._start()
             t0 = self.clock_ns()
             wall0 = self.wall_ns()
+            if self.on_run_start is not None:
+                self.on_run_start(wall0)
             for k in range(n):
                 sched = t0 + k * period
                 if self.realtime:

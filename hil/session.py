@@ -189,7 +189,6 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
         rec.attach("scenario.toml", scenario.text.encode(), "application/toml")
         if plan_json is not None:
             rec.attach("plan.json", plan_json.read_bytes(), "application/json")
-        rec.plan(profile, time.time_ns())
         try:
             link.open()
         except Exception as exc:
@@ -198,7 +197,9 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
         try:
             runner = Runner(link, profile, cycle_s=scenario.cycle_s, realtime=scenario.realtime,
                             settle_s=scenario.settle_s, duration_s=scenario.duration_s, recorder=rec,
-                            watchdog_s=rig.plc.watchdog_s, zero_mA=rig.signal.zero_mA, progress=progress)
+                            watchdog_s=rig.plc.watchdog_s, zero_mA=rig.signal.zero_mA, progress=progress,
+                            # /plan on the run clock: its t = 0 is the log time of cycle 0.
+                            on_run_start=lambda wall0_ns: rec.plan(profile, wall0_ns))
             result = runner.run()
         finally:
             link.close()

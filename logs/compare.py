@@ -426,8 +426,10 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
         if x is not None and np.any(np.isfinite(x)):
             metrics.append(_check(f"timing.{rtt[:-2]}_p99_s", float(np.nanpercentile(x, 99)), "s", None))
     over = tm.get("overrun")
-    metrics.append(_check("timing.overruns", float(np.count_nonzero(over)) if over is not None else None, "cycles",
-                          limits.overruns_max, "" if over is not None else "no /timing messages"))
+    pct = 100.0 * np.count_nonzero(over) / len(over) if over is not None and len(over) else None
+    metrics.append(_check("timing.overruns_pct", pct, "%", limits.overruns_pct_max,
+                          f"{int(np.count_nonzero(over))} of {len(over)} cycles" if pct is not None
+                          else "no /timing messages"))
 
     levels = [e.get("level") for e in rec.events]
     n_err = sum(1 for lv in levels if lv == "error")

@@ -175,7 +175,7 @@ class ModbusLink(Link):
             except ModbusIOException as exc:
                 # Drop the connection: a late answer must not be read as the next request's.
                 self.client.close()
-                if "received" in str(exc):  # an answer for another unit or transaction
+                if "No response" not in str(exc):  # an answer for another unit or transaction
                     raise LinkError(f"{self.device}: {what}: mismatched answer: {exc}") from None
                 hint = " (wrong unit id, baud rate or parity?)" if isinstance(self, ModbusRtuLink) else ""
                 raise LinkTimeout(f"{self.device}: {what}: no answer within {self.timeout_s} s{hint}") from None

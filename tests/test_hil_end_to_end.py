@@ -144,7 +144,7 @@ def test_a_run_killed_mid_way_leaves_a_readable_recording(planned, tmp_path):
     p = subprocess.run(HIL + ["report", str(mcap), "--out", str(tmp_path / "report")], capture_output=True,
                        text=True, timeout=120)
     assert p.returncode in (0, 1), p.stdout + p.stderr
-    assert "cut off" in p.stdout
+    assert "cut off" in p.stdout.lower()
 
 
 def test_demo_runs_the_whole_loop(tmp_path):

@@ -16,7 +16,7 @@ from logs.reader import read_recording
 from logs.synthetic import Response, record_synthetic_run, synthetic_profile
 
 LIMITS = Comparison(speed_rmse_pct_max=5.0, force_rmse_pct_max=8.0, speed_lag_s_max=0.3, fill_factor_error_max=0.05,
-                    timing_p99_lateness_s_max=0.004, overruns_max=0, energy_error_pct_max=10.0, error_events_max=0)
+                    timing_p99_lateness_s_max=0.004, overruns_pct_max=0.5, energy_error_pct_max=10.0, error_events_max=0)
 PROFILE = synthetic_profile(4.0)
 
 
@@ -66,7 +66,7 @@ def test_a_good_run_passes_every_limit_and_reports_the_co_simulation_latency(goo
     assert set(checked) == {
         "hoist_speed.rmse_pct", "crowd_speed.rmse_pct", "hoist_force.rmse_pct", "crowd_force.rmse_pct",
         "hoist_speed.lag_s", "crowd_speed.lag_s", "fill_factor.error", "energy.error_pct",
-        "timing.lateness_p99_s", "timing.overruns", "events.errors", "recording.complete"}
+        "timing.lateness_p99_s", "timing.overruns_pct", "events.errors", "recording.complete"}
     assert all(m.passed is True for m in checked.values())
     # One cycle of latency (the actual answers one 10 ms step late) is reported, not hidden.
     assert comp["crowd_speed.lag_s"].value == pytest.approx(0.01, abs=0.003)
@@ -85,7 +85,7 @@ def test_a_good_run_passes_every_limit_and_reports_the_co_simulation_latency(goo
         ("underfilled", {"fill_factor_offset": -0.1}, {"fill_factor.error"}),
         ("hungry", {"energy_gain": 1.3}, {"energy.error_pct"}),
         ("late", {"lateness_s": 0.006}, {"timing.lateness_p99_s"}),
-        ("overrun", {"late_cycles": (120,)}, {"timing.overruns"}),
+        ("overrun", {"late_cycles": (100, 150, 200)}, {"timing.overruns_pct"}),
         ("faulted", {"events": ((2.0, "error", "fault", "crowd inverter fault 7"),)}, {"events.errors"}),
     ],
 )
@@ -127,16 +127,16 @@ def test_missing_data_is_not_evaluated_rather_than_passed(tmp_path, good):
 
 
 def test_junit_xml_names_the_failures(tmp_path, good):
-    bad = _run(tmp_path, "bad", speed_gain=0.8, late_cycles=(10,))
+    bad = _run(tmp_path, "bad", speed_gain=0.8, late_cycles=(10, 50, 90))
     path = write_junit([compare_run(good, LIMITS), compare_run(bad, LIMITS)], tmp_path / "junit.xml")
     root = ET.parse(path).getroot()
     assert root.tag == "testsuites" and root.get("failures") == "3" and root.get("tests") == "24"
     suites = root.findall("testsuite")
     assert [s.get("failures") for s in suites] == ["0", "3"]
     failed = {c.get("name") for c in suites[1].findall("testcase") if c.find("failure") is not None}
-    assert failed == {"hoist_speed.rmse_pct", "crowd_speed.rmse_pct", "timing.overruns"}
-    msg = suites[1].find("testcase[@name='timing.overruns']/failure").get("message")
-    assert "limit 0" in msg
+    assert failed == {"hoist_speed.rmse_pct", "crowd_speed.rmse_pct", "timing.overruns_pct"}
+    msg = suites[1].find("testcase[@name='timing.overruns_pct']/failure").get("message")
+    assert "limit 0.5" in msg
     props = {p.get("name") for p in suites[0].find("properties")}
     assert "hoist_speed.rmse" in props  # unlimited metrics travel as properties
 

@@ -34,7 +34,7 @@ def test_write_report_is_self_contained_and_has_the_metric_table(runs, tmp_path)
     _, good, _ = runs
     rec = read_recording(good)
     comp = compare_run(rec, Comparison(speed_rmse_pct_max=10, force_rmse_pct_max=25, speed_lag_s_max=0.5,
-                                       fill_factor_error_max=0.1, timing_p99_lateness_s_max=0.005, overruns_max=0))
+                                       fill_factor_error_max=0.1, timing_p99_lateness_s_max=0.005, overruns_pct_max=0.5))
     paths = write_report(rec, comp, tmp_path / "rep")
     assert {"html", "fig14", "fig15", "timing", "junit", "metrics"} <= set(paths)
     for key in ("fig14", "fig15", "timing"):
@@ -73,13 +73,13 @@ def test_hil_report_limits_from_rig_file_and_attached_scenario(runs, tmp_path, c
 
     path = tmp_path / "scen.mcap"
     with Recorder(path, {}) as rec:
-        rec.attach("scenario.toml", b"[scenario]\nname = 'x'\n[limits]\noverruns_max = 5\n", "application/toml")
+        rec.attach("scenario.toml", b"[scenario]\nname = 'x'\n[limits]\noverruns_pct_max = 100\n", "application/toml")
         for k in range(3):
             rec.timing(k, cycle=k, scheduled_s=k * 0.01, lateness_s=0.0, write_rtt_s=0.0, read_rtt_s=0.0, work_s=0.0,
                        overrun=True)
     hil_main(["report", str(path), "--out", str(tmp_path / "sc")])
     out = capsys.readouterr().out
-    assert "PASS  timing.overruns" in out and "scenario.toml" in out
+    assert "PASS  timing.overruns_pct" in out and "scenario.toml" in out
     bad_rig = tmp_path / "bad.toml"
     bad_rig.write_text("[comparison]\nspeed_rmse_pct_max = -1\n")
     assert hil_main(["report", str(good), "--rig", str(bad_rig)]) == 2
