@@ -25,23 +25,27 @@ def main(argv=None) -> int:
     chosen = args.names or names
     out = Path(args.out)
     sections: dict[str, str] = {}
-    if out.exists() and args.names:
-        # Keep the other benchmarks' sections when only some are rerun.
-        cur = None
-        for line in out.read_text().splitlines():
-            if line.startswith("<!-- bench:"):
-                cur = line.split(":", 1)[1].strip(" ->")
-                sections[cur] = ""
-            elif cur is not None and not line.startswith("<!-- end -->"):
-                sections[cur] += line + "\n"
-            elif line.startswith("<!-- end -->"):
-                cur = None
     for name in chosen:
         print(f"benchmark {name} ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
         mod = importlib.import_module(f"benchmarks.bench_{name}")
         sections[name] = mod.run(quick=args.quick).rstrip() + "\n"
         print(f"benchmark {name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    if out.exists() and args.names:
+        # Keep the other benchmarks' sections when only some are rerun. Read after the run, not
+        # before it, so a section that another run wrote meanwhile is kept, not reverted.
+        cur = None
+        for line in out.read_text().splitlines():
+            if line.startswith("<!-- bench:"):
+                cur = line.split(":", 1)[1].strip(" ->")
+                if cur in chosen:
+                    cur = None
+                else:
+                    sections[cur] = ""
+            elif cur is not None and not line.startswith("<!-- end -->"):
+                sections[cur] += line + "\n"
+            elif line.startswith("<!-- end -->"):
+                cur = None
     head = [
         "# Benchmark report",
         "",
