@@ -11,8 +11,10 @@ ever forming D for all points and without inverting D^T D:
 * ``method="gram"``: the design is built in the tensor Legendre basis P_i(u) P_j(w), whose columns
   are close to orthogonal on a cloud spread over [-1, 1]^2, so cond(D) stays small (tens to a few
   thousands, measured in docs/surface.md) and squaring it in the normal equations D^T D loses only
-  a few digits of float64. The Gram matrix is accumulated block by block (BLAS matrix products) and
-  factorised by Cholesky. A safeguard measures cond(D) from the Cholesky factor; above
+  a few digits of float64. D is never formed: a product P_i P_i2 of Legendre polynomials is a short
+  Legendre series (exact linearisation), so D^T D is a fixed linear map of the (2k - 1)^2 moments
+  sum_p P_a(u_p) P_b(w_p), which one small matrix product per block of points accumulates. The Gram
+  matrix is factorised by Cholesky. A safeguard measures cond(D) from the Cholesky factor; above
   ``GRAM_COND_MAX`` (or if Cholesky fails) the fit is redone by ``qr``.
 * ``method="qr"``: blocked Householder QR (TSQR): each block of [D | z] is reduced to its R factor,
   the stacked R factors are reduced again. This is as stable as QR of the whole D (no squaring of

@@ -117,6 +117,16 @@ def test_raw_coordinates_would_be_ill_conditioned():
     assert np.linalg.cond(D_raw) > 1e12 > 1e3 > np.linalg.cond(D_leg)
 
 
+@pytest.mark.parametrize("k", [1, 2, 5, 10])
+def test_gram_from_moments_equals_the_design_gram(k):
+    rng = np.random.default_rng(13)
+    u, w = rng.uniform(-1, 1, 7000), rng.uniform(-1, 1, 7000) ** 3
+    z = np.sin(3 * u) + w
+    A = prs.tensor_design(u, w, k, z=z)
+    np.testing.assert_allclose(prs._gram_moments(u, w, z, k, block_rows=3000), A.T @ A,
+                               rtol=0, atol=1e-12 * np.abs(A.T @ A).max())
+
+
 def test_gram_falls_back_to_qr_when_unsafe(monkeypatch):
     xy = lidar_like(3000, seed=7)
     pts = np.column_stack([xy, pile_z(xy[:, 0], xy[:, 1])])
