@@ -122,6 +122,7 @@ class CanopenLink(Link):
         self.network: canopen.Network | None = None
         self.nodes: dict[str, canopen.RemoteNode] = {}
         self.rated_torque_Nm: dict[str, float] = {}
+        self._answering: set[str] = set()  # drives that answered lately (close() resets only those)
         self.vl_max_rpm: dict[str, int] = {}
         self.states: dict[str, State] = {d: State.SWITCH_ON_DISABLED for d in DRIVES}
         self.sent_controlword: dict[str, int] = {d: 0 for d in DRIVES}
@@ -201,6 +202,7 @@ class CanopenLink(Link):
             raise LinkLost(f"canopen link: cannot open CAN interface {self.where}: {exc}") from exc
         net = canopen.Network(bus)
         net.NOTIFIER_CYCLE = cia402.NOTIFIER_CYCLE_S
+        self._answering = set()
         eds = eds_path()
         try:
             for drive in DRIVES:
@@ -214,6 +216,7 @@ class CanopenLink(Link):
             self.network = net
             for drive in DRIVES:
                 self._configure(drive)
+                self._answering.add(drive)
             for drive in DRIVES:
                 self.nodes[drive].nmt.state = "OPERATIONAL"
             self._subscribe()
@@ -234,6 +237,8 @@ class CanopenLink(Link):
         net, self.network = self.network, None
         if net is not None:
             for drive, node in self.nodes.items():
+                if drive not in self._answering:
+                    continue  # never configured, or silent in the last cycle: nothing to undo there
                 try:
                     # Leave the drives unmonitored and quiet: a clean close is not a lost master.
                     node.sdo[0x1016][1].raw = 0
@@ -474,8 +479,10 @@ class CanopenLink(Link):
             with self._rx_lock:
                 got = set(self._rx)
             missing = [f"TPDO{num} of {self._label(d)}" for cob, (d, num) in self._cobs.items() if cob not in got]
+            self._answering = {d for cob, (d, _) in self._cobs.items() if cob in got}
             raise LinkTimeout(f"no {', '.join(missing)} within {self.timeout_s:g} s of SYNC")
         self.last_read_rtt_s = self._rx_last_s - t0
+        self._answering = set(DRIVES)
         with self._rx_lock:
             rx = dict(self._rx)
         return self._feedback(rx)

@@ -106,7 +106,7 @@ def test_the_whole_state_machine_with_the_fmu_plant(rig, bench):
     assert fb.crowd_speed_rpm == pytest.approx(c_rpm, rel=0.03)
     # Forces from torque actual through the drive train agree with the plant's rope and handle
     # forces at steady speed (the per-mille torque quantises to ~26 N on the hoist).
-    out = emu.last_outputs
+    out = emu.outputs()
     assert fb.extra["hoist_torque_Nm"] == pytest.approx(out["hoist_torque_Nm"], abs=rig.drives.hoist.rated_torque_Nm / 1000)
     assert fb.hoist_force_N == pytest.approx(out["hoist_force_N"], rel=0.03, abs=40)
     assert fb.crowd_force_N == pytest.approx(out["crowd_force_N"], rel=0.03, abs=40)
@@ -279,7 +279,8 @@ def test_a_drive_without_the_bench_objects_runs_on_standard_objects_only(rig, fm
                 assert fb.status_word & STATUS_RUNNING and fb.hoist_speed_rpm > 500
                 assert fb.heartbeat_echo == 0  # nothing to echo: reported as 0, not invented
                 assert np.all(np.diff(counters) == 1)  # SYNCs answered, for the runner's liveness check
-                assert emu.hoist.sync_count >= 80
+                emu.outputs()  # waits for the step of the last SYNC to finish
+                assert emu.hoist.sync_count == 80  # one plant step per SYNC
 
 
 def test_hil_emulate_drives_starts_reports_and_stops_on_sigterm(fmu_path):
