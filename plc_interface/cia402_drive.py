@@ -332,7 +332,6 @@ class EmulatedDrives:
         self.plant_error: str | None = None
         self._lock = threading.Lock()
         self._rpdo_owner: dict[int, Cia402Drive] = {}
-        self._hb_cobs: set[int] = set()
 
     def __enter__(self) -> EmulatedDrives:
         self.start()
@@ -373,6 +372,9 @@ class EmulatedDrives:
             d.load_pdo_config()
             d.state = State.SWITCH_ON_DISABLED
         net.subscribe(cia402.SYNC_COB_ID, self._on_sync)
+        # Every heartbeat COB-ID: the producer to watch (0x1016:01) may be written at any time.
+        for node_id in range(1, 128):
+            net.subscribe(cia402.HEARTBEAT_COB_BASE + node_id, self._on_heartbeat)
         net.subscribe(0, self._on_nmt)  # after each LocalNode's own NMT handler
         net.connect()
         self.network = net
@@ -396,12 +398,6 @@ class EmulatedDrives:
             for cob in d.rpdo_cob_ids():
                 self._rpdo_owner[cob] = d
                 net.subscribe(cob, self._on_rpdo)
-        wanted = {cia402.HEARTBEAT_COB_BASE + d.consumer_node for d in self.drives.values() if d.consumer_node}
-        for cob in self._hb_cobs - wanted:
-            net.unsubscribe(cob, self._on_heartbeat)
-        for cob in wanted - self._hb_cobs:
-            net.subscribe(cob, self._on_heartbeat)
-        self._hb_cobs = wanted
 
     def _on_nmt(self, can_id: int, data: bytes, timestamp: float) -> None:
         cmd, node_id = data[0], data[1]
