@@ -539,6 +539,8 @@ class CanopenLink(Link):
             extra[f"{drive}_torque_Nm"] = v["torque"]
             extra[f"{drive}_force_statics_N"] = v["statics"]  # T i eta / r, motor inertia not removed
             extra[f"{drive}_accel_rad_s2"] = v["accel"]
+            # Shaft power T w, as a drive displays it; the comparison integrates it to E_h, E_c.
+            extra[f"{drive}_power_W"] = v["torque"] * v["speed"] * (2.0 * math.pi / 60.0)
             extra[f"{drive}_statusword"] = float(v["sw"])
             extra[f"{drive}_error_code"] = float(v["err"])
             extra[f"{drive}_heartbeat_echo"] = float(v["echo"])

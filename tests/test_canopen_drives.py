@@ -111,6 +111,7 @@ def test_the_whole_state_machine_with_the_fmu_plant(rig, bench):
     assert fb.hoist_force_N == pytest.approx(out["hoist_force_N"], rel=0.03, abs=40)
     assert fb.crowd_force_N == pytest.approx(out["crowd_force_N"], rel=0.03, abs=40)
     assert fb.hoist_force_N > 1000  # the hoist holds the dipper: a real load, not a zero
+    assert fb.extra["hoist_power_W"] == pytest.approx(fb.extra["hoist_torque_Nm"] * fb.hoist_speed_rpm * np.pi / 30)
     # While the motor accelerates, its torque also accelerates its own inertia: removing J dw/dt
     # (w from successive velocity samples) brings the estimate to the plant's rope force.
     # Sample k carries the plant's state after step k - 1, hence the shift by one.
