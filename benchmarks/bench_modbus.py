@@ -179,7 +179,7 @@ def run(quick: bool = False) -> str:
         "## Modbus TCP round trip (loopback)",
         "",
         f"{n} back-to-back cycles per server; a cycle = one write of holding 0-3 (function 16) + one read "
-        f"of input 0-19 (function 4), through `ModbusTcpLink`. A PLC's usual cycle is 10 ms. Load average "
+        f"of input 0-23 (function 4), through `ModbusTcpLink`. A PLC's usual cycle is 10 ms. Load average "
         f"at the end: {load} on {os.cpu_count()} cores.",
         "",
         "| server | cycle median (ms) | cycle p99 (ms) | write median (ms) | read median (ms) | median share of a 10 ms PLC cycle |",

@@ -150,8 +150,9 @@ def test_wrong_unit_id_is_named(plc):
 
 
 def test_registers_the_plc_does_not_serve_give_exception_2_with_a_hint(plc):
-    rig = parse_rig('[registers]\nextra_inputs = ["teeth_y_m", "teeth_z_m", "volume_m3", "fill_factor", '
-                    '"hoist_torque_Nm"]\n', "bench.toml")
+    served = list(RIG.registers.extra_inputs)
+    more = served + ["hoist_torque_Nm"]  # one more than the emulated PLC serves
+    rig = parse_rig(f"[registers]\nextra_inputs = {more!r}\n".replace("'", '"'), "bench.toml")
     with pytest.raises(ModbusExceptionError, match="exception 2 .illegal data address.*extra_inputs") as info:
         open_link(plc.url, rig).open()
     assert info.value.code == 2

@@ -84,7 +84,8 @@ def test_integer_feedback_types_scale_and_saturate():
 
 def test_feedback_round_trips_through_the_input_registers():
     fb = Feedback(812.5, -3.25, 21000.0, 9000.5, 0x0003, 0, 4242, 65535,
-                  extra={"teeth_y_m": 2.75, "teeth_z_m": 0.5, "volume_m3": 0.125, "fill_factor": 0.875})
+                  extra={"teeth_y_m": 2.75, "teeth_z_m": 0.5, "volume_m3": 0.125, "fill_factor": 0.875,
+                        "hoist_energy_J": 1536.0, "crowd_energy_J": -24.5})
     back = CODEC.decode_feedback(CODEC.encode_feedback(fb))
     assert back == fb  # all values exactly representable in float32
 

@@ -4,7 +4,7 @@
  * hoist/crowd speed and force as float32 in the word order given on the command line
  * ("big": high word at the lower address; "little": low word first), 8 status word, 9 fault code,
  * 10 heartbeat echo (copied from holding register 3 after every request), 11 a request counter,
- * 12-19 zero (the extra inputs of the default map).
+ * 12-23 zero (the extra inputs of the default map).
  *
  * usage: libmodbus_server PORT big|little    (PORT 0 = a free port; prints "port N" when listening)
  */
@@ -26,7 +26,7 @@ int main(int argc, char **argv)
     }
     int little = strcmp(argv[2], "little") == 0;
     modbus_t *ctx = modbus_new_tcp("127.0.0.1", atoi(argv[1]));
-    modbus_mapping_t *map = modbus_mapping_new(0, 0, 4, 20);
+    modbus_mapping_t *map = modbus_mapping_new(0, 0, 4, 24);
     if (ctx == NULL || map == NULL) {
         fprintf(stderr, "cannot allocate\n");
         return 1;
