@@ -111,7 +111,9 @@ def test_the_whole_state_machine_with_the_fmu_plant(rig, bench):
     assert fb.hoist_force_N == pytest.approx(out["hoist_force_N"], rel=0.03, abs=40)
     assert fb.crowd_force_N == pytest.approx(out["crowd_force_N"], rel=0.03, abs=40)
     assert fb.hoist_force_N > 1000  # the hoist holds the dipper: a real load, not a zero
-    assert fb.extra["hoist_power_W"] == pytest.approx(fb.extra["hoist_torque_Nm"] * fb.hoist_speed_rpm * np.pi / 30)
+    # Shaft power T w from torque and velocity actual: the plant's own power output.
+    assert fb.extra["hoist_power_W"] == pytest.approx(out["hoist_power_W"], rel=0.03)
+    assert fb.extra["crowd_power_W"] == pytest.approx(out["crowd_power_W"], rel=0.05, abs=20)
     # While the motor accelerates, its torque also accelerates its own inertia: removing J dw/dt
     # (w from successive velocity samples) brings the estimate to the plant's rope force.
     # Sample k carries the plant's state after step k - 1, hence the shift by one.
