@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -90,7 +90,6 @@ class GridResult:
     rule: str  # the choice rule and why it picked chosen_k, in words
     r2_gain_min: float = 0.0
     metric: str = "holdout_r2"
-    extra: dict = field(default_factory=dict)
 
     @property
     def rows(self) -> tuple[SurfaceFit, ...]:
