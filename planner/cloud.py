@@ -71,6 +71,8 @@ def read_cloud(path) -> np.ndarray:
         raise
     except (OSError, UnicodeDecodeError) as exc:
         raise CloudError(f"{p}: cannot read the file: {exc}") from exc
+    except Exception as exc:  # a library's failure on malformed bytes (EOFError, struct.error, ...)
+        raise CloudError(f"{p}: cannot read the {suffix} file: {type(exc).__name__}: {_short(exc)}") from exc
     out = check_points(pts, str(p))
     log.info("%s: %d points", p, out.shape[0])
     return out
@@ -271,7 +273,7 @@ def _from_array(a: np.ndarray, path: Path) -> np.ndarray:
 def _read_npy(path: Path) -> np.ndarray:
     try:
         a = np.load(path, allow_pickle=False)
-    except ValueError as exc:
+    except (ValueError, EOFError) as exc:
         raise CloudError(f"{path}: cannot read the .npy file (unreadable header, or it holds Python "
                          f"objects): {exc}") from exc
     return _from_array(a, path)

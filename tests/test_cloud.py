@@ -181,3 +181,61 @@ def test_fit_errors_name_the_file(pts):
 def test_check_points_keeps_xyz():
     a = check_points([[1, 2, 3, 9], [4, 5, 6, 9]], "t")
     assert a.shape == (2, 3) and a.dtype == np.float64
+
+
+# --- property tests: whatever the bytes, the reader returns a clean cloud or one CloudError ------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_text_lines = st.lists(
+    st.one_of(
+        st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=32),
+                           st.integers(-10**6, 10**6)), min_size=0, max_size=5)
+        .map(lambda r: " ".join(str(v) for v in r)),
+        st.text(alphabet="xyzXYZ,;#/ \t-.e0123456789abc", max_size=20),
+    ),
+    max_size=8,
+)
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(lines=_text_lines, suffix=st.sampled_from([".xyz", ".csv", ".txt"]))
+def test_text_reader_never_fails_with_anything_but_cloud_error(tmp_path, lines, suffix):
+    f = tmp_path / f"fuzz{suffix}"
+    f.write_text("\n".join(lines))
+    try:
+        pts = read_cloud(f)
+    except CloudError as exc:
+        assert str(exc).startswith(str(f))
+    else:
+        assert pts.ndim == 2 and pts.shape[1] == 3 and len(pts) >= 1 and np.isfinite(pts).all()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.binary(max_size=300), suffix=st.sampled_from([".ply", ".pcd", ".las", ".laz", ".npy", ".npz"]))
+def test_binary_readers_turn_garbage_into_cloud_error(tmp_path, data, suffix):
+    f = tmp_path / f"fuzz{suffix}"
+    f.write_bytes(data)
+    try:
+        pts = read_cloud(f)
+    except CloudError as exc:
+        assert str(f) in str(exc)
+    else:  # a few bytes can be a valid tiny file (e.g. ascii PLY); then it must be a clean cloud
+        assert pts.shape[1] == 3 and np.isfinite(pts).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(0, 30), cols=st.integers(1, 5), bad=st.sampled_from([None, np.nan, np.inf, -np.inf]))
+def test_check_points_accepts_only_clean_tables(n, cols, bad):
+    a = np.arange(n * cols, dtype=float).reshape(n, cols)
+    if bad is not None and a.size:
+        a.flat[a.size // 2] = bad
+    ok = n >= 1 and cols >= 3 and bool(np.isfinite(a[:, :3]).all())
+    try:
+        out = check_points(a, "t.npy")
+    except CloudError as exc:
+        assert str(exc).startswith("t.npy: ")
+        assert not ok
+    else:
+        assert ok and out.shape == (n, 3) and np.isfinite(out).all()
