@@ -102,6 +102,11 @@ class EmulatedPLC:
         host, port = self.address
         return f"modbus-tcp://{host}:{port}?unit={self.unit_id}"
 
+    @property
+    def running(self) -> bool:
+        """True while the server thread serves and scans."""
+        return self._thread is not None and self._thread.is_alive()
+
     def start(self, timeout_s: float = 20.0) -> EmulatedPLC:
         """Start serving in a background thread; returns once the port listens."""
         if self._thread is not None:

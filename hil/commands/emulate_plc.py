@@ -96,7 +96,7 @@ def _run(args) -> int:
         print(f"emulated PLC serving {plc.url}{rtu}; scan {plc.cycle_s * 1e3:g} ms, "
               f"watchdog {rig.plc.watchdog_s * 1e3:g} ms; SIGINT/SIGTERM stops", flush=True)
         while not done.is_set():
-            if plc._thread is None or not plc._thread.is_alive():
+            if not plc.running:
                 print("emulated PLC stopped on an error (see the log)", file=sys.stderr)
                 return 1
             done.wait(0.2)
