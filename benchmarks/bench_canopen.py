@@ -118,6 +118,13 @@ def run(quick: bool = False) -> str:
         res, err = _dig(fmu_path, rig, PLC_CYCLE_S, dig_s, realtime=False, rec=rec)
         outcomes.append(res.outcome if err is None else f"{res.outcome} (plant: {err})")
     cyc, wr, rd = np.array(rec.work), np.array(rec.write), np.array(rec.read)
+    # Reference in the same run: the same digs through the in-process fmu: link (no bus).
+    ref = _Collect()
+    for _ in range(n_digs):
+        with open_link("fmu:", rig) as fmu_link:
+            Runner(fmu_link, dig_profile(rig, dig_s, PLC_CYCLE_S), cycle_s=PLC_CYCLE_S, realtime=False,
+                   settle_s=0.0, recorder=ref, watchdog_s=rig.plc.watchdog_s, progress=False).run()
+    ref_work = np.array(ref.work)
     step = _plant_step_s(fmu_path, rig, len(cyc))
     med, p99 = np.median(cyc), np.percentile(cyc, 99)
     step_med = np.median(step)
@@ -143,8 +150,12 @@ def run(quick: bool = False) -> str:
         f"| read (SYNC to the last TPDO) | {_ms(np.median(rd))} | {_ms(np.percentile(rd, 99))} | {_ms(rd.max())} | – |",
         f"| FMU plant step alone (same run) | {_ms(step_med)} | {_ms(np.percentile(step, 99))} | "
         f"{_ms(step.max())} | – |",
+        f"| `fmu:` link cycle, same digs (no bus; reference) | {_ms(np.median(ref_work))} | "
+        f"{_ms(np.percentile(ref_work, 99))} | {_ms(ref_work.max())} | "
+        f"{np.median(ref_work) / PLC_CYCLE_S:.1%}, {np.percentile(ref_work, 99) / PLC_CYCLE_S:.1%} |",
         "",
-        f"The plant step is {step_med / med:.1%} of the median cycle; the rest is python-can's "
+        f"The plant step is {step_med / med:.1%} of the median cycle; the CANopen cycle takes "
+        f"{med / np.median(ref_work):.1f}× the in-process `fmu:` link's. The difference is python-can's "
         "virtual bus, the two receive threads and canopen's dispatch (7 frames a cycle).",
         "",
         f"### Highest cycle rate over a whole dig ({dig_s:g} s, real time)",
