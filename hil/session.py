@@ -176,6 +176,7 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
         kwargs.setdefault("surface", planned.surface)
     if planned.start_yz_m is not None:
         kwargs.setdefault("start_yz_m", planned.start_yz_m)
+    kwargs.setdefault("cycle_s", scenario.cycle_s)  # an in-process plant steps at the runner's cycle
     fmu_path = None
     if scenario.link.startswith("fmu"):
         from fmu.plant import ensure_fmu
