@@ -202,7 +202,9 @@ class CanopenLink(Link):
             raise LinkLost(f"canopen link: cannot open CAN interface {self.where}: {exc}") from exc
         net = canopen.Network(bus)
         net.NOTIFIER_CYCLE = cia402.NOTIFIER_CYCLE_S
+        self.network = net  # from here on close() releases the bus, whatever fails below
         self._answering = set()
+        self._hb_sent_s = -math.inf
         eds = eds_path()
         try:
             for drive in DRIVES:
@@ -213,7 +215,6 @@ class CanopenLink(Link):
                 node.emcy.add_callback(self._emcy_logger(drive))
                 self.nodes[drive] = node
             net.connect()
-            self.network = net
             for drive in DRIVES:
                 self._configure(drive)
                 self._answering.add(drive)
@@ -222,7 +223,7 @@ class CanopenLink(Link):
             self._subscribe()
             self._send_heartbeat(self._heartbeat)
             for drive in DRIVES:
-                self.states[drive] = cia402.state_of(self._sdo_read(drive, 0x6041))
+                self.states[drive] = self._state_of(drive, self._sdo_read(drive, 0x6041))
             self.sent_controlword = {d: 0 for d in DRIVES}
             self._prev_sample = {}
             self._answered = {}
@@ -487,6 +488,12 @@ class CanopenLink(Link):
             rx = dict(self._rx)
         return self._feedback(rx)
 
+    def _state_of(self, drive: str, sw: int) -> State:
+        try:
+            return cia402.state_of(sw)
+        except ValueError as exc:
+            raise LinkError(f"{self._label(drive)}: {exc}") from exc
+
     def _acceleration_rad_s2(self, drive: str, speed_rpm: float, count: int) -> float:
         """Motor acceleration from successive velocity actual samples, one SYNC (one rig PLC
         cycle) apart per cycle-counter step; 0 for the first sample or a restarted counter."""
@@ -508,10 +515,7 @@ class CanopenLink(Link):
                 echo, count = 0, count_prev
             else:
                 echo, count = cia402.TPDO2.unpack(rx[cia402.TPDO2.cob_id(nid)])
-            try:
-                state = cia402.state_of(sw)
-            except ValueError as exc:
-                raise LinkError(f"{self._label(drive)}: {exc}") from exc
+            state = self._state_of(drive, sw)
             self.states[drive] = state
             p = getattr(self.rig.drives, drive)
             torque_Nm = torque_pm / 1000.0 * self.rated_torque_Nm[drive]
