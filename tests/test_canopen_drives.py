@@ -318,3 +318,27 @@ def test_hil_emulate_drives_reports_an_unknown_interface(fmu_path):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "cannot open CAN interface no-such-can/can0" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_runner_in_real_time_over_canopen(rig, bench):
+    link, emu, plant = bench
+    dt = rig.plc.cycle_s
+    t = np.arange(0.0, 0.5 + dt / 2, dt)
+    h_rpm = np.where(t > 0.1, 600.0, 0.0)
+    cols = {
+        "time_s": t,
+        "hoist_setpoint_mA": rpm_to_mA(h_rpm, rig.signal.hoist_full_scale_rpm, rig.signal),
+        "crowd_setpoint_mA": np.zeros_like(t),
+        "hoist_speed_rpm": h_rpm, "crowd_speed_rpm": np.zeros_like(t),
+        "hoist_force_N": np.zeros_like(t), "crowd_force_N": np.zeros_like(t),
+    }
+    t0 = time.monotonic()
+    result = Runner(link, SetpointProfile(cols, dt), cycle_s=dt, realtime=True, settle_s=0.0,
+                    watchdog_s=rig.plc.watchdog_s, progress=False).run()
+    wall = time.monotonic() - t0
+    # Paced on the wall clock: the drives' cycle counter moves every cycle, so the runner's
+    # liveness check (a counter frozen for longer than the watchdog) never fires.
+    assert result.outcome == FINISHED, result.message
+    assert result.cycles == len(t)
+    assert wall >= 0.5
+    assert emu.hoist.sync_count >= len(t)
