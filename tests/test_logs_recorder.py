@@ -150,7 +150,10 @@ def test_sigkilled_run_keeps_everything_flushed_and_report_says_cut_off(tmp_path
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
-            if progress.exists() and len(progress.read_text().splitlines()) >= 3:
+            lines = progress.read_text().splitlines() if progress.exists() else []
+            # Kill once cycles (not only the 6001 plan rows written first) have reached the disk.
+            done = [int(x.split()[0]) for x in lines if len(x.split()) == 2]  # a line being written is skipped
+            if done and done[-1] > 6001 + 300:
                 break
             assert proc.poll() is None, proc.stderr.read().decode()
             time.sleep(0.05)
