@@ -22,9 +22,8 @@ velocities with the rig's one scaling (`planner.signal.mA_to_rpm`) and the contr
 the CiA 402 controlword that moves each drive one transition towards what was asked; one RPDO
 per drive. `read()` sends SYNC and waits for both drives' TPDOs. Forces come from the torque
 actual value through the drive train, F = (T - J dw/dt) i eta / r, with T = 0x6077/1000 * 0x6076,
-J, i, eta, r from the rig's `drives.*` and dw/dt from successive velocity actual samples (one rig
-PLC cycle apart per cycle-counter step): the rope and rack forces of Eq. 10, which the plant and
-the planner report. The plain statics T i eta / r (motor inertia included) is in `extra`.
+J, i, eta, r from the rig's `drives.*` and dw/dt from successive velocity actual samples (one
+SYNC apart): the rope and rack forces of Eq. 10, which the plant and the planner report. The plain statics T i eta / r (motor inertia included) is in `extra`.
 
 Round trip: `last_write_rtt_s` is the time to queue the RPDOs (CAN has no write confirmation);
 `last_read_rtt_s` runs from SYNC to the last TPDO of the cycle.
@@ -136,7 +135,8 @@ class CanopenLink(Link):
         self._hb_sent_s = -math.inf
         self._emulated = None
         self._plant = None
-        self._prev_sample: dict[str, tuple[float, int]] = {}
+        self._prev_sample: dict[str, tuple[float, int, float]] = {}
+        self._sync_s = 0.0  # perf_counter time of the last SYNC sent
         self.basic: dict[str, bool] = {d: False for d in DRIVES}  # drive lacks 0x2100-0x2102
         self._answered: dict[str, int] = {}
 
@@ -471,7 +471,7 @@ class CanopenLink(Link):
         with self._rx_lock:
             self._rx.clear()
             self._rx_done.clear()
-        t0 = time.perf_counter()
+        t0 = self._sync_s = time.perf_counter()
         try:
             net.send_message(cia402.SYNC_COB_ID, b"")
         except (can.CanError, OSError) as exc:
@@ -495,13 +495,17 @@ class CanopenLink(Link):
             raise LinkError(f"{self._label(drive)}: {exc}") from exc
 
     def _acceleration_rad_s2(self, drive: str, speed_rpm: float, count: int) -> float:
-        """Motor acceleration from successive velocity actual samples, one SYNC (one rig PLC
-        cycle) apart per cycle-counter step; 0 for the first sample or a restarted counter."""
+        """Motor acceleration from successive velocity actual samples; 0 for the first sample or a
+        restarted counter. The samples are one SYNC apart: in lock-step that is one plant step
+        (the rig's `plc.cycle_s`, what the emulated drives step) per cycle-counter step; on a
+        real-time bus the drives sample at the SYNCs, so the time between the SYNCs sent."""
         prev = self._prev_sample.get(drive)
-        self._prev_sample[drive] = (speed_rpm, count)
+        self._prev_sample[drive] = (speed_rpm, count, self._sync_s)
         if prev is None or count <= prev[1]:
             return 0.0
-        dt = (count - prev[1]) * self.rig.plc.cycle_s
+        dt = (count - prev[1]) * self.rig.plc.cycle_s if self._lockstep else self._sync_s - prev[2]
+        if dt <= 0:
+            return 0.0
         return (speed_rpm - prev[0]) * (2.0 * math.pi / 60.0) / dt
 
     def _feedback(self, rx: dict[int, bytes]) -> Feedback:
