@@ -342,3 +342,25 @@ def test_the_runner_in_real_time_over_canopen(rig, bench):
     assert result.cycles == len(t)
     assert wall >= 0.5
     assert emu.hoist.sync_count >= len(t)
+
+
+def test_a_real_time_link_takes_dw_dt_over_the_measured_sync_interval(rig, fmu_path):
+    # lockstep=0, as on a real bus: the link cannot count plant steps, it times its SYNCs.
+    channel = f"test-rt-{time.monotonic_ns()}"
+    with ShovelPlant(fmu_path, rig, step_s=rig.plc.cycle_s) as plant:
+        with EmulatedDrives(rig, plant, channel=channel) as emu:
+            with open_link(f"canopen://virtual/{channel}?lockstep=0", rig) as link:
+                assert not link.lockstep
+                for cw in (CTRL_ENABLE, CTRL_ENABLE):
+                    cycle(link, Setpoints(0.0, 0.0, cw))
+                forces, rope = [], [emu.outputs()["hoist_force_N"]]
+                due = time.monotonic()
+                for _ in range(30):  # paced at the rig's cycle, as the runner does in real time
+                    due += rig.plc.cycle_s
+                    time.sleep(max(0.0, due - time.monotonic()))
+                    fb = cycle(link, Setpoints(12.0, 0.0, RUN))
+                    forces.append((fb.hoist_force_N, fb.extra["hoist_force_statics_N"]))
+                    rope.append(emu.outputs()["hoist_force_N"])
+    est, statics = np.array(forces).T
+    rope = np.array(rope[:30])
+    assert np.sqrt(np.mean((est - rope) ** 2)) < 0.5 * np.sqrt(np.mean((statics - rope) ** 2))
