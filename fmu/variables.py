@@ -352,12 +352,7 @@ def model_description_xml(table: tuple[Variable, ...], guid: str, step_s: float 
         "  </CoSimulation>",
         "  <UnitDefinitions>",
     ]
-    for u in used_units:
-        exps, factor = UNITS[u]
-        attrs = "".join(f' {k}="{e}"' for k, e in exps.items())
-        if factor != 1.0:
-            attrs += f' factor="{factor!r}"'
-        out.append(f'    <Unit name="{u}"><BaseUnit{attrs}/></Unit>')
+    out += _unit_definitions(used_units)
     out += [
         "  </UnitDefinitions>",
         "  <LogCategories>",
@@ -387,6 +382,18 @@ def model_description_xml(table: tuple[Variable, ...], guid: str, step_s: float 
     return "\n".join(out) + "\n"
 
 
+
+def _unit_definitions(used_units) -> list[str]:
+    """The <Unit> elements (same in FMI 2.0 and 3.0) for the units the variables use."""
+    lines = []
+    for u in used_units:
+        exps, factor = UNITS[u]
+        attrs = "".join(f' {k}="{e}"' for k, e in exps.items())
+        if factor != 1.0:
+            attrs += f' factor="{factor!r}"'
+        lines.append(f'    <Unit name="{u}"><BaseUnit{attrs}/></Unit>')
+    return lines
+
 def vr3(v: Variable) -> int:
     """The variable's FMI 3.0 value reference."""
     return v.vr + {"Real": 0, "Integer": VR3_INT_BASE, "Boolean": VR3_BOOL_BASE}[v.type]
@@ -414,12 +421,7 @@ def model_description_xml3(table: tuple[Variable, ...], token: str, step_s: floa
         '    canBeInstantiatedOnlyOncePerProcess="false"/>',
         "  <UnitDefinitions>",
     ]
-    for u in used_units:
-        exps, factor = UNITS[u]
-        attrs = "".join(f' {k}="{e}"' for k, e in exps.items())
-        if factor != 1.0:
-            attrs += f' factor="{factor!r}"'
-        out.append(f'    <Unit name="{u}"><BaseUnit{attrs}/></Unit>')
+    out += _unit_definitions(used_units)
     out += [
         "  </UnitDefinitions>",
         "  <LogCategories>",
