@@ -95,14 +95,14 @@ class Progress:
         self.enabled = self.stream.isatty()
         self.total_s, self.every_s, self._last = total_s, every_s, -1.0
 
-    def update(self, t_s: float, lateness_p99_ms: float, overruns: int, force: bool = False) -> None:
+    def update(self, t_s: float, lateness_max_ms: float, overruns: int, force: bool = False) -> None:
         if not self.enabled or (not force and t_s - self._last < self.every_s):
             return
         self._last = t_s
         frac = min(1.0, t_s / self.total_s) if self.total_s > 0 else 1.0
         bar = "#" * int(30 * frac)
-        self.stream.write(f"\r[{bar:<30}] {t_s:6.2f}/{self.total_s:.2f} s  lateness p99 "
-                          f"{lateness_p99_ms:5.2f} ms  overruns {overruns}")
+        self.stream.write(f"\r[{bar:<30}] {t_s:6.2f}/{self.total_s:.2f} s  worst lateness "
+                          f"{lateness_max_ms:5.2f} ms  overruns {overruns}")
         self.stream.flush()
 
     def close(self) -> None:
@@ -220,6 +220,7 @@ class Runner:
         outcome, message = FINISHED, "profile finished"
         rec = self.rec
         missed = 0
+        worst = 0.0  # largest lateness so far, for the progress line
         last_counter, counter_since = None, 0
         self._event("start", f"run of {n} cycles at {self.cycle_s * 1e3:g} ms "
                     f"({'real time' if self.realtime else 'as fast as possible'}) via {self.link.scheme}")
@@ -279,8 +280,9 @@ class Runner:
                         message = (f"link lost: the PLC cycle counter has not changed for "
                                    f"{(start - counter_since) / 1e9:.3f} s")
                         break
-                if self.progress:
-                    self.progress.update(t_s, float(lateness[: k + 1].max()) * 1e3, overruns)
+                worst = max(worst, late)
+                if self.progress is not None and self.progress.enabled:
+                    self.progress.update(t_s, worst * 1e3, overruns)
         except KeyboardInterrupt:
             outcome, message = INTERRUPTED, "interrupted by the operator"
         except LinkError as exc:
@@ -289,9 +291,8 @@ class Runner:
             outcome, message = ERROR, f"{type(exc).__name__}: {exc}"
             log.exception("run aborted")
         finally:
-            if self.progress:
-                self.progress.update(done * self.cycle_s, float(lateness[:max(done, 1)].max()) * 1e3,
-                                     overruns, force=True)
+            if self.progress is not None:
+                self.progress.update(done * self.cycle_s, worst * 1e3, overruns, force=True)
                 self.progress.close()
             t_end = done * self.cycle_s
             self._safe_stop(t_end, outcome)
