@@ -57,11 +57,13 @@ def run(quick: bool = False) -> str:
         from logs.recorder import Recorder
 
         def loop(recorder) -> float:
-            with open_link("fmu:", base.rig, surface=planned.surface, start_yz_m=planned.start_yz_m) as link:
+            with open_link("fmu:", base.rig, surface=planned.surface, start_yz_m=planned.start_yz_m,
+                           cycle_s=0.001) as link:
                 r = Runner(link, planned.profile, cycle_s=0.001, realtime=False, settle_s=0.0, recorder=recorder,
                            progress=False)
                 t0 = time.perf_counter()
                 res = r.run()
+                assert res.outcome == "finished", res.message
                 return (time.perf_counter() - t0) / max(res.cycles, 1)
 
         without, with_rec = [], []

@@ -138,6 +138,11 @@ class Runner:
             )
         if cycle_s <= 0:
             raise RunnerError(f"cycle time must be positive, got {cycle_s}")
+        plant_step = getattr(link, "cycle_s", None)
+        if link.lockstep and plant_step and abs(plant_step - cycle_s) > 1e-12:
+            # A lock-step plant advances one step per cycle: a mismatch would replay the dig too fast or slow.
+            raise RunnerError(f"link {link.scheme}: its plant steps {plant_step:g} s a cycle but the runner "
+                              f"cycles every {cycle_s:g} s; open the link with cycle_s={cycle_s:g}")
         self.link, self.profile = link, profile
         self.cycle_s, self.realtime = cycle_s, realtime
         self.rec = recorder or _NullRecorder()

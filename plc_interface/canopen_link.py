@@ -98,8 +98,12 @@ class CanopenLink(Link):
     def __init__(self, rig: Rig, *, interface: str, channel: str, hoist_node: int = 1, crowd_node: int = 2,
                  master_node: int = DEFAULT_MASTER_NODE, bitrate: int | None = None,
                  timeout_s: float | None = None, lockstep: bool | None = None, emulate: bool = False,
-                 surface=None, start_yz_m=None, fmu_path=None):
+                 surface=None, start_yz_m=None, fmu_path=None, cycle_s: float | None = None):
         super().__init__()
+        # With ?emulate=1 the plant is in this process and steps once per cycle: at the runner's
+        # cycle (the runner checks `cycle_s` of a lock-step link against its own).
+        self._plant_step_s = cycle_s or rig.plc.cycle_s
+        self.cycle_s = self._plant_step_s if emulate else None
         ids = {"hoist_node": hoist_node, "crowd_node": crowd_node, "master_node": master_node}
         for key, value in ids.items():
             if not 1 <= value <= 127:
@@ -166,7 +170,7 @@ class CanopenLink(Link):
             args["lockstep"] = _bool(q["lockstep"], "lockstep")
         if "emulate" in q:
             args["emulate"] = _bool(q["emulate"], "emulate")
-        for key in ("surface", "start_yz_m", "fmu_path"):
+        for key in ("surface", "start_yz_m", "fmu_path", "cycle_s"):
             if key in kw:
                 args[key] = kw.pop(key)
         if kw:
@@ -274,7 +278,7 @@ class CanopenLink(Link):
 
         surface, start_yz_m, fmu_path = self._plant_args
         plant = ShovelPlant(fmu_path or ensure_fmu(), self.rig, surface=surface, start_yz_m=start_yz_m,
-                            step_s=self.rig.plc.cycle_s)
+                            step_s=self._plant_step_s)
         self._plant = plant
         self._emulated = EmulatedDrives(self.rig, plant, channel=self.channel, interface=self.interface,
                                         hoist_node=self.node_ids["hoist"], crowd_node=self.node_ids["crowd"],

@@ -157,3 +157,13 @@ def test_demo_runs_the_whole_loop(tmp_path):
         assert (out / name).exists(), name
     rec = read_recording(out / "run.mcap")
     assert rec.metadata["link"].startswith("modbus-tcp://127.0.0.1:") and not rec.truncated
+
+
+def test_the_same_scenario_runs_over_canopen_against_emulated_drives(planned, tmp_path):
+    plan_obj, _ = planned
+    scenario = replace(load_scenario(None), link="canopen://virtual/hil-e2e?emulate=1", realtime=False)
+    result = run_session(scenario, tmp_path, planned=plan_obj, progress=False)
+    assert result.run.outcome == FINISHED, result.run.message
+    comp = result.report["comparison"]
+    for name in ("hoist_speed.rmse_pct", "crowd_speed.rmse_pct", "hoist_force.rmse_pct", "crowd_force.rmse_pct"):
+        assert comp[name].passed, (name, comp[name].value)

@@ -192,3 +192,10 @@ def test_ctrl_c_stops_safely():
     assert res.outcome == INTERRUPTED and res.exit_code == 130
     assert link.writes[-1].control_word == CTRL_STOP
     assert rec.kinds()[-2:] == ["stop", INTERRUPTED]
+
+
+def test_a_lockstep_plant_stepping_another_cycle_is_refused():
+    link = ScriptedLink()
+    link.cycle_s = 0.01
+    with pytest.raises(RunnerError, match="steps 0.01 s a cycle"):
+        Runner(link, profile(), cycle_s=0.001, realtime=False)
