@@ -231,10 +231,17 @@ class Runner:
                     f"({'real time' if self.realtime else 'as fast as possible'}) via {self.link.scheme}")
         try:
             self._start()
-            t0 = self.clock_ns()
-            wall0 = self.wall_ns()
+            # Cycle 0 starts a short lead after the enable, so that what on_run_start records (the
+            # plan, on the run clock) is written before the schedule begins rather than into it.
+            lead = int(min(0.05, self.watchdog_s / 4) * 1e9) if self.on_run_start is not None else 0
+            t0 = self.clock_ns() + lead
+            wall0 = self.wall_ns() + lead
             if self.on_run_start is not None:
                 self.on_run_start(wall0)
+                behind = self.clock_ns() - t0
+                if behind > 0:  # it took longer than the lead: start the schedule now
+                    t0 += behind
+                    wall0 += behind
             for k in range(n):
                 sched = t0 + k * period
                 if self.realtime:
