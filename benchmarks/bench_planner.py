@@ -10,7 +10,7 @@ import numpy as np
 PAPER_PLAN_S = 2.14  # Section 5.2: the whole optimisation, C++ on an i7-10700
 PAPER_TABLE5 = {"ptp": (0.6114, 0.1452, 13.20, 0.1061), "tvp": (0.6581, 0.1245, 13.70, 0.1124),
                 "ls": (0.6455, 0.1441, 12.06, 0.1058)}
-DEADBAND_RIG = "[limits]\nr_dot_min_m_s = -0.0069\n"
+STRICT_RIG = "[limits]\nr_dot_min_m_s = 0.0\n"  # Eq. 24 to the letter (the default allows the deadband)
 
 
 def _stats(ts) -> tuple[float, float]:
@@ -30,7 +30,7 @@ def run(quick: bool = False) -> str:
     from planner.trajectory import initial_unit, make_method
 
     rig = load_rig()
-    rig_db = parse_rig(DEADBAND_RIG, "deadband allowance on C9")
+    rig_db = parse_rig(STRICT_RIG, "C9 as Eq. 24: r_dot >= 0")
     points = load_sample_pile()
     fit = fit_points(points, rig)
     geo = Geometry.from_structure(rig.structure)
@@ -78,7 +78,7 @@ def run(quick: bool = False) -> str:
     # full plan: PRS fit of the sample pile at k = 6 + PTP optimisation (+ profile at the PLC cycle)
     reps = 3 if quick else 12
     rows = []
-    for label, r in (("default rig (C9: r_dot >= 0)", rig), ("C9 with the 50 rpm deadband allowance", rig_db)):
+    for label, r in (("default rig (C9 allows the 50 rpm deadband)", rig), ("C9 as Eq. 24: r_dot >= 0", rig_db)):
         fit_t, solve_t, total_t, evals = [], [], [], []
         for _ in range(reps):
             t0 = time.perf_counter()
@@ -101,7 +101,7 @@ def run(quick: bool = False) -> str:
               "|---|---|---|---|---|---|---|---|---|", *rows, ""]
 
     # Table 5 on the sample pile, both rigs
-    for label, r in (("default rig", rig), ("C9 deadband allowance", rig_db)):
+    for label, r in (("default rig", rig), ("C9 as Eq. 24", rig_db)):
         plans = [plan_dig(fit.surface, r, m, check=False) for m in ("ptp", "tvp", "ls")]
         order = sorted(plans, key=lambda p: p.J)
         lines += [f"Table 5 on the sample pile, {label}:", "", table5(plans).rstrip(), "",
