@@ -314,6 +314,11 @@ class ShovelPlant:
         if h.shape != c_mA.shape or h.ndim != 1:
             raise PlantError("run: hoist and crowd setpoints must be 1-D arrays of one length")
         en = np.broadcast_to(np.asarray(enable, dtype=bool), h.shape)
+        if not self._initialized:
+            raise PlantError("the plant is closed")  # the freed instance must not be called
+        if self._enable_dirty:  # an enable change from set_inputs() that no step() has sent yet
+            self._setBoolean(self._c, self._en_vr, 1, self._en_val)
+            self._enable_dirty = False
         n = len(h)
         real = np.empty((n, len(REAL_OUTPUT_NAMES)))
         status = np.empty(n, dtype=np.int64)

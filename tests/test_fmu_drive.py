@@ -248,3 +248,21 @@ def test_resistance_field_is_bounded_seeded_and_off_by_default(fmu_path):
     v0 = np.hypot(base["handle_speed_m_s"], (base["r_m"] + RIG.structure.L_d_m) * base["theta_dot_rad_s"])
     nominal0 = m.K1_Pa * m.dipper_width_m * base["cut_depth_m"] * np.tanh(v0 / m.v_smooth_m_s)
     np.testing.assert_allclose(base["tangential_resistance_N"][cut], nominal0[cut], rtol=1e-9)
+
+
+def test_run_sends_an_enable_change_left_by_set_inputs(fmu_path):
+    with ShovelPlant(fmu_path, RIG) as p:
+        p.run(np.full(50, 6.0), np.full(50, 5.0))
+        assert p.outputs.status_word & ENABLED
+        p.set_inputs(6.0, 5.0, enable=False)  # no step() follows: run() must still disable
+        off = p.run(np.full(20, 6.0), np.full(20, 5.0), enable=False)
+    assert np.all(off["status_word"] & BRAKED) and not np.any(off["status_word"] & ENABLED)
+
+
+def test_a_closed_plant_refuses_to_step(fmu_path):
+    p = ShovelPlant(fmu_path, RIG)
+    p.close()
+    with pytest.raises(PlantError, match="closed"):
+        p.step()
+    with pytest.raises(PlantError, match="closed"):  # before the fix: a call into the freed instance
+        p.run(np.full(3, 6.0), np.full(3, 5.0))
