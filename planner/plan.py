@@ -124,8 +124,9 @@ def fit_points(points, rig, k: int | None = None, source: str = "point cloud"):
     from planner.prs import fit_surface
 
     P = crop_to_rig(np.asarray(points, dtype=float), rig.surface, source)
-    return fit_surface(P, int(k or rig.surface.default_k), holdout_fraction=rig.surface.holdout_fraction,
-                       source=source)
+    # k = 0 is a wrong order for fit_surface to refuse, not "use the default"
+    k = rig.surface.default_k if k is None else int(k)
+    return fit_surface(P, k, holdout_fraction=rig.surface.holdout_fraction, source=source)
 
 
 def reach_m(rig) -> float:

@@ -220,3 +220,19 @@ def test_hil_plan_start_option_is_checked(tmp_path, capsys):
     assert main(["plan", str(cloud), "--start", "3.3,0.0", "--out", str(tmp_path / "b")]) == 2
     assert "from the toe" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()
+
+
+def test_hil_plan_errors_name_the_cloud_file_and_a_zero_order_is_refused(tmp_path, capsys):
+    from hil.cli import main
+
+    far = tmp_path / "far_pile.npy"
+    x, y = np.meshgrid(np.linspace(20.0, 30.0, 30), np.linspace(20.0, 30.0, 30))
+    np.save(far, np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)]))
+    assert main(["plan", str(far), "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert str(far) in err and "crop box" in err
+    cloud = _cloud_file(tmp_path, pile())
+    assert main(["plan", str(cloud), "--k", "0", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "order k must be at least 1" in err and str(cloud) in err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

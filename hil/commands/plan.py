@@ -49,15 +49,10 @@ def run(args) -> int:
 
     rig = load_rig(args.rig)
     start = _parse_start(args.start)
-    if args.cloud:
-        from planner.cloud import read_cloud
+    from planner.cloud import read_cloud, sample_pile_path
 
-        points = read_cloud(args.cloud)
-    else:
-        from planner.cloud import load_sample_pile
-
-        points = load_sample_pile()
-    fit = fit_points(points, rig, args.k)
+    path = args.cloud or sample_pile_path()
+    fit = fit_points(read_cloud(path), rig, args.k, source=str(path))  # errors name the file
     methods = ("ptp", "tvp", "ls") if args.method == "all" else (args.method,)
     plans = []
     for m in methods:
