@@ -61,12 +61,19 @@ class ConstraintSet:
         return {n: (float(v), float(lim)) for n, v, lim in zip(NAMES, self.values, self.limits)}
 
     def describe(self, names) -> str:
-        parts = []
-        for n in names:
-            i = NAMES.index(n)
-            op = "<=" if SENSE[i] > 0 else ">="
-            parts.append(f"{n} ({DESCRIPTION[n]}): {self.values[i]:.4g} violates {op} {self.limits[i]:.4g}")
-        return "; ".join(parts)
+        return describe_violations(self.as_dict(), names)
+
+
+def describe_violations(constraints: dict[str, tuple[float, float]], names) -> str:
+    """One line per violated constraint for a message: "C4 (meaning): value violates >= limit".
+
+    ``constraints`` maps C1..C13 to (value, limit), as `ConstraintSet.as_dict` and `Plan.constraints`."""
+    parts = []
+    for n in names:
+        v, lim = constraints[n]
+        op = "<=" if SENSE[NAMES.index(n)] > 0 else ">="
+        parts.append(f"{n} ({DESCRIPTION[n]}): {v:.4g} violates {op} {lim:.4g}")
+    return "; ".join(parts)
 
 
 def limits_and_scales(limits: Limits) -> tuple[np.ndarray, np.ndarray]:

@@ -87,10 +87,10 @@ class Plan:
         fit = None
         if self.surface_fit is not None:
             f = self.surface_fit
-            fit = {"k": int(f.k), "r2": float(f.r2), "rmse_m": float(f.rmse_m)}
-            for extra in ("holdout_r2", "fit_time_s"):
+            fit = {"k": int(f.k), "r2": _finite(f.r2), "rmse_m": _finite(f.rmse_m)}
+            for extra in ("holdout_r2", "fit_time_s"):  # nan (no hold-out) is null in plan.json
                 if getattr(f, extra, None) is not None:
-                    fit[extra] = float(getattr(f, extra))
+                    fit[extra] = _finite(getattr(f, extra))
         cons = {}
         for i, n in enumerate(NAMES):
             v, lim = self.constraints[n]

@@ -9,6 +9,7 @@ baselines are compared whether feasible or not (plan.json says which).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -45,6 +46,7 @@ def _parse_start(text: str | None):
 
 def run(args) -> int:
     from hil.rig import load_rig
+    from planner.constraints import describe_violations
     from planner.plan import PlanError, fit_points, plan_dig
 
     rig = load_rig(args.rig)
@@ -62,16 +64,11 @@ def run(args) -> int:
     if not exported.feasible:
         raise PlanError(f"{exported.method.upper()} dig infeasible after {exported.evaluations} "
                         f"evaluations; nothing exported: "
-                        + _describe(exported))
+                        + describe_violations(exported.constraints, exported.violated))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    entries = []
-    for p in plans:
-        e = p.to_json_dict()
-        e["surface_fit"] = {"k": int(fit.k), "r2": float(fit.r2), "rmse_m": float(fit.rmse_m),
-                            "holdout_r2": _f(getattr(fit, "holdout_r2", None)),
-                            "fit_time_s": _f(getattr(fit, "fit_time_s", None))}
-        entries.append(e)
+    # the plans were made on the fitted surface (one fit for every method): report that fit
+    entries = [dataclasses.replace(p, surface_fit=fit).to_json_dict() for p in plans]
     doc = entries[0] if len(entries) == 1 else {"exported": exported.method, "plans": entries}
     (out / "plan.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
     exported.profile.write_csv(out / "setpoints.csv")
@@ -98,18 +95,3 @@ def run(args) -> int:
               f"start y = {p.start.y_m:.3f} m, z = {p.start.z_m:.3f} m ({p.start.source})")
     print(f"wrote {', '.join(str(out / w) for w in written)}")
     return 0
-
-
-def _f(v):
-    return None if v is None else float(v)
-
-
-def _describe(plan) -> str:
-    from planner.constraints import DESCRIPTION, NAMES, SENSE
-
-    parts = []
-    for n in plan.violated:
-        v, lim = plan.constraints[n]
-        op = "<=" if SENSE[NAMES.index(n)] > 0 else ">="
-        parts.append(f"{n} ({DESCRIPTION[n]}): {v:.4g} violates {op} {lim:.4g}")
-    return "; ".join(parts)
