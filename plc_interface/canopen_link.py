@@ -501,13 +501,14 @@ class CanopenLink(Link):
     def _acceleration_rad_s2(self, drive: str, speed_rpm: float, count: int) -> float:
         """Motor acceleration from successive velocity actual samples; 0 for the first sample or a
         restarted counter. The samples are one SYNC apart: in lock-step that is one plant step
-        (the rig's `plc.cycle_s`, what the emulated drives step) per cycle-counter step; on a
-        real-time bus the drives sample at the SYNCs, so the time between the SYNCs sent."""
+        per cycle-counter step (the runner's cycle with `?emulate=1`, else the rig's
+        `plc.cycle_s`, what `hil emulate-drives` steps); on a real-time bus the drives sample at
+        the SYNCs, so the time between the SYNCs sent."""
         prev = self._prev_sample.get(drive)
         self._prev_sample[drive] = (speed_rpm, count, self._sync_s)
         if prev is None or count <= prev[1]:
             return 0.0
-        dt = (count - prev[1]) * self.rig.plc.cycle_s if self._lockstep else self._sync_s - prev[2]
+        dt = (count - prev[1]) * (self.cycle_s or self.rig.plc.cycle_s) if self._lockstep else self._sync_s - prev[2]
         if dt <= 0:
             return 0.0
         return (speed_rpm - prev[0]) * (2.0 * math.pi / 60.0) / dt

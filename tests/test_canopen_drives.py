@@ -256,6 +256,23 @@ def test_emulate_option_brings_its_own_drives_and_plant(rig, fmu_path):
         open_link(f"canopen://virtual/{channel}?timeout=0.05", rig).open()
 
 
+def test_emulated_drives_at_the_runners_cycle_take_dw_dt_over_that_cycle(rig, fmu_path):
+    # ?emulate=1 with a runner cycle of twice plc.cycle_s: each SYNC steps the plant 20 ms, so the
+    # acceleration behind the force estimate is the speed change over 20 ms, not over plc.cycle_s.
+    cycle_s = 2 * rig.plc.cycle_s
+    channel = f"test-emulate-cycle-{time.monotonic_ns()}"
+    link = open_link(f"canopen://virtual/{channel}?emulate=1", rig, fmu_path=fmu_path, cycle_s=cycle_s)
+    with link:
+        for cw in (CTRL_ENABLE, CTRL_ENABLE, RUN):
+            cycle(link, Setpoints(0.0, 0.0, cw))
+        samples = [cycle(link, Setpoints(12.0, 10.0, RUN)) for _ in range(30)]
+    speed = np.array([fb.hoist_speed_rpm for fb in samples])
+    accel = np.array([fb.extra["hoist_accel_rad_s2"] for fb in samples])
+    expected = np.diff(speed) * (2.0 * np.pi / 60.0) / cycle_s
+    assert np.max(np.abs(expected)) > 10.0  # the motor is accelerating
+    np.testing.assert_allclose(accel[1:], expected, rtol=1e-9, atol=1e-9)
+
+
 def test_a_drive_without_the_bench_objects_runs_on_standard_objects_only(rig, fmu_path, tmp_path, caplog):
     # A third-party drive: 0x2100-0x2102 cannot be mapped (here: the EDS says so, and the drive
     # refuses the mapping entry with SDO abort 0x06040041 as CiA 301 has it).
