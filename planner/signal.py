@@ -24,10 +24,6 @@ class ScalingError(UserError, ValueError):
     """A value outside what the signal chain can carry (names the signal and the value)."""
 
 
-def zero_mA(signal: Signal) -> float:
-    return signal.zero_mA
-
-
 def apply_deadband(speed_rpm, deadband_rpm: float):
     """Commands with |speed| below the deadband become 0 (the motor would not move anyway)."""
     s = np.asarray(speed_rpm, dtype=float)
