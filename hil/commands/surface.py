@@ -9,10 +9,7 @@ import json
 import logging
 from pathlib import Path
 
-from hil.rig import load_rig
-from planner.cloud import crop_to_rig, read_cloud, sample_pile_path
 from planner.errors import UserError
-from planner.prs import grid_search
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +29,12 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    # imported here, not at module level: every `hil` command registers this module, and the
+    # fit's scipy import is only needed when a surface is fitted (as in hil/commands/plan.py)
+    from hil.rig import load_rig
+    from planner.cloud import crop_to_rig, read_cloud, sample_pile_path
+    from planner.prs import grid_search
+
     rig = load_rig(args.rig)
     sp = rig.surface
     path = Path(args.cloud) if args.cloud else sample_pile_path()
