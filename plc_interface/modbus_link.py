@@ -100,10 +100,11 @@ class WrongUnitId(ModbusExceptionError):
 
 
 def _float(q: dict, key: str, default: float, url: str) -> float:
+    text = q.pop(key, default)
     try:
-        return float(q.pop(key, default))
+        return float(text)
     except ValueError:
-        raise LinkError(f"link {url!r}: {key}={q.get(key)!r} is not a number") from None
+        raise LinkError(f"link {url!r}: {key}={text!r} is not a number") from None
 
 
 class ModbusLink(Link):
@@ -206,7 +207,6 @@ class ModbusLink(Link):
         self._write_image(image)
         self.last_write_rtt_s = time.perf_counter() - t0
         self._wrote_since_heartbeat = True
-        self._last_setpoints = setpoints
 
     def _send_heartbeat(self, value: int) -> None:
         # The heartbeat rides in the next write (one request per cycle); only a heartbeat with

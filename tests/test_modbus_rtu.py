@@ -108,6 +108,7 @@ def test_rtu_wrong_unit_and_missing_port(rtu_plc, tmp_path):
     ("modbus-rtu:///dev/ttyX?speed=9600", "unknown option"),
     ("modbus-tcp://127.0.0.1:502?unit=300", "unit 300"),
     ("modbus-tcp://:502", "no host"),
+    ("modbus-tcp://127.0.0.1:502?timeout=soon", "timeout='soon' is not a number"),
 ])
 def test_bad_link_urls_are_named(url, message):
     with pytest.raises(LinkError, match=message):
