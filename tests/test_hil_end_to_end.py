@@ -92,6 +92,34 @@ def test_run_through_the_emulated_plc_over_modbus_tcp(planned, tmp_path):
     assert fb["hoist_speed_rpm"].max() > 100.0  # the plant moved
 
 
+def test_ctrl_c_while_the_emulated_plc_starts_stops_it(planned, tmp_path, monkeypatch):
+    import hil.commands.demo as demo
+
+    plan_obj, _ = planned
+    started = []
+    real_popen = subprocess.Popen
+
+    def popen(*a, **k):
+        started.append(real_popen(*a, **k))
+        return started[-1]
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(demo.subprocess, "Popen", popen)
+    monkeypatch.setattr(demo.socket, "create_connection", interrupted)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            start_emulated_plc(tmp_path, None, plan_obj.surface, plan_obj.start_yz_m, free_port())
+        assert len(started) == 1
+        assert started[0].poll() is not None  # no emulated PLC left running behind the operator's back
+    finally:
+        for proc in started:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+
 def test_killing_the_emulated_plc_mid_run_stops_within_three_cycles(planned, tmp_path):
     plan_obj, _ = planned
     port = free_port()

@@ -52,21 +52,29 @@ def start_emulated_plc(out: Path, rig_path, surface, start_yz_m, port: int, time
         cmd += ["--rig", str(rig_path)]
     log_path = out / "emulated_plc.log"
     log_file = log_path.open("w")
-    proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            log_file.close()
-            raise DemoError(f"the emulated PLC exited with status {proc.returncode}: "
-                            f"{log_path.read_text().strip()[-800:]}")
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                return proc, log_file
-        except OSError:
-            time.sleep(0.05)
-    stop_process(proc)
-    log_file.close()
-    raise DemoError(f"the emulated PLC did not listen on 127.0.0.1:{port} within {timeout_s:g} s (log: {log_path})")
+    try:
+        proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    except OSError as exc:
+        log_file.close()
+        raise DemoError(f"cannot start the emulated PLC ({cmd[0]}): {exc}") from None
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                raise DemoError(f"the emulated PLC exited with status {proc.returncode}: "
+                                f"{log_path.read_text().strip()[-800:]}")
+            try:
+                with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                    return proc, log_file
+            except OSError:
+                time.sleep(0.05)
+        raise DemoError(f"the emulated PLC did not listen on 127.0.0.1:{port} within {timeout_s:g} s "
+                        f"(log: {log_path})")
+    except BaseException:
+        # Not yet handed to the caller, so ours to stop: also on Ctrl-C or SIGTERM while it starts.
+        stop_process(proc)
+        log_file.close()
+        raise
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
