@@ -77,7 +77,7 @@ class SetpointProfile:
         try:
             with path.open(newline="") as f:
                 rows = list(csv.reader(f))
-        except OSError as exc:
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:  # missing, binary, not CSV
             raise ProfileError(f"{path}: cannot read setpoint table: {exc}") from None
         if not rows:
             raise ProfileError(f"{path}: empty setpoint table")

@@ -96,3 +96,18 @@ def test_profile_is_sampled_at_the_plc_cycle_and_round_trips_through_csv(tmp_pat
     # a duration that is not a whole number of cycles ends on the last instant of the dig
     odd = to_profile(_series(T=3.004, n=301), RIG)
     assert odd.time_s[-1] == pytest.approx(3.004) and odd.time_s[-2] == pytest.approx(3.0)
+
+
+def test_a_setpoint_table_that_is_not_text_is_a_profile_error_naming_the_file(tmp_path):
+    from planner.profile import ProfileError
+
+    png = tmp_path / "setpoints.csv"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00\x00binary")
+    with pytest.raises(ProfileError, match="setpoints.csv: cannot read setpoint table"):
+        SetpointProfile.read_csv(png)
+    huge = tmp_path / "huge.csv"
+    huge.write_text("time_s," + "x" * 200_000 + "\n")  # one field beyond the csv module's limit
+    with pytest.raises(ProfileError, match="huge.csv: cannot read setpoint table"):
+        SetpointProfile.read_csv(huge)
+    with pytest.raises(ProfileError, match="missing.csv: cannot read"):
+        SetpointProfile.read_csv(tmp_path / "missing.csv")
