@@ -46,25 +46,21 @@ def _parse_start(text: str | None):
 
 def run(args) -> int:
     from hil.rig import load_rig
+    from planner.cloud import read_cloud, sample_pile_path
     from planner.constraints import describe_violations
     from planner.plan import PlanError, fit_points, plan_dig
 
     rig = load_rig(args.rig)
     start = _parse_start(args.start)
-    from planner.cloud import read_cloud, sample_pile_path
-
     path = args.cloud or sample_pile_path()
     fit = fit_points(read_cloud(path), rig, args.k, source=str(path))  # errors name the file
     methods = ("ptp", "tvp", "ls") if args.method == "all" else (args.method,)
-    plans = []
-    for m in methods:
-        plan = plan_dig(fit.surface, rig, m, start_yz_m=start, check=False)
-        plans.append(plan)
-    exported = plans[0]
-    if not exported.feasible:
+    exported = plan_dig(fit.surface, rig, methods[0], start_yz_m=start, check=False)
+    if not exported.feasible:  # before the baselines are planned: nothing is written anyway
         raise PlanError(f"{exported.method.upper()} dig infeasible after {exported.evaluations} "
                         f"evaluations; nothing exported: "
                         + describe_violations(exported.constraints, exported.violated))
+    plans = [exported] + [plan_dig(fit.surface, rig, m, start_yz_m=start, check=False) for m in methods[1:]]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     # the plans were made on the fitted surface (one fit for every method): report that fit
