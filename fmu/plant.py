@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ctypes
 import logging
+import os
 import shutil
 import tempfile
 from collections.abc import Iterator, Mapping
@@ -180,12 +181,19 @@ class ShovelPlant:
             self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
             # No fmpy logger proxy: it is a single process-wide slot that would outlive this plant.
             # ShovelDrive passes its messages preformatted ('%' doubled), so none is needed.
-            self._slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
-            self._slave.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
-            self._bind()
-            self._slave.setupExperiment(startTime=0.0)
-            self._slave.enterInitializationMode()
+            cwd = os.getcwd()
+            try:
+                self._slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+                                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+                self._slave.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
+                self._bind()
+                self._slave.setupExperiment(startTime=0.0)
+                self._slave.enterInitializationMode()
+            except Exception as exc:  # fmpy raises plain Exception / FMICallException for all of these
+                # fmpy changes into the binary's directory to load it and stays there when that
+                # fails; that directory is removed by close().
+                os.chdir(cwd)
+                raise PlantError(self._failure(f"the FMU could not be loaded and instantiated ({exc})")) from None
             values = parameter_values(rig, surface, start_yz_m)
             values.update(parameters or {})
             self._set_parameters(values)

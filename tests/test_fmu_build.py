@@ -322,3 +322,29 @@ def test_two_instances_of_one_loaded_library_do_not_share_state(raw_lib):
     assert [x for x, _ in both] == solo[60.0]
     assert [y for _, y in both] == solo[40.0]
     assert solo[60.0] != solo[40.0]
+
+
+def _tampered_fmu(fmu_path, tmp_path, name, change):
+    out = tmp_path / name
+    with zipfile.ZipFile(fmu_path) as src, zipfile.ZipFile(out, "w") as dst:
+        for item in src.infolist():
+            dst.writestr(item, change(item.filename, src.read(item.filename)))
+    return out
+
+
+def test_an_fmu_that_cannot_be_loaded_or_instantiated_raises_a_plant_error(fmu_path, tmp_path):
+    import os
+
+    rig = load_rig()
+    junk = _tampered_fmu(fmu_path, tmp_path, "junk.fmu",
+                         lambda n, b: b"not a shared library" if n.endswith(".so") else b)
+    cwd = os.getcwd()
+    with pytest.raises(PlantError, match="could not be loaded and instantiated"):
+        ShovelPlant(junk, rig)
+    assert os.getcwd() == cwd  # not left in the removed extraction directory
+    md = read_model_description(str(fmu_path))
+    other = "{00000000-0000-0000-0000-000000000001}"
+    wrong_guid = _tampered_fmu(fmu_path, tmp_path, "guid.fmu",
+                               lambda n, b: b.replace(md.guid.encode(), other.encode()) if n == "modelDescription.xml" else b)
+    with pytest.raises(PlantError, match="GUID"):  # the FMU's own message reaches the user
+        ShovelPlant(wrong_guid, rig)
