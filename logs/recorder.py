@@ -16,6 +16,7 @@ Call a Recorder from one thread (the runner's cycle); the file format is in `log
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import logging
@@ -46,27 +47,41 @@ class Recorder:
         # Bounds the chunk (and the data a crash can lose) at fast cycles: at 1 ms, 3000
         # messages a second, a chunk is closed every third of a second.
         self.flush_max_messages = int(flush_max_messages)
-        try:
+        with self._writing():
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file: io.BufferedWriter = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
-        except OSError as exc:
-            raise RecorderError(f"{self.path}: cannot write recording: {exc}") from None
-        self._writer = McapWriter(self._file, profile=PROFILE, library="shovel-hil logs.recorder")
-        self._channels: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
-        for topic, schema in SCHEMAS.items():
-            sid = self._writer.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
-            self._channels[topic] = self._writer.register_channel(topic, "json", sid)
-            self._sequence[topic] = 0
-        self._writer.add_metadata("run", {str(k): str(v) for k, v in (metadata or {}).items()})
+        try:
+            with self._writing():
+                self._writer = McapWriter(self._file, profile=PROFILE, library="shovel-hil logs.recorder")
+                self._channels: dict[str, int] = {}
+                self._sequence: dict[str, int] = {}
+                for topic, schema in SCHEMAS.items():
+                    sid = self._writer.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
+                    self._channels[topic] = self._writer.register_channel(topic, "json", sid)
+                    self._sequence[topic] = 0
+                self._writer.add_metadata("run", {str(k): str(v) for k, v in (metadata or {}).items()})
+                # Schemas, channels and the run metadata reach the disk before the first cycle.
+                self._file.flush()
+        except BaseException:
+            self._file.close()
+            raise
         self._finished = False
         self._interrupted_logged = False
         self._flushed_at = 0
         self.messages_written = 0
         self.flushes = 0
-        # Schemas, channels and the run metadata reach the disk before the first cycle.
-        self._file.flush()
         self._last_flush = time.monotonic()
+
+    @contextlib.contextmanager
+    def _writing(self):
+        """A failed write (disk full, file system gone; also from the writer's thread) is a
+        RecorderError naming the file, not a traceback."""
+        try:
+            yield
+        except OSError as exc:
+            if isinstance(exc, RecorderError):
+                raise
+            raise RecorderError(f"{self.path}: cannot write recording: {exc}") from exc
 
     # -- context manager -------------------------------------------------------------------
     def __enter__(self) -> Recorder:
@@ -84,11 +99,14 @@ class Recorder:
     def attach(self, name: str, data: bytes, media_type: str) -> None:
         """Store a file (the rig TOML, the scenario, the plan) in the recording."""
         now = time.time_ns()
-        self._writer.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type, data=bytes(data))
+        with self._writing():
+            self._writer.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type,
+                                        data=bytes(data))
 
     def add_metadata(self, name: str, data: dict[str, Any]) -> None:
         """A further MCAP metadata record (values are written as strings)."""
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        with self._writing():
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
 
     def plan(self, profile, start_ns: int, attach: bool = True) -> None:
         """Write the planned reference: one `/plan` message per sample of `profile`
@@ -162,10 +180,8 @@ class Recorder:
         """Close the open chunk; the writer's thread compresses it and hands it to the OS."""
         if self._finished:
             return
-        try:
+        with self._writing():
             self._writer.flush()
-        except OSError as exc:  # from the writer thread: disk full, file system gone
-            raise RecorderError(f"{self.path}: cannot write recording: {exc}") from exc
         self.flushes += 1
         self._flushed_at = self.messages_written
         self._last_flush = time.monotonic()
@@ -175,10 +191,11 @@ class Recorder:
         if self._finished:
             return
         self._finished = True
-        try:
-            self._writer.finish()
-        finally:
-            self._file.close()
+        with self._writing():
+            try:
+                self._writer.finish()
+            finally:
+                self._file.close()  # its own flush may fail too on a full disk
         log.info("recorded %d messages to %s", self.messages_written, self.path)
 
 

@@ -222,20 +222,17 @@ def test_writer_indexes_point_at_the_messages_and_the_crcs_hold(run_file):
     assert len(fb) == read_recording(run_file).count("/feedback")
 
 
+class _FullDisk:
+    def write(self, data):
+        raise OSError(28, "No space left on device")
+
+    def flush(self):
+        pass
+
+
 def test_a_full_disk_in_the_writer_thread_surfaces_as_a_recorder_error(tmp_path):
     rec = Recorder(tmp_path / "full.mcap", {}, flush_interval_s=1e9, flush_max_messages=10**9)
-
-    class FullDisk:
-        def __init__(self, f):
-            self.f = f
-
-        def write(self, data):
-            raise OSError(28, "No space left on device")
-
-        def flush(self):
-            pass
-
-    rec._writer._out = FullDisk(rec._file)  # the disk fills up after the start of the run
+    rec._writer._out = _FullDisk()  # the disk fills up after the start of the run
     rec.event(1, "start", "go")  # flushes: the chunk goes to the writer thread, which fails
     with pytest.raises(RecorderError, match="No space left"):
         for k in range(200):  # the error shows at the first flush after the thread met it
@@ -244,3 +241,13 @@ def test_a_full_disk_in_the_writer_thread_surfaces_as_a_recorder_error(tmp_path)
     rec._writer._out = rec._file
     rec._finished = True
     rec._file.close()
+
+
+def test_a_disk_full_when_the_summary_is_written_is_a_recorder_error_and_the_file_is_closed(tmp_path):
+    path = tmp_path / "full_at_end.mcap"
+    with pytest.raises(RecorderError, match=r"full_at_end\.mcap: cannot write recording: .*No space left"):
+        with Recorder(path, {}, flush_interval_s=1e9, flush_max_messages=10**9) as rec:
+            rec.timing(5, cycle=0, scheduled_s=0.0, lateness_s=0.0, write_rtt_s=0.0, read_rtt_s=0.0, work_s=0.0,
+                       overrun=False)
+            rec._writer._out = _FullDisk()  # the last chunk and the summary cannot be written
+    assert rec._file.closed
