@@ -218,9 +218,9 @@ def _read_text(path: Path) -> np.ndarray:
     if max(cols) >= width:
         raise CloudError(f"{path}: wrong column count: the header names column {max(cols) + 1} but "
                          f"line {body[0][0] + 1} has {width}")
-    text = "\n".join(ln.replace(delim, " ") if delim else ln for _, ln in body)
+    rows = [ln.replace(delim, " ") for _, ln in body] if delim else [ln for _, ln in body]
     try:
-        data = np.loadtxt(text.splitlines(), ndmin=2)
+        data = np.loadtxt(rows, ndmin=2)
     except ValueError as exc:
         raise CloudError(f"{path}: {_bad_line(body, split, width) or 'cannot parse the numbers'}") from exc
     return data[:, cols]
