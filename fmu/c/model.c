@@ -352,15 +352,19 @@ static void inverter(ModelData *m, int w, double cmd, double speed, unsigned tq_
     d->T_e = clamp(d->T_e, -lim, lim);  /* the limits act on the current itself, not only its reference */
 }
 
+/* The motion left the modelled envelope: stop there with the brakes. */
 static void geometry_fault(ModelData *m) {
     if (!m->geometry_fault && m->log)
         m->log(m, 0, "t = %.3f s: the motion leaves the modelled envelope at r = %.4f m, theta = %.4f rad: brakes applied",
                (double)m->n_steps * m->dt, m->x[1], m->x[0]);
     m->geometry_fault = 1;
+    m->braked = 1;
+    m->x[2] = m->x[3] = 0.0;
 }
 
 int model_step(ModelData *m, int n_sub) {
-    double dt = m->dt;
+    double dt = m->dt, w_h = 0.0, w_c = 0.0;
+    int have_speeds = 0;  /* w_h, w_c belong to m->x (measured at the end of the previous substep) */
     for (int s = 0; s < n_sub; ++s, ++m->n_steps) {
         int enable = m->b[B_enable] != 0;
         double cmd_h = analog_command(m, HOIST, m->r[R_hoist_setpoint_mA], ST_HOIST_WIRE_BREAK, ST_HOIST_DEADBAND);
@@ -375,6 +379,7 @@ int model_step(ModelData *m, int n_sub) {
             m->braked = 1;
             m->x[2] = m->x[3] = 0.0;
             for (int w = 0; w < 2; ++w) m->d[w].ref_rad_s = m->d[w].x_i = m->d[w].T_ref = m->d[w].T_e = 0.0;
+            have_speeds = 0;
             continue;
         }
         Mechanism mc;
@@ -386,8 +391,8 @@ int model_step(ModelData *m, int n_sub) {
             for (int w = 0; w < 2; ++w) m->d[w].x_i = m->d[w].T_ref = m->d[w].T_e = T[w];
             m->braked = 0;
         }
-        double k1[NX], k2[NX], k3[NX], k4[NX], xs[NX], w_h, w_c;
-        if (motor_speeds(m, m->x, &w_h, &w_c) != 0) { geometry_fault(m); continue; }
+        double k1[NX], k2[NX], k3[NX], k4[NX], xs[NX];
+        if (!have_speeds && motor_speeds(m, m->x, &w_h, &w_c) != 0) { geometry_fault(m); continue; }
         inverter(m, HOIST, cmd_h, w_h, ST_HOIST_TORQUE_LIMIT, ST_HOIST_POWER_LIMIT);
         inverter(m, CROWD, cmd_c, w_c, ST_CROWD_TORQUE_LIMIT, ST_CROWD_POWER_LIMIT);
         double Te[2] = {m->d[HOIST].T_e, m->d[CROWD].T_e};
@@ -408,13 +413,12 @@ int model_step(ModelData *m, int n_sub) {
             for (int j = 0; j < NX; ++j) xs[j] = m->x[j] + dt * k3[j];
             bad = mechanism(m, xs, Te, &tmp, k4);
         }
-        if (bad) {  /* the motion left the modelled envelope: stop there with the brakes */
-            geometry_fault(m);
-            m->braked = 1;
-            m->x[2] = m->x[3] = 0.0;
-            continue;
-        }
+        if (bad) { geometry_fault(m); have_speeds = 0; continue; }
         for (int j = 0; j < NX; ++j) m->x[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+        /* The new pose must be valid too: the outputs (and the next substep) evaluate the
+         * mechanism there, which fills nothing outside the envelope. */
+        have_speeds = motor_speeds(m, m->x, &w_h, &w_c) == 0;
+        if (!have_speeds) geometry_fault(m);
     }
     return 0;
 }
