@@ -162,7 +162,7 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
     """Run `scenario` and write everything to `out_dir`; `planned` skips planning."""
     from logs.compare import compare_run
     from logs.reader import read_recording
-    from logs.recorder import Recorder
+    from logs.recorder import Recorder, profile_csv
     from logs.report import write_report
 
     out = Path(out_dir)
@@ -190,6 +190,9 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
         rec.attach("scenario.toml", scenario.text.encode(), "application/toml")
         if plan_json is not None:
             rec.attach("plan.json", plan_json.read_bytes(), "application/json")
+        # Attached now, not with the /plan messages: those are written between the enable and
+        # cycle 0, where every millisecond counts against the PLC watchdog.
+        rec.attach("setpoints.csv", profile_csv(profile), "text/csv")
         try:
             link.open()
         except Exception as exc:
@@ -200,16 +203,13 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
                             settle_s=scenario.settle_s, duration_s=scenario.duration_s, recorder=rec,
                             watchdog_s=rig.plc.watchdog_s, zero_mA=rig.signal.zero_mA, progress=progress,
                             # /plan on the run clock: its t = 0 is the log time of cycle 0.
-                            on_run_start=lambda wall0_ns: rec.plan(profile, wall0_ns))
+                            on_run_start=lambda wall0_ns: rec.plan(profile, wall0_ns, attach=False))
             result = runner.run()
         finally:
             link.close()
     recorded = read_recording(recording)
-    passed = None
-    report: dict = {}
     comparison = compare_run(recorded, scenario.limits)
-    report = dict(write_report(recorded, comparison, out))
+    report: dict = dict(write_report(recorded, comparison, out))
     report["comparison"] = comparison
-    if result.outcome == FINISHED:
-        passed = comparison.passed
+    passed = comparison.passed if result.outcome == FINISHED else None
     return SessionResult(result, out, recording, plan_json, report, passed)

@@ -126,9 +126,7 @@ class Recorder:
         meta = {"cycle_s": profile.cycle_s, "samples": len(profile), **sanitise(dict(profile.meta))}
         self.add_metadata("plan", {k: json.dumps(v) if isinstance(v, (dict, list)) else v for k, v in meta.items()})
         if attach:
-            buf = io.StringIO()
-            _write_profile_csv(profile, buf)
-            self.attach("setpoints.csv", buf.getvalue().encode(), "text/csv")
+            self.attach("setpoints.csv", profile_csv(profile), "text/csv")
         self.flush()
 
     def setpoint(self, log_time_ns: int, **fields) -> None:
@@ -199,10 +197,10 @@ class Recorder:
         log.info("recorded %d messages to %s", self.messages_written, self.path)
 
 
-def _write_profile_csv(profile, stream) -> None:
-    """The profile in the `setpoints.csv` layout (the profile writes files only)."""
+def profile_csv(profile) -> bytes:
+    """The profile in the `setpoints.csv` layout, as attached by `Recorder.plan` (the profile
+    writes files only)."""
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        p = profile.write_csv(Path(tmp) / "setpoints.csv")
-        stream.write(p.read_text())
+        return profile.write_csv(Path(tmp) / "setpoints.csv").read_bytes()

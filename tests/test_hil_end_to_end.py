@@ -40,7 +40,7 @@ def short_scenario(planned_dir: Path, tmp_path: Path, **changes):
 
 
 def test_fast_run_through_the_fmu_link_tracks_the_plan(planned, tmp_path):
-    plan_obj, _ = planned
+    plan_obj, plan_dir = planned
     scenario = replace(load_scenario(None), realtime=False)
     result = run_session(scenario, tmp_path, planned=plan_obj, progress=False)
     assert result.run.outcome == FINISHED, result.run.message
@@ -48,7 +48,8 @@ def test_fast_run_through_the_fmu_link_tracks_the_plan(planned, tmp_path):
     assert not rec.truncated
     assert rec.count("/feedback") == result.run.cycles > 1000
     assert rec.count("/plan") == len(plan_obj.profile)
-    assert {"rig.toml", "scenario.toml", "plan.json"} <= set(rec.attachments)
+    assert {"rig.toml", "scenario.toml", "plan.json", "setpoints.csv"} <= set(rec.attachments)
+    assert rec.attachments["setpoints.csv"] == (plan_dir / "setpoints.csv").read_bytes()  # the table streamed
     assert rec.metadata["link"] == "fmu:" and rec.metadata["rig_sha256"]
     comp = result.report["comparison"]
     failures = [m.name for m in comp.metrics if m.passed is False]
