@@ -55,7 +55,8 @@ class ConstraintSet:
         return SENSE * (self.values - self.limits) / self.scales
 
     def violated(self, tolerance: float) -> list[str]:
-        return [n for n, g in zip(NAMES, self.scaled) if g > tolerance]
+        # "not <=" so that a NaN quantity (a degenerate dig) counts as violated, never as met
+        return [n for n, g in zip(NAMES, self.scaled) if not g <= tolerance]
 
     def as_dict(self) -> dict[str, tuple[float, float]]:
         return {n: (float(v), float(lim)) for n, v, lim in zip(NAMES, self.values, self.limits)}

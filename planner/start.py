@@ -83,6 +83,8 @@ def start_pose(section: Section, geo: Geometry, reach_m: float, fixed_yz_m=None,
     if fixed_yz_m is None:
         return StartPose(toe_y, toe_z, "toe", toe_y, toe_z, 0.0)
     y, z = float(fixed_yz_m[0]), float(fixed_yz_m[1])
+    if not (math.isfinite(y) and math.isfinite(z)):
+        raise StartPoseError(f"start pose (y={y} m, z={z} m): the coordinates must be finite numbers")
     d = math.hypot(y - toe_y, z - toe_z)
     if d > tolerance_m:
         raise StartPoseError(

@@ -236,3 +236,18 @@ def test_hil_plan_errors_name_the_cloud_file_and_a_zero_order_is_refused(tmp_pat
     err = capsys.readouterr().err
     assert "order k must be at least 1" in err and str(cloud) in err
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_a_start_pose_or_constraint_value_that_is_not_a_number_is_never_accepted():
+    from planner.constraints import ConstraintSet, limits_and_scales
+
+    with pytest.raises(StartPoseError, match="must be finite"):
+        plan_dig(pile(), RIG, "ptp", start_yz_m=(float("nan"), 0.0))
+    nan_rig = parse_rig('[dig]\nstart = "fixed"\nstart_y_m = nan\n')  # TOML spells NaN "nan"
+    with pytest.raises(StartPoseError, match="must be finite"):
+        plan_dig(pile(), nan_rig, "ptp")
+    lim, scale = limits_and_scales(RIG.limits)
+    values = lim.copy()  # every quantity exactly at its limit: met
+    assert ConstraintSet(values, lim, scale).violated(0.01) == []
+    values[9] = float("nan")  # a degenerate dig gives no hoist force
+    assert ConstraintSet(values, lim, scale).violated(0.01) == ["C10"]
