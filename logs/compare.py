@@ -24,11 +24,11 @@ from scipy import signal as sps
 
 from logs.limits import Comparison
 from logs.reader import Recording
+from planner.objective import J_PER_KWH, normalise
 
 SPEEDS = ("hoist_speed_rpm", "crowd_speed_rpm")
 FORCES = ("hoist_force_N", "crowd_force_N")
 SIGNALS = SPEEDS + FORCES
-J_PER_KWH = 3.6e6
 
 
 @dataclass(frozen=True)
@@ -483,7 +483,7 @@ def objective_J(t_f_s: float, V_m3: float, energy_J: float, rig: dict) -> float 
     if not V_m3 or V_m3 <= 0:
         return None
     js = (t_f_s, abs(1.0 - V_m3 / vn), energy_J / J_PER_KWH / V_m3)
-    return float(sum(wi * (j - lo) / (hi - lo) for wi, j, (lo, hi) in zip(w, js, bounds)))
+    return float(sum(wi * normalise(j, b) for wi, j, b in zip(w, js, bounds)))
 
 
 def summarise_runs(recs: list[Recording]) -> list[RunSummary]:
