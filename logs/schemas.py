@@ -14,6 +14,8 @@ from typing import Any
 
 import orjson
 
+from planner.profile import REQUIRED
+
 TOPICS = ("/plan", "/setpoint", "/feedback", "/timing", "/events")
 
 _NUM = {"type": ["number", "null"]}
@@ -40,14 +42,7 @@ def _schema(title: str, description: str, props: dict[str, Any], extra_numbers: 
     }
 
 
-PLAN_FIELDS = (
-    "hoist_setpoint_mA",
-    "crowd_setpoint_mA",
-    "hoist_speed_rpm",
-    "crowd_speed_rpm",
-    "hoist_force_N",
-    "crowd_force_N",
-)
+PLAN_FIELDS = REQUIRED[1:]  # the profile's required columns after time_s (which is t_s here)
 SETPOINT_FIELDS = ("cycle", "t_s", "hoist_setpoint_mA", "crowd_setpoint_mA", "control_word", "heartbeat")
 FEEDBACK_FIELDS = (
     "cycle",
