@@ -161,3 +161,28 @@ def test_the_scan_follows_the_runners_cycle(fmu_path):
         for _ in range(4):
             cycle(lk, Setpoints(0.0, 0.0, CTRL_ENABLE))
         assert lk.plant.time_s == pytest.approx(0.020)
+
+
+def test_link_check_json_reports_a_register_without_a_number_as_null(capsys):
+    from plc_interface.link import Feedback, Link, register_link
+
+    @register_link("test-nan-device")
+    class NanDevice(Link):  # a PLC whose float32 registers still hold 0xFFFF 0xFFFF
+        @classmethod
+        def from_url(cls, url, rig, **kw):
+            return cls()
+
+        def open(self): ...
+        def close(self): ...
+        def write(self, setpoints): ...
+
+        def read(self):
+            nan = float("nan")
+            return Feedback(nan, 1.0, nan, 2.0, 0x21, 0, 0, 7, extra={"teeth_y_m": nan, "volume_m3": 0.5})
+
+    assert main(["link", "check", "test-nan-device://plc", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["hoist_speed_rpm"] is None and report["crowd_speed_rpm"] == 1.0
+    assert report["extra"] == {"teeth_y_m": None, "volume_m3": 0.5}
+    assert main(["link", "check", "test-nan-device://plc"]) == 0
+    assert "nan rpm" in capsys.readouterr().out

@@ -8,6 +8,7 @@ Exit 0 when the device answered and reports no fault, 1 when it answered with th
 from __future__ import annotations
 
 import json
+import math
 
 from hil.rig import load_rig
 from plc_interface.link import (
@@ -53,6 +54,10 @@ def fault_name(code: int) -> str:
         return "device-specific"
 
 
+def _json_number(value):
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
 def _check(args) -> int:
     rig = load_rig(args.rig)
     link = open_link(args.url, rig)
@@ -79,6 +84,9 @@ def _check(args) -> int:
         "read_rtt_ms": rtt_s * 1e3,
     }
     if args.json:
+        # A register that holds no number yet (0xFFFF 0xFFFF is a float32 NaN) is null in JSON.
+        report = {k: _json_number(v) for k, v in report.items()}
+        report["extra"] = {k: _json_number(v) for k, v in fb.extra.items()}
         print(json.dumps(report, indent=2, allow_nan=False, default=float))
     else:
         print(f"{args.url}: answered in {rtt_s * 1e3:.2f} ms")
