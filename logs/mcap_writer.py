@@ -154,7 +154,8 @@ class McapWriter:
         """The open chunk as a job for `_write_chunk`, and a fresh one opened (None if empty)."""
         if not self._index:
             return None
-        job = (bytes(self._chunk), self._index, int(self._chunk_start), int(self._chunk_end))
+        # The buffer itself, not a copy: _reset_chunk gives add_message a new one.
+        job = (self._chunk, self._index, int(self._chunk_start), int(self._chunk_end))
         self._reset_chunk()
         return job
 
