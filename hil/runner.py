@@ -191,7 +191,7 @@ class Runner:
 
     def _start(self) -> None:
         """Fault reset if needed, enable with zero setpoints until ready (on the cycle schedule)."""
-        period = int(self.cycle_s * 1e9)
+        period = int(round(self.cycle_s * 1e9))  # as in run(): one schedule, one rounding
         t0 = self.clock_ns()
         z = self.zero_mA
         fb = self.link.read()
