@@ -16,9 +16,10 @@ Fraction = Annotated[float, Field(ge=0, le=1)]
 
 
 class Section(BaseModel):
-    """Base of every rig section: frozen values, unknown keys rejected."""
+    """Base of every rig section: frozen values, unknown keys rejected, and no NaN or inf (TOML
+    spells them nan and inf; they would pass gt/lt bounds unnoticed and poison the model)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False, allow_inf_nan=False)
 
 
 def _ordered(name: str, pair: tuple[float, float]) -> None:

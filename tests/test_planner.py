@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numpy.polynomial import polynomial as P
 
-from hil.rig import load_rig, parse_rig
+from hil.rig import RigError, load_rig, parse_rig
 from planner.constraints import NAMES
 from planner.geometry import Geometry
 from planner.plan import PlanError, plan_dig
@@ -243,9 +243,12 @@ def test_a_start_pose_or_constraint_value_that_is_not_a_number_is_never_accepted
 
     with pytest.raises(StartPoseError, match="must be finite"):
         plan_dig(pile(), RIG, "ptp", start_yz_m=(float("nan"), 0.0))
-    nan_rig = parse_rig('[dig]\nstart = "fixed"\nstart_y_m = nan\n')  # TOML spells NaN "nan"
-    with pytest.raises(StartPoseError, match="must be finite"):
-        plan_dig(pile(), nan_rig, "ptp")
+    # TOML spells them nan and inf: the rig refuses them by key (they pass gt/lt bounds)
+    for text, key in (('[dig]\nstart = "fixed"\nstart_y_m = nan\n', "dig.start_y_m"),
+                      ("[limits]\nV_n_m3 = inf\n", "limits.V_n_m3"),
+                      ("[material]\nK1_Pa = inf\n", "material.K1_Pa")):
+        with pytest.raises(RigError, match=rf"{key}: Input should be a finite number"):
+            parse_rig(text, "rig.toml")
     lim, scale = limits_and_scales(RIG.limits)
     values = lim.copy()  # every quantity exactly at its limit: met
     assert ConstraintSet(values, lim, scale).violated(0.01) == []
