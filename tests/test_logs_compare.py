@@ -177,6 +177,31 @@ def test_energy_from_forces_and_speeds_when_no_energy_columns(tmp_path):
     assert comp["energy.error_pct"].passed is False  # limit 10 %
 
 
+def test_energy_error_of_a_plan_with_negative_energy_is_positive_and_can_fail(tmp_path):
+    """A plan that regenerates more than it spends (lowering the dipper) has E_h + E_c < 0; the
+    error is still |actual - planned| in % of |planned|, not a negative number that passes."""
+    from logs.recorder import Recorder
+    from planner.profile import SetpointProfile
+
+    t = np.arange(0.0, 2.0 + 1e-9, 0.01)
+    one = np.ones_like(t)
+    prof = SetpointProfile({"time_s": t, "hoist_setpoint_mA": one, "crowd_setpoint_mA": one,
+                            "hoist_speed_rpm": 100 * np.sin(t), "crowd_speed_rpm": 50 * np.sin(t),
+                            "hoist_force_N": 1000 * one, "crowd_force_N": 500 * one,
+                            "rope_speed_m_s": -0.1 * one, "handle_speed_m_s": 0.02 * one}, 0.01)
+    path = tmp_path / "regen.mcap"
+    with Recorder(path, {}) as rec:
+        rec.plan(prof, 0)
+        for k, ts in enumerate(t.tolist()):
+            rec.feedback(k, cycle=k, t_s=ts, hoist_speed_rpm=0.0, crowd_speed_rpm=0.0, hoist_force_N=0.0,
+                         crowd_force_N=0.0, status_word=0, fault_code=0, heartbeat_echo=0, cycle_counter=k,
+                         extra={"hoist_power_W": 100.0, "crowd_power_W": 130.0})
+    comp = compare_run(read_recording(path), LIMITS)
+    assert comp["energy.planned_J"].value == pytest.approx(2.0 * (-100.0 + 10.0))
+    assert comp["energy.error_pct"].value == pytest.approx(100.0 * (460.0 + 180.0) / 180.0)
+    assert comp["energy.error_pct"].passed is False
+
+
 def test_objective_of_an_actual_run_by_eq_17_with_the_rig_bounds():
     import tomllib
 
