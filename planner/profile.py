@@ -92,9 +92,11 @@ class SetpointProfile:
             try:
                 vals = [float(x) for x in row]
             except ValueError:
-                raise ProfileError(f"{path}: line {lineno}: not a number") from None
+                col, text = next((h, x) for h, x in zip(header, row) if not _is_float(x))
+                raise ProfileError(f"{path}: line {lineno}: column {col}: {text!r} is not a number") from None
             if not all(math.isfinite(v) for v in vals):
-                raise ProfileError(f"{path}: line {lineno}: NaN or infinite value")
+                col = next(h for h, v in zip(header, vals) if not math.isfinite(v))
+                raise ProfileError(f"{path}: line {lineno}: column {col}: NaN or infinite value")
             data.append(vals)
         if len(data) < 2:
             raise ProfileError(f"{path}: fewer than two rows")
@@ -105,3 +107,11 @@ class SetpointProfile:
         if np.any(dt <= 0):
             raise ProfileError(f"{path}: time_s must increase (line {int(np.argmax(dt <= 0)) + 3})")
         return cls(cols, float(np.median(dt)), dict(meta or {}))
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

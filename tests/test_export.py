@@ -111,3 +111,17 @@ def test_a_setpoint_table_that_is_not_text_is_a_profile_error_naming_the_file(tm
         SetpointProfile.read_csv(huge)
     with pytest.raises(ProfileError, match="missing.csv: cannot read"):
         SetpointProfile.read_csv(tmp_path / "missing.csv")
+
+
+def test_a_bad_value_in_the_setpoint_table_names_its_line_and_column(tmp_path):
+    from planner.profile import REQUIRED, ProfileError
+
+    head = ",".join(REQUIRED)
+    ok = ",".join("0" for _ in REQUIRED)
+    for cell, problem in (("fast", "'fast' is not a number"), ("nan", "NaN or infinite value")):
+        row = ok.split(",")
+        row[REQUIRED.index("crowd_setpoint_mA")] = cell
+        f = tmp_path / "setpoints.csv"
+        f.write_text(f"{head}\n{ok}\n{','.join(row)}\n")
+        with pytest.raises(ProfileError, match=rf"setpoints.csv: line 3: column crowd_setpoint_mA: {problem}"):
+            SetpointProfile.read_csv(f)
