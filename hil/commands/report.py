@@ -15,6 +15,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from hil.commands.run import print_limited_metrics
 from hil.rig import RigError, load_rig, parse_rig
 from logs.compare import compare_run
 from logs.limits import Comparison
@@ -74,10 +75,7 @@ def _run(args) -> int:
     paths = write_report(rec, comp, out)
     print(rec.status_line())
     print(f"limits from {source}")
-    for m in comp.metrics:
-        if m.checked:
-            note = f"  ({m.note})" if m.note else ""
-            print(f"  {m.status:4}  {m.name:28} {m.value_text():>12} {m.unit:7} limit {m.limit:g}{note}")
+    print_limited_metrics(comp)
     print(f"{'PASS' if comp.passed else 'FAIL'}: {len(comp.failures)} of "
           f"{sum(m.checked for m in comp.metrics)} limits exceeded")
     print(f"report: {paths['html']}")

@@ -28,6 +28,15 @@ def _on_sigterm(signum, frame):
     raise _Terminate()
 
 
+def print_limited_metrics(comp, stream=None) -> None:
+    """One PASS/FAIL/N/A line per metric of a `logs.compare.RunComparison` that has a limit
+    (stream None: the current sys.stdout)."""
+    for m in comp.metrics:
+        if m.checked:
+            note = f"  ({m.note})" if m.note else ""
+            print(f"  {m.status:4}  {m.name:28} {m.value_text():>12} {m.unit:7} limit {m.limit:g}{note}", file=stream)
+
+
 def print_session(result, stream=sys.stdout) -> None:
     r = result.run
     t = r.timing_summary()
@@ -36,11 +45,7 @@ def print_session(result, stream=sys.stdout) -> None:
           f"max {t['lateness_max_s'] * 1e3:.3f} ms, overruns {t['overruns']}", file=stream)
     comp = result.report.get("comparison")
     if comp is not None:
-        for m in comp.metrics:
-            if m.checked:
-                note = f"  ({m.note})" if m.note else ""
-                print(f"  {m.status:4}  {m.name:28} {m.value_text():>12} {m.unit:7} limit {m.limit:g}{note}",
-                      file=stream)
+        print_limited_metrics(comp, stream)
     verdict = {None: "NOT COMPARED (run did not finish)", True: "PASS", False: "FAIL"}[result.passed]
     print(f"result: {verdict}", file=stream)
     print(f"recording: {result.recording}", file=stream)
