@@ -62,7 +62,7 @@ def fig12_states(plan, path) -> Path:
     ax.plot(s["teeth_y_m"], s["teeth_z_m"], "-", color="tab:red", label="teeth")
     ax.plot(s["teeth_y_m"], s["surface_z_m"], "-", color="gold", label="surface below the teeth")
     ax.plot(*geo.O, "o", color="tab:orange", label="crowd shaft O")
-    ax.plot(plan.start.y_m, plan.start.z_m, "k^", label="start (toe)")
+    ax.plot(plan.start.y_m, plan.start.z_m, "k^", label=f"start ({plan.start.source})")
     ax.axhline(0, color="k", lw=0.5)
     ax.set_aspect("equal")
     ax.set_xlabel("y (m)")
