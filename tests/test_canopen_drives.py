@@ -337,6 +337,19 @@ def test_hil_emulate_drives_reports_an_unknown_interface(fmu_path):
     assert "cannot open CAN interface no-such-can/can0" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.parametrize("nodes, message", [
+    (("5", "5"), "must differ (both 5)"),
+    (("0", "2"), "--hoist-node 0 is not a CANopen node id"),
+    (("1", "128"), "--crowd-node 128 is not a CANopen node id"),
+])
+def test_hil_emulate_drives_refuses_bad_node_ids(nodes, message, capsys):
+    from hil.cli import main
+
+    assert main(["emulate-drives", "--interface", "virtual", "--hoist-node", nodes[0],
+                 "--crowd-node", nodes[1]]) == 2
+    assert message in capsys.readouterr().err
+
+
 def test_the_runner_in_real_time_over_canopen(rig, bench):
     link, emu, plant = bench
     dt = rig.plc.cycle_s

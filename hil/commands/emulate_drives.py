@@ -15,7 +15,7 @@ import logging
 import signal
 import threading
 
-from hil.commands.emulate_plc import plan_inputs
+from hil.commands.emulate_plc import EmulateArgsError, plan_inputs
 from hil.rig import load_rig
 from plc_interface.link import LinkLost
 
@@ -44,6 +44,11 @@ def _run(args) -> int:
     from fmu.plant import ShovelPlant, ensure_fmu
     from plc_interface.cia402_drive import EmulatedDrives
 
+    for opt, node in (("--hoist-node", args.hoist_node), ("--crowd-node", args.crowd_node)):
+        if not 1 <= node <= 127:
+            raise EmulateArgsError(f"{opt} {node} is not a CANopen node id (1-127)")
+    if args.hoist_node == args.crowd_node:
+        raise EmulateArgsError(f"--hoist-node and --crowd-node must differ (both {args.hoist_node})")
     rig = load_rig(args.rig)
     surface, start = plan_inputs(args)
     if args.interface == "virtual":
