@@ -194,11 +194,12 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
         # cycle 0, where every millisecond counts against the PLC watchdog.
         rec.attach("setpoints.csv", profile_csv(profile), "text/csv")
         try:
-            link.open()
-        except Exception as exc:
-            rec.event(time.time_ns(), "link_open_failed", f"{scenario.link}: {exc}", level="error", t_s=0.0)
-            raise
-        try:
+            # Inside the try: a link interrupted half-way through its open is closed as well.
+            try:
+                link.open()
+            except Exception as exc:
+                rec.event(time.time_ns(), "link_open_failed", f"{scenario.link}: {exc}", level="error", t_s=0.0)
+                raise
             runner = Runner(link, profile, cycle_s=scenario.cycle_s, realtime=scenario.realtime,
                             settle_s=scenario.settle_s, duration_s=scenario.duration_s, recorder=rec,
                             watchdog_s=rig.plc.watchdog_s, zero_mA=rig.signal.zero_mA, progress=progress,

@@ -199,3 +199,29 @@ def test_a_lockstep_plant_stepping_another_cycle_is_refused():
     link.cycle_s = 0.01
     with pytest.raises(RunnerError, match="steps 0.01 s a cycle"):
         Runner(link, profile(), cycle_s=0.001, realtime=False)
+
+
+def test_a_session_closes_a_link_interrupted_while_it_opens(tmp_path, monkeypatch):
+    """Ctrl-C during a slow connect: the half-open link is closed and the recording finished."""
+    from dataclasses import replace
+
+    import hil.session as session
+    from hil.scenario import load_scenario
+    from logs.reader import read_recording
+
+    class HalfOpen(ScriptedLink):
+        closed = 0
+
+        def open(self):
+            raise KeyboardInterrupt
+
+        def close(self):
+            HalfOpen.closed += 1
+
+    monkeypatch.setattr(session, "open_link", lambda url, rig, **kw: HalfOpen())
+    scenario = replace(load_scenario(None), link="scripted:", realtime=False)
+    with pytest.raises(KeyboardInterrupt):
+        session.run_session(scenario, tmp_path, planned=session.Planned(profile()), progress=False)
+    assert HalfOpen.closed == 1
+    rec = read_recording(tmp_path / "run.mcap")
+    assert not rec.truncated and rec.events[-1]["kind"] == "interrupted"
