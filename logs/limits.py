@@ -22,5 +22,5 @@ class Comparison(Section):
     timing_p99_lateness_s_max: Pos  # p99 of the cycle lateness
     overruns_pct_max: Annotated[float, Field(ge=0, le=100)]  # % of cycles whose work ran into the next cycle
     # Defaults keep partial rig files written before these keys existed usable.
-    energy_error_pct_max: Pos = 25.0  # |actual - planned| total mechanical energy, % of planned
+    energy_error_pct_max: Pos = 25.0  # |actual - planned| total mechanical energy, % of |planned|
     error_events_max: Annotated[int, Field(ge=0)] = 0  # /events at level "error" (faults, trips)
