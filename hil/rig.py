@@ -63,8 +63,7 @@ class Rig(Section):
 
     def to_toml(self) -> str:
         """The effective rig as TOML (the `hil rig show` output)."""
-        data = self.model_dump(mode="json", exclude={"source", "sha256"})
-        return dump_toml(data)
+        return dump_toml(self.toml_dict())
 
     def toml_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json", exclude={"source", "sha256"})
