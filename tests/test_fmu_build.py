@@ -348,3 +348,13 @@ def test_an_fmu_that_cannot_be_loaded_or_instantiated_raises_a_plant_error(fmu_p
                                lambda n, b: b.replace(md.guid.encode(), other.encode()) if n == "modelDescription.xml" else b)
     with pytest.raises(PlantError, match="GUID"):  # the FMU's own message reaches the user
         ShovelPlant(wrong_guid, rig)
+
+
+def test_hil_fmu_validate_names_a_file_that_is_not_an_fmu(fmu_path, tmp_path, capsys):
+    from hil.cli import main
+
+    assert main(["fmu", "validate", str(fmu_path)]) == 0
+    junk = tmp_path / "junk.fmu"
+    junk.write_text("not a zip archive")
+    assert main(["fmu", "validate", str(junk)]) == 2
+    assert f"{junk}: not a readable FMU" in capsys.readouterr().err

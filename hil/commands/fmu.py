@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 
@@ -35,7 +36,10 @@ def _validate(args) -> int:
     path = Path(args.fmu) if args.fmu else ensure_fmu()
     if not path.is_file():
         raise PlantError(f"{path}: FMU not found")
-    problems = validate_fmu(str(path))
+    try:
+        problems = validate_fmu(str(path))
+    except (OSError, zipfile.BadZipFile) as exc:  # fmpy opens the file before it checks anything
+        raise PlantError(f"{path}: not a readable FMU: {exc}") from None
     for problem in problems:
         print(problem)
     print(f"{path}: {'no problems found' if not problems else f'{len(problems)} problem(s)'}")
