@@ -258,6 +258,8 @@ class ShovelPlant:
             v = self._vars.get(name)
             if v is None:
                 raise PlantError(f"{self.fmu_path}: the FMU has no parameter {name!r} (rebuild it with `hil fmu build`)")
+            if v.type == "Integer" and not -(2**31) <= int(value) < 2**31:  # ctypes would wrap it silently
+                raise PlantError(f"parameter {name} = {value} does not fit the FMU's 32-bit Integer")
             {"Real": reals, "Integer": ints, "Boolean": bools}[v.type].append((v.valueReference, value))
         for items, arr_t, fn in ((reals, ctypes.c_double, self._setReal), (ints, ctypes.c_int, self._setInteger),
                                  (bools, ctypes.c_int, self._setBoolean)):

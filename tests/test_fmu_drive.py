@@ -266,3 +266,9 @@ def test_a_closed_plant_refuses_to_step(fmu_path):
         p.step()
     with pytest.raises(PlantError, match="closed"):  # before the fix: a call into the freed instance
         p.run(np.full(3, 6.0), np.full(3, 5.0))
+
+
+def test_a_seed_beyond_32_bits_is_refused_by_name_not_wrapped(fmu_path):
+    rig = parse_rig("[fmu]\nnoise_seed = 3000000000\n")
+    with pytest.raises(PlantError, match=r"noise_seed = 3000000000 does not fit the FMU's 32-bit Integer"):
+        ShovelPlant(fmu_path, rig)
