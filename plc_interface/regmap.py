@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 from planner import signal as sig
@@ -106,12 +107,12 @@ class RegisterCodec:
     def from_rig(cls, rig: Rig) -> RegisterCodec:
         return cls(rig.registers, rig.signal, rig.plc)
 
-    # -- layout -------------------------------------------------------------------------------
-    @property
+    # -- layout (the register map is frozen: computed once, not per request) --------------------
+    @cached_property
     def holding_runs(self) -> list[tuple[int, int]]:
         return _runs(self.registers.holding_layout())
 
-    @property
+    @cached_property
     def input_runs(self) -> list[tuple[int, int]]:
         return _runs(self.registers.input_layout())
 
