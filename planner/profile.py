@@ -75,7 +75,9 @@ class SetpointProfile:
     def read_csv(cls, path: str | Path, meta: dict | None = None) -> SetpointProfile:
         path = Path(path)
         try:
-            with path.open(newline="") as f:
+            # utf-8-sig: a table saved from a spreadsheet starts with a byte-order mark, which
+            # would otherwise glue itself to "time_s" and hide the column
+            with path.open(newline="", encoding="utf-8-sig") as f:
                 rows = list(csv.reader(f))
         except (OSError, UnicodeDecodeError, csv.Error) as exc:  # missing, binary, not CSV
             raise ProfileError(f"{path}: cannot read setpoint table: {exc}") from None
@@ -87,6 +89,8 @@ class SetpointProfile:
             raise ProfileError(f"{path}: missing columns {', '.join(missing)}")
         data = []
         for lineno, row in enumerate(rows[1:], start=2):
+            if not row:  # a blank line (an editor's trailing newline) carries no cycle
+                continue
             if len(row) != len(header):
                 raise ProfileError(f"{path}: line {lineno}: {len(row)} fields, header has {len(header)}")
             try:

@@ -125,3 +125,12 @@ def test_a_bad_value_in_the_setpoint_table_names_its_line_and_column(tmp_path):
         f.write_text(f"{head}\n{ok}\n{','.join(row)}\n")
         with pytest.raises(ProfileError, match=rf"setpoints.csv: line 3: column crowd_setpoint_mA: {problem}"):
             SetpointProfile.read_csv(f)
+
+
+def test_a_setpoint_table_saved_with_a_byte_order_mark_reads(tmp_path):
+    prof = to_profile(_series(), RIG)
+    plain = prof.write_csv(tmp_path / "plain.csv")
+    bom = tmp_path / "excel.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes() + b"\r\n")  # as an editor saves it: BOM, blank last line
+    back = SetpointProfile.read_csv(bom)
+    np.testing.assert_array_equal(back.time_s, SetpointProfile.read_csv(plain).time_s)
