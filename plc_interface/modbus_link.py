@@ -242,6 +242,8 @@ class ModbusLink(Link):
                 start,
                 count=count,
             )
+            if len(rr.registers) < count:
+                raise LinkError(f"{self.device}: asked for {count} holding registers at {start}, got {len(rr.registers)}")
             blocks.append((start, rr.registers[:count]))
         return self.codec.decode_setpoints(self.codec.blocks_to_image(blocks))
 

@@ -158,12 +158,15 @@ class RegisterCodec:
     def decode_setpoints(self, image: dict[int, int]) -> tuple[Setpoints, int]:
         """Holding-register image -> (Setpoints, heartbeat)."""
         r = self.registers
-        sp = Setpoints(
-            self.register_to_setpoint_mA(image[r.hoist_setpoint_uA]),
-            self.register_to_setpoint_mA(image[r.crowd_setpoint_uA]),
-            int(image[r.control_word]),
-        )
-        return sp, int(image[r.heartbeat])
+        try:
+            sp = Setpoints(
+                self.register_to_setpoint_mA(image[r.hoist_setpoint_uA]),
+                self.register_to_setpoint_mA(image[r.crowd_setpoint_uA]),
+                int(image[r.control_word]),
+            )
+            return sp, int(image[r.heartbeat])
+        except KeyError as exc:
+            raise RegisterDecodeError(f"holding register {exc.args[0]} missing from the device's answer") from None
 
     # -- feedback -----------------------------------------------------------------------------
     def encode_feedback(self, fb: Feedback) -> dict[int, int]:

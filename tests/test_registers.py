@@ -13,7 +13,13 @@ from pymodbus.client import ModbusTcpClient
 
 from hil.rig import RigError, load_rig, parse_rig
 from plc_interface.link import CTRL_ENABLE, CTRL_RUN, Feedback, Setpoints
-from plc_interface.regmap import RegisterCodec, SetpointOutOfRange, decode_value, encode_value
+from plc_interface.regmap import (
+    RegisterCodec,
+    RegisterDecodeError,
+    SetpointOutOfRange,
+    decode_value,
+    encode_value,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG = load_rig()
@@ -98,6 +104,17 @@ def test_setpoints_round_trip_in_microamps_and_counts():
     counts = RegisterCodec.from_rig(rig_with('[registers]\nsetpoint_unit = "counts"\n'))
     image = counts.encode_setpoints(Setpoints(10.0, 20.0, 0), 1)
     assert image[0] == 27648 // 2 and image[1] == 27648  # S7 convention: 20 mA = 27648
+
+
+def test_a_short_answer_names_the_missing_register_both_ways():
+    image = CODEC.encode_setpoints(Setpoints(5.0, 6.0, 0), 1)
+    del image[3]
+    with pytest.raises(RegisterDecodeError, match="holding register 3 missing"):
+        CODEC.decode_setpoints(image)
+    image = CODEC.encode_feedback(Feedback(1.0, 2.0, 3.0, 4.0, 0, 0, 0, 0))
+    del image[9]
+    with pytest.raises(RegisterDecodeError, match="input register 9 missing"):
+        CODEC.decode_feedback(image)
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -0.001, 24.001, 100.0])
