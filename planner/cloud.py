@@ -188,7 +188,9 @@ _NUM = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^[+-]?(nan|inf|infin
 
 @_reader(".xyz", ".csv", ".txt")
 def _read_text(path: Path) -> np.ndarray:
-    with open(path, encoding="utf-8") as fh:
+    # utf-8-sig: a spreadsheet's byte-order mark would hide the header's first name (or make the
+    # first row of numbers look like a header)
+    with open(path, encoding="utf-8-sig") as fh:
         lines = fh.read().splitlines()
     body = [(i, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith(("#", "//"))]
     if not body:

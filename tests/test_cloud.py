@@ -76,6 +76,16 @@ def test_text_header_picks_columns_by_name(tmp_path, pts):
     np.testing.assert_allclose(read_cloud(f), pts)
 
 
+def test_text_with_a_byte_order_mark(tmp_path, pts):
+    """A CSV saved by a spreadsheet starts with a UTF-8 byte-order mark."""
+    named = tmp_path / "named.csv"
+    named.write_bytes(b"\xef\xbb\xbf" + "\n".join(["z,x,y"] + [f"{z},{x},{y}" for x, y, z in pts]).encode())
+    np.testing.assert_allclose(read_cloud(named), pts)
+    bare = tmp_path / "bare.csv"
+    bare.write_bytes(b"\xef\xbb\xbf" + "\n".join(f"{x},{y},{z}" for x, y, z in pts).encode())
+    np.testing.assert_allclose(read_cloud(bare), pts)  # the first point is a point, not a header
+
+
 def test_npy_npz(tmp_path, pts):
     np.save(tmp_path / "a.npy", pts.astype(np.float32))
     np.testing.assert_allclose(read_cloud(tmp_path / "a.npy"), pts, atol=1e-5)
