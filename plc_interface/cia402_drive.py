@@ -365,18 +365,22 @@ class EmulatedDrives:
         bus = can.Bus(**kw)
         net = canopen.Network(bus)
         net.NOTIFIER_CYCLE = cia402.NOTIFIER_CYCLE_S
-        for d in self.drives.values():
-            net.add_node(d.node)
-            d.node.nmt.state = "INITIALISING"  # sends the boot-up message
-            d.node.nmt.state = "PRE-OPERATIONAL"
-            d.load_pdo_config()
-            d.state = State.SWITCH_ON_DISABLED
-        net.subscribe(cia402.SYNC_COB_ID, self._on_sync)
-        # Every heartbeat COB-ID: the producer to watch (0x1016:01) may be written at any time.
-        for node_id in range(1, 128):
-            net.subscribe(cia402.HEARTBEAT_COB_BASE + node_id, self._on_heartbeat)
-        net.subscribe(0, self._on_nmt)  # after each LocalNode's own NMT handler
-        net.connect()
+        try:
+            for d in self.drives.values():
+                net.add_node(d.node)
+                d.node.nmt.state = "INITIALISING"  # sends the boot-up message
+                d.node.nmt.state = "PRE-OPERATIONAL"
+                d.load_pdo_config()
+                d.state = State.SWITCH_ON_DISABLED
+            net.subscribe(cia402.SYNC_COB_ID, self._on_sync)
+            # Every heartbeat COB-ID: the producer to watch (0x1016:01) may be written at any time.
+            for node_id in range(1, 128):
+                net.subscribe(cia402.HEARTBEAT_COB_BASE + node_id, self._on_heartbeat)
+            net.subscribe(0, self._on_nmt)  # after each LocalNode's own NMT handler
+            net.connect()
+        except BaseException:
+            net.disconnect()  # release the bus: stop() does nothing for a drive set never started
+            raise
         self.network = net
         self._subscribe_pdos()
         log.info("emulated CiA 402 drives on %s/%s: hoist node %d, crowd node %d", self.interface,

@@ -394,3 +394,19 @@ def test_a_real_time_link_takes_dw_dt_over_the_measured_sync_interval(rig, fmu_p
     est, statics = np.array(forces).T
     rope = np.array(rope[:30])
     assert np.sqrt(np.mean((est - rope) ** 2)) < 0.5 * np.sqrt(np.mean((statics - rope) ** 2))
+
+
+def test_emulated_drives_that_fail_to_start_release_their_bus(rig, monkeypatch):
+    import can.interfaces.virtual as virtual
+
+    from plc_interface.cia402_drive import Cia402Drive
+
+    def broken(self):
+        raise ValueError("bad PDO configuration in the EDS")
+
+    monkeypatch.setattr(Cia402Drive, "load_pdo_config", broken)
+    channel = f"test-start-fails-{time.monotonic_ns()}"
+    emu = EmulatedDrives(rig, plant=None, channel=channel)
+    with pytest.raises(ValueError, match="bad PDO configuration"):
+        emu.start()
+    assert channel not in virtual.channels  # the bus was shut down, not left open
