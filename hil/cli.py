@@ -55,6 +55,11 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"hil {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        # A file or folder the command could not read or write: the message names it (-vv: the traceback).
+        logging.getLogger(__name__).debug("%s failed", args.command, exc_info=True)
+        print(f"hil {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"hil {args.command}: interrupted", file=sys.stderr)
         return 130

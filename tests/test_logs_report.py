@@ -85,6 +85,17 @@ def test_hil_report_limits_from_rig_file_and_attached_scenario(runs, tmp_path, c
     assert hil_main(["report", str(good), "--rig", str(bad_rig)]) == 2
 
 
+def test_hil_report_into_a_folder_it_cannot_make_is_a_message_naming_it(runs, tmp_path, capsys):
+    _, good, _ = runs
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    capsys.readouterr()
+    assert hil_main(["report", str(good), "--out", str(blocker / "report")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hil report: error: ") and str(blocker / "report") in err
+    assert "Traceback" not in err
+
+
 def test_hil_compare_overlays_runs_and_tabulates_them(runs, tmp_path, capsys):
     _, good, bad = runs
     out_dir = tmp_path / "cmp"
