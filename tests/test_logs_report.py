@@ -83,6 +83,13 @@ def test_hil_report_limits_from_rig_file_and_attached_scenario(runs, tmp_path, c
     bad_rig = tmp_path / "bad.toml"
     bad_rig.write_text("[comparison]\nspeed_rmse_pct_max = -1\n")
     assert hil_main(["report", str(good), "--rig", str(bad_rig)]) == 2
+    # An attached scenario whose limits are not a table is a message naming it, not a traceback.
+    odd = tmp_path / "odd.mcap"
+    with Recorder(odd, {}) as rec:
+        rec.attach("scenario.toml", b"limits = 3\n", "application/toml")
+    capsys.readouterr()
+    assert hil_main(["report", str(odd), "--out", str(tmp_path / "odd")]) == 2
+    assert "odd.mcap:scenario.toml: [limits] not usable" in capsys.readouterr().err
 
 
 def test_hil_report_into_a_folder_it_cannot_make_is_a_message_naming_it(runs, tmp_path, capsys):

@@ -62,7 +62,7 @@ def limits_for(rec: Recording, rig_path: str | None) -> tuple[Comparison, str]:
         if over:
             limits = Comparison.model_validate({**limits.model_dump(), **over})
             source += f" with the [limits] of {label}"
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValidationError, AttributeError) as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValidationError, AttributeError, TypeError) as exc:
         raise RigError(f"{label}: [limits] not usable: {exc}") from None
     return limits, source
 
