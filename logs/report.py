@@ -8,6 +8,7 @@ JUnit XML for CI and the metrics as JSON.
 from __future__ import annotations
 
 import base64
+import dataclasses
 import datetime
 import html
 import json
@@ -131,7 +132,7 @@ def write_compare_report(recs: list[Recording], out_dir: str | Path, labels: lis
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     labels = _unique(labels or [r.label for r in recs])
-    summaries = [s.__class__(**{**s.__dict__, "label": lab}) for s, lab in zip(summarise_runs(recs), labels)]
+    summaries = [dataclasses.replace(s, label=lab) for s, lab in zip(summarise_runs(recs), labels)]
     paths = {"fig16": plots.fig16_overlay(recs, out / "fig16_overlay.png", labels)}
     doc = {"runs": [{"recording": str(r.path), **_clean(s.__dict__)} for r, s in zip(recs, summaries)]}
     if comparisons:
