@@ -12,6 +12,8 @@ wire break, above its high edge a short.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from planner.errors import UserError
@@ -68,8 +70,16 @@ def counts_to_mA(counts, signal: Signal):
     return z + (FULL_SCALE_mA - z) * n / signal.counts_full_scale
 
 
-def mA_to_uA(current_mA) -> np.ndarray:
-    """mA -> integer microamps for a uint16 register (0..65535 uA covers 0..65.5 mA)."""
+def mA_to_uA(current_mA):
+    """mA -> integer microamps for a uint16 register (0..65535 uA covers 0..65.5 mA).
+
+    A Python number gives an int (the per-cycle path of every link: no numpy overhead), an
+    array gives an int64 array."""
+    if isinstance(current_mA, (int, float)):
+        c = float(current_mA)
+        if not (math.isfinite(c) and 0.0 <= c <= 65.535):
+            raise ScalingError(f"current {c!r} mA cannot be written as a uint16 register in uA")
+        return round(c * 1000.0)  # round half to even, as np.rint
     c = np.asarray(current_mA, dtype=float)
     if not np.all(np.isfinite(c)) or np.any(c < 0) or np.any(c > 65.535):
         raise ScalingError(f"current {c!r} mA cannot be written as a uint16 register in uA")
