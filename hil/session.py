@@ -121,7 +121,8 @@ def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
 
     points = read_cloud(scenario.cloud) if scenario.cloud else load_sample_pile()
     t0 = time.perf_counter()
-    plan = plan_dig(points, scenario.rig, method=scenario.method)
+    source = str(scenario.cloud) if scenario.cloud else "the bundled sample pile"
+    plan = plan_dig(points, scenario.rig, method=scenario.method, source=source)
     log.info("planned %s dig in %.3f s", scenario.method, time.perf_counter() - t0)
     out_dir.mkdir(parents=True, exist_ok=True)
     plan_json = out_dir / "plan.json"

@@ -135,19 +135,20 @@ def reach_m(rig) -> float:
 
 
 def plan_dig(surface_or_points, rig, method: str = "ptp", start_yz_m=None, k: int | None = None,
-             *, check: bool = True, x0_unit=None) -> Plan:
+             *, check: bool = True, x0_unit=None, source: str = "point cloud") -> Plan:
     """Plan a dig with `method` ("ptp", "tvp" or "ls") on a Surface, or on a point cloud (N x 3,
     cropped and fitted at order k). The start is the toe of the pile unless `start_yz_m` (or rig
     dig.start = "fixed") fixes it; a fixed start away from the toe raises StartPoseError.
 
     With check (the default) an infeasible optimum raises PlanError naming the violated
-    constraints; check=False returns it (feasible=False) for comparisons."""
+    constraints; check=False returns it (feasible=False) for comparisons. `source` names the
+    cloud in crop and fit errors (its file name)."""
     if method not in METHOD_NAMES:
         raise PlanError(f"unknown planning method {method!r}: use one of {', '.join(METHOD_NAMES)}")
     if isinstance(surface_or_points, Surface):
         surface, fit = surface_or_points, None
     else:
-        fit = fit_points(surface_or_points, rig, k)
+        fit = fit_points(surface_or_points, rig, k, source=source)
         surface = fit.surface
     geo = Geometry.from_structure(rig.structure)
     section = Section.of(surface, rig.dig.plane_x_m)
