@@ -212,27 +212,20 @@ class ShovelPlant:
     def _bind(self) -> None:
         dll, c = self._slave.dll, self._slave.component
         self._c = c
-        self._doStep = dll.fmi2DoStep
-        self._doStep.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
-        self._doStep.restype = ctypes.c_int
-        self._setReal = dll.fmi2SetReal
-        self._setReal.argtypes = [ctypes.c_void_p, _c_uint_p, ctypes.c_size_t, _c_double_p]
-        self._setReal.restype = ctypes.c_int
-        self._getReal = dll.fmi2GetReal
-        self._getReal.argtypes = [ctypes.c_void_p, _c_uint_p, ctypes.c_size_t, _c_double_p]
-        self._getReal.restype = ctypes.c_int
-        self._setInteger = dll.fmi2SetInteger
-        self._setInteger.argtypes = [ctypes.c_void_p, _c_uint_p, ctypes.c_size_t, _c_int_p]
-        self._setInteger.restype = ctypes.c_int
-        self._getInteger = dll.fmi2GetInteger
-        self._getInteger.argtypes = [ctypes.c_void_p, _c_uint_p, ctypes.c_size_t, _c_int_p]
-        self._getInteger.restype = ctypes.c_int
-        self._setBoolean = dll.fmi2SetBoolean
-        self._setBoolean.argtypes = [ctypes.c_void_p, _c_uint_p, ctypes.c_size_t, _c_int_p]
-        self._setBoolean.restype = ctypes.c_int
-        self._exitInit = dll.fmi2ExitInitializationMode
-        self._exitInit.argtypes = [ctypes.c_void_p]
-        self._exitInit.restype = ctypes.c_int
+        vp, n = ctypes.c_void_p, ctypes.c_size_t
+        signatures = {  # attribute: (FMI 2 function, argument types); every one returns fmi2Status
+            "_doStep": ("fmi2DoStep", [vp, ctypes.c_double, ctypes.c_double, ctypes.c_int]),
+            "_setReal": ("fmi2SetReal", [vp, _c_uint_p, n, _c_double_p]),
+            "_getReal": ("fmi2GetReal", [vp, _c_uint_p, n, _c_double_p]),
+            "_setInteger": ("fmi2SetInteger", [vp, _c_uint_p, n, _c_int_p]),
+            "_getInteger": ("fmi2GetInteger", [vp, _c_uint_p, n, _c_int_p]),
+            "_setBoolean": ("fmi2SetBoolean", [vp, _c_uint_p, n, _c_int_p]),
+            "_exitInit": ("fmi2ExitInitializationMode", [vp]),
+        }
+        for attr, (name, argtypes) in signatures.items():
+            fn = getattr(dll, name)
+            fn.argtypes, fn.restype = argtypes, ctypes.c_int
+            setattr(self, attr, fn)
 
         vr = lambda n: self._vars[n].valueReference  # noqa: E731
         self._in_vr = (ctypes.c_uint * 2)(vr("hoist_setpoint_mA"), vr("crowd_setpoint_mA"))

@@ -216,35 +216,25 @@ class ModbusLink(Link):
             self._request(f"writing heartbeat register {addr}", self.client.write_register, addr, value)
         self._wrote_since_heartbeat = False
 
-    def read(self) -> Feedback:
+    def _read_blocks(self, kind: str, runs, fn) -> list[tuple[int, list[int]]]:
+        """Read each run of `kind` registers ("input" or "holding"); a short answer is an error."""
         blocks = []
-        t0 = time.perf_counter()
-        for start, count in self.codec.input_runs:
-            rr = self._request(
-                f"reading input registers {start}..{start + count - 1}",
-                self.client.read_input_registers,
-                start,
-                count=count,
-            )
+        for start, count in runs:
+            rr = self._request(f"reading {kind} registers {start}..{start + count - 1}", fn, start, count=count)
             if len(rr.registers) < count:
-                raise LinkError(f"{self.device}: asked for {count} input registers at {start}, got {len(rr.registers)}")
+                raise LinkError(f"{self.device}: asked for {count} {kind} registers at {start}, got {len(rr.registers)}")
             blocks.append((start, rr.registers[:count]))
+        return blocks
+
+    def read(self) -> Feedback:
+        t0 = time.perf_counter()
+        blocks = self._read_blocks("input", self.codec.input_runs, self.client.read_input_registers)
         self.last_read_rtt_s = time.perf_counter() - t0
         return self.codec.decode_feedback(self.codec.blocks_to_image(blocks))
 
     def read_holding(self) -> tuple[Setpoints, int]:
         """Read back what the PLC holds (setpoints, control word, heartbeat) - for `hil link check`."""
-        blocks = []
-        for start, count in self.codec.holding_runs:
-            rr = self._request(
-                f"reading holding registers {start}..{start + count - 1}",
-                self.client.read_holding_registers,
-                start,
-                count=count,
-            )
-            if len(rr.registers) < count:
-                raise LinkError(f"{self.device}: asked for {count} holding registers at {start}, got {len(rr.registers)}")
-            blocks.append((start, rr.registers[:count]))
+        blocks = self._read_blocks("holding", self.codec.holding_runs, self.client.read_holding_registers)
         return self.codec.decode_setpoints(self.codec.blocks_to_image(blocks))
 
     def stop(self) -> None:
