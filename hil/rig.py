@@ -23,10 +23,12 @@ from planner.params import (
     Bounds,
     Dig,
     Drives,
+    LidarPose,
     Limits,
     Material,
     Objective,
     Optimizer,
+    ScanSettings,
     Section,
     Signal,
     Structure,
@@ -50,6 +52,8 @@ class Rig(Section):
     material: Material
     dig: Dig
     surface: SurfaceParams
+    lidar: LidarPose = LidarPose()
+    scan: ScanSettings = ScanSettings()
     drives: Drives
     signal: Signal
     plc: Plc

@@ -165,6 +165,34 @@ class SurfaceParams(Range):
     default_k: Annotated[int, Field(ge=1, le=16)]
 
 
+Angle = Annotated[float, Field(ge=-360, le=360)]
+
+
+class LidarPose(Section):
+    """Mounting pose of the LiDAR on the machine: the sensor frame's origin in the machine frame
+    (m) and its orientation as roll, pitch, yaw (deg) about the machine's x, y, z axes, applied
+    in that order (docs/scans.md). p_machine = Rz(yaw) Ry(pitch) Rx(roll) p_sensor + t.
+    All zero: the cloud is already in the machine frame."""
+
+    x_m: float = 0.0
+    y_m: float = 0.0
+    z_m: float = 0.0
+    roll_deg: Angle = 0.0
+    pitch_deg: Angle = 0.0
+    yaw_deg: Angle = 0.0
+
+
+class ScanSettings(Section):
+    """Cleaning and checking scans before the fit: outlier removal, occlusion holes."""
+
+    outlier_removal: bool = True
+    outlier_k: Annotated[int, Field(ge=2, le=64)] = 8
+    outlier_spacing_factor: Annotated[float, Field(gt=1, le=100)] = 3.0
+    hole_cell_m: Annotated[float, Field(ge=0.01, le=2.0)] = 0.10
+    hole_min_area_m2: NonNeg = 0.05
+    hole_at_start: Literal["error", "warn"] = "error"
+
+
 class Drive(Section):
     """One drive train: motor, inverter speed loop, gear and drum or pinion."""
 

@@ -1,0 +1,131 @@
+"""Where a scan was taken from: the LiDAR's mounting pose, sensor frame -> machine frame.
+
+A pose is the sensor frame's origin in the machine frame (x lateral to the right, y forward from
+the slew axis, z up, ground at z = 0) and its orientation as roll, pitch and yaw in degrees,
+rotations about the machine's fixed x, y and z axes applied in that order:
+
+    p_machine = R p_sensor + t,   R = Rz(yaw) Ry(pitch) Rx(roll)
+
+(extrinsic x-y-z, the same matrix as intrinsic z-y'-x'', the usual vehicle convention). The rig's
+`[lidar]` section is the pose of every scan; a scan file may carry its own pose in a sidecar
+`<scan file>.pose.toml` (e.g. `front.ply.pose.toml`) holding a `[lidar]` table with the same
+keys, which replaces the rig's pose for that scan (keys it leaves out are 0). docs/scans.md has
+the figure and worked examples.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydantic import ValidationError
+
+from planner.errors import UserError
+from planner.params import LidarPose
+
+SIDECAR_SUFFIX = ".pose.toml"
+
+
+class PoseError(UserError, ValueError):
+    """A pose that cannot be used (malformed sidecar, bad key); the message names file and key."""
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A rigid transform sensor -> machine: translation t (m) and rotation R (3 x 3)."""
+
+    translation_m: np.ndarray
+    rotation: np.ndarray
+    rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    source: str = "rig [lidar]"  # where the pose came from, for summaries
+    _identity: bool = field(default=False, repr=False)
+
+    @classmethod
+    def from_params(cls, p: LidarPose, source: str = "rig [lidar]") -> Pose:
+        t = np.array([p.x_m, p.y_m, p.z_m], dtype=float)
+        rpy = (float(p.roll_deg), float(p.pitch_deg), float(p.yaw_deg))
+        R = rotation_matrix(*rpy)
+        ident = not t.any() and not any(rpy)
+        return cls(t, R, rpy, source, ident)
+
+    @property
+    def is_identity(self) -> bool:
+        return self._identity
+
+    @property
+    def origin_m(self) -> np.ndarray:
+        """The sensor's position in the machine frame (ranges are measured from it)."""
+        return self.translation_m
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) sensor-frame points -> machine frame (a copy; the identity returns the input)."""
+        if self._identity:
+            return points
+        return points @ self.rotation.T + self.translation_m
+
+    def inverse_apply(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) machine-frame points -> sensor frame (for tests and the scan generator)."""
+        return (np.asarray(points, dtype=float) - self.translation_m) @ self.rotation
+
+    def to_dict(self) -> dict:
+        x, y, z = (float(v) for v in self.translation_m)
+        r, p, w = self.rpy_deg
+        return {"x_m": x, "y_m": y, "z_m": z, "roll_deg": r, "pitch_deg": p, "yaw_deg": w,
+                "from": self.source}
+
+
+def rotation_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll): roll about x first, then pitch about y, then yaw about z,
+    all about the machine's fixed axes."""
+    a, b, c = (math.radians(v) for v in (roll_deg, pitch_deg, yaw_deg))
+    ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
+    Rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
+    Ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
+    Rz = np.array([[cc, -sc, 0], [sc, cc, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+def sidecar_path(scan_path: str | Path) -> Path:
+    """`front.ply` -> `front.ply.pose.toml`."""
+    p = Path(scan_path)
+    return p.with_name(p.name + SIDECAR_SUFFIX)
+
+
+def read_pose(path: str | Path) -> Pose:
+    """A pose file: a `[lidar]` table with x_m, y_m, z_m, roll_deg, pitch_deg, yaw_deg (missing
+    keys are 0). `PoseError` naming the file and the key for anything else."""
+    from hil.rig import _format_errors  # the rig's one formatter of validation errors
+
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise PoseError(f"{p}: pose file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PoseError(f"{p}: cannot read the pose file: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise PoseError(f"{p}: not valid TOML: {exc}") from None
+    extra = sorted(set(data) - {"lidar"})
+    if extra:
+        raise PoseError(f"{p}: {extra[0]}: unknown key (a pose file holds one [lidar] table)")
+    if not isinstance(data.get("lidar"), dict):
+        raise PoseError(f"{p}: lidar: missing table (a pose file holds one [lidar] table with "
+                        f"x_m, y_m, z_m, roll_deg, pitch_deg, yaw_deg)")
+    try:
+        params = LidarPose.model_validate(data["lidar"])
+    except ValidationError as exc:
+        first = _format_errors(f"{p}: lidar", exc).splitlines()[0]
+        raise PoseError(first.replace(": lidar: ", ": lidar.", 1)) from None
+    return Pose.from_params(params, source=str(p))
+
+
+def pose_for(scan_path: str | Path | None, rig) -> Pose:
+    """The pose of one scan: its sidecar if there is one, else the rig's `[lidar]`."""
+    if scan_path is not None:
+        side = sidecar_path(scan_path)
+        if side.is_file():
+            return read_pose(side)
+    return Pose.from_params(rig.lidar)
