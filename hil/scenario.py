@@ -27,7 +27,7 @@ class ScenarioError(RigError):
 class ScenarioBody(Section):
     name: str = "dig"
     rig: str = ""
-    cloud: str = ""
+    cloud: str | list[str] = ""
     setpoints: str = ""
     method: Literal["ptp", "tvp", "ls"] = "ptp"
     link: str = "fmu:"
@@ -46,7 +46,7 @@ class ScenarioFile(Section):
 class Scenario:
     name: str
     rig: Rig
-    cloud: Path | None
+    clouds: tuple[Path, ...]  # merged; each placed by its .pose.toml sidecar or the rig's [lidar]
     setpoints: Path | None
     method: str
     link: str
@@ -57,6 +57,11 @@ class Scenario:
     limits: Comparison
     source: str = "<embedded default scenario>"
     text: str = field(default="", repr=False)
+
+    @property
+    def cloud(self) -> Path | None:
+        """The first cloud (None: the bundled sample pile)."""
+        return self.clouds[0] if self.clouds else None
 
 
 def default_scenario_text() -> str:
@@ -99,13 +104,15 @@ def load_scenario(path: str | Path | None = None, *, link: str | None = None,
         limits = Comparison.model_validate({**rig.comparison.model_dump(), **sf.limits})
     except ValidationError as exc:
         raise ScenarioError(_format_errors(f"{label}: limits", exc)) from None
-    for what, q in (("cloud", resolve(body.cloud)), ("setpoints", resolve(body.setpoints))):
+    names = [body.cloud] if isinstance(body.cloud, str) else list(body.cloud)
+    clouds = tuple(q for q in (resolve(n) for n in names) if q is not None)
+    for what, q in [("cloud", c) for c in clouds] + [("setpoints", resolve(body.setpoints))]:
         if q is not None and not q.exists():
             raise ScenarioError(f"{label}: scenario.{what}: {q} does not exist")
     return Scenario(
         name=body.name,
         rig=rig,
-        cloud=resolve(body.cloud),
+        clouds=clouds,
         setpoints=resolve(body.setpoints),
         method=body.method,
         link=link or body.link,

@@ -116,17 +116,19 @@ def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
             return Planned(profile, None, pj, surface, start)
         log.warning("%s: no plan.json beside it; a simulated plant digs no pile", scenario.setpoints)
         return Planned(profile)
-    from planner.cloud import load_sample_pile, read_cloud
     from planner.plan import plan_dig
+    from planner.scans import check_dig, prepare_files
 
-    points = read_cloud(scenario.cloud) if scenario.cloud else load_sample_pile()
     t0 = time.perf_counter()
-    source = str(scenario.cloud) if scenario.cloud else "the bundled sample pile"
-    plan = plan_dig(points, scenario.rig, method=scenario.method, source=source)
+    cloud = prepare_files(scenario.clouds, scenario.rig)  # placed, merged, cleaned; errors name the file
+    plan = plan_dig(cloud.points, scenario.rig, method=scenario.method, source=cloud.source)
+    ty = plan.series["teeth_y_m"]
+    dig_warnings = check_dig(cloud, plan.start.y_m, (float(ty.min()), float(ty.max())), scenario.rig)
     log.info("planned %s dig in %.3f s", scenario.method, time.perf_counter() - t0)
     out_dir.mkdir(parents=True, exist_ok=True)
     plan_json = out_dir / "plan.json"
-    plan_json.write_text(json.dumps(plan.to_json_dict(), indent=2, allow_nan=False) + "\n")
+    doc = {**plan.to_json_dict(), "scan": {**cloud.to_dict(), "dig_warnings": dig_warnings}}
+    plan_json.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
     plan.profile.write_csv(out_dir / "setpoints.csv")
     return Planned(plan.profile, plan, plan_json, plan.surface, tuple(plan.start_yz_m))
 

@@ -53,11 +53,13 @@ class Scan:
     source: str
     points: np.ndarray  # (N, 3) sensor frame
     pose: Pose
+    name: str = ""
 
 
 @dataclass(frozen=True)
 class ScanReport:
     source: str
+    name: str  # the file name, for figure titles
     pose: Pose
     n_raw: int
     n_crop: int
@@ -143,8 +145,8 @@ def read_scans(paths: Sequence[str | Path], rig) -> list[Scan]:
     """Read each file with its pose (sidecar or rig); no paths: the bundled sample pile."""
     if not paths:
         p = sample_pile_path()
-        return [Scan(f"{p.name} (bundled sample pile)", read_cloud(p), pose_for(None, rig))]
-    return [Scan(str(p), read_cloud(p), pose_for(p, rig)) for p in paths]
+        return [Scan(f"{p.name} (bundled sample pile)", read_cloud(p), pose_for(None, rig), p.name)]
+    return [Scan(str(p), read_cloud(p), pose_for(p, rig), Path(p).name) for p in paths]
 
 
 def dig_strip(rig) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -192,7 +194,7 @@ def prepare(scans: Sequence[Scan], rig) -> PreparedCloud:
                         f"{sum(crops)} in the crop box; need at least {MIN_POINTS} (rig "
                         f"scan.outlier_spacing_factor = {st.outlier_spacing_factor:g}, or "
                         f"scan.outlier_removal = false)")
-    reports = tuple(ScanReport(s.source, s.pose, len(s.points), n, int(r))
+    reports = tuple(ScanReport(s.source, s.name or s.source, s.pose, len(s.points), n, int(r))
                     for s, n, r in zip(scans, crops, removed))
     dig_x, dig_y = dig_strip(rig)
     cov = find_holes(P, *_grid_box(P, dig_x, dig_y, sp), st.hole_cell_m, st.hole_min_area_m2)
@@ -224,10 +226,10 @@ def prepare_files(paths: Sequence[str | Path], rig) -> PreparedCloud:
     return prepare(read_scans(paths, rig), rig)
 
 
-def check_dig(prepared: PreparedCloud, start_y_m: float, end_y_m: float, rig) -> list[str]:
+def check_dig(prepared: PreparedCloud, start_y_m: float, path_y_m: tuple[float, float], rig) -> list[str]:
     """Holes along a planned dig: a hole over the dig plane within dig.toe_tolerance_m of the start
     raises ScanError (rig scan.hole_at_start = "error") or is a warning ("warn"); holes in the
-    strip between start and end are warnings. Returns the warnings (also logged)."""
+    strip over the teeth's y range `path_y_m` are warnings. Returns the warnings (also logged)."""
     x0 = rig.dig.plane_x_m
     tol = rig.dig.toe_tolerance_m
     cov = prepared.coverage
@@ -240,7 +242,7 @@ def check_dig(prepared: PreparedCloud, start_y_m: float, end_y_m: float, rig) ->
             raise ScanError(msg + "; scan the toe (or merge a scan that sees it), or set rig "
                                   "scan.hole_at_start = \"warn\"")
         out.append(msg)
-    lo, hi = sorted((start_y_m, end_y_m))
+    lo, hi = float(min(path_y_m)), float(max(path_y_m))
     for h in cov.holes_in(prepared.dig_x_m, (lo, hi)):
         if h not in at_start:
             out.append(f"{prepared.source}: the dig from y = {lo:.2f} to {hi:.2f} m crosses a hole of "

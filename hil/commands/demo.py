@@ -96,7 +96,7 @@ def _demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(None, rig_path=args.rig)
     if args.cloud:
-        scenario = _with(scenario, cloud=Path(args.cloud))
+        scenario = _with(scenario, clouds=(Path(args.cloud),))
     scenario = _with(scenario, method=args.method)
     print(f"planning a {args.method.upper()} dig on {args.cloud or 'the bundled sample pile'} ...", flush=True)
     planned = make_plan(scenario, out)

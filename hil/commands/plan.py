@@ -1,4 +1,9 @@
-"""`hil plan [CLOUD] [--rig FILE] [--method ptp|tvp|ls|all] --out DIR`: plan a dig and export it.
+"""`hil plan [CLOUD ...] [--rig FILE] [--method ptp|tvp|ls|all] --out DIR`: plan a dig and export it.
+
+Several clouds are merged, each placed in the machine frame by its CLOUD.pose.toml sidecar or the
+rig's [lidar]; dust and rain returns are removed and occlusion holes checked (rig [scan],
+docs/scans.md): a hole where the dig starts is an error, one along the dig a warning, and
+plan.json's "scan" says what was removed and where the holes are.
 
 Writes DIR/plan.json, DIR/setpoints.csv (the PTP plan with --method all), the Fig. 11 and Fig. 12
 figures and, with --method all, the Table 5 comparison (printed and saved as table5.md). An
@@ -21,8 +26,9 @@ log = logging.getLogger(__name__)
 
 def register(sub) -> None:
     p = sub.add_parser("plan", help="plan a dig from a point cloud and export the setpoint table")
-    p.add_argument("cloud", nargs="?", metavar="CLOUD",
-                   help="point cloud (.ply .pcd .xyz .csv .npy .las/.laz); default: the bundled sample pile")
+    p.add_argument("cloud", nargs="*", metavar="CLOUD",
+                   help="point cloud(s) (.ply .pcd .xyz .csv .npy .las/.laz), merged; each placed by its "
+                        "CLOUD.pose.toml if present, else the rig's [lidar]; default: the bundled sample pile")
     p.add_argument("--rig", metavar="FILE", help="rig file (default: the embedded rig)")
     p.add_argument("--method", choices=("ptp", "tvp", "ls", "all"), default="ptp",
                    help="planner (default ptp); all: the three, PTP exported, Table 5 printed")
@@ -46,26 +52,29 @@ def _parse_start(text: str | None):
 
 def run(args) -> int:
     from hil.rig import load_rig
-    from planner.cloud import read_cloud, sample_pile_path
     from planner.constraints import describe_violations
     from planner.plan import PlanError, fit_points, plan_dig
+    from planner.scans import check_dig, prepare_files
 
     rig = load_rig(args.rig)
     start = _parse_start(args.start)
-    path = args.cloud or sample_pile_path()
-    fit = fit_points(read_cloud(path), rig, args.k, source=str(path))  # errors name the file
+    cloud = prepare_files(args.cloud, rig)  # errors name the file
+    fit = fit_points(cloud.points, rig, args.k, source=cloud.source)
     methods = ("ptp", "tvp", "ls") if args.method == "all" else (args.method,)
     exported = plan_dig(fit.surface, rig, methods[0], start_yz_m=start, check=False)
     if not exported.feasible:  # before the baselines are planned: nothing is written anyway
         raise PlanError(f"{exported.method.upper()} dig infeasible after {exported.evaluations} "
                         f"evaluations; nothing exported: "
                         + describe_violations(exported.constraints, exported.violated))
+    ty = exported.series["teeth_y_m"]
+    dig_warnings = check_dig(cloud, exported.start.y_m, (float(ty.min()), float(ty.max())), rig)
     plans = [exported] + [plan_dig(fit.surface, rig, m, start_yz_m=start, check=False) for m in methods[1:]]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     # the plans were made on the fitted surface (one fit for every method): report that fit
     entries = [dataclasses.replace(p, surface_fit=fit).to_json_dict() for p in plans]
     doc = entries[0] if len(entries) == 1 else {"exported": exported.method, "plans": entries}
+    doc["scan"] = {**cloud.to_dict(), "dig_warnings": dig_warnings}
     (out / "plan.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
     exported.profile.write_csv(out / "setpoints.csv")
     written = ["plan.json", "setpoints.csv"]
@@ -89,5 +98,8 @@ def run(args) -> int:
               f"J = {p.J:.4f}, V = {p.V_m3:.4f} m^3 (fill {p.fill_factor:.1%}), t_f = {p.t_f_s:.2f} s, "
               f"E_per = {p.E_per_kWh_m3:.4f} kWh/m^3, {p.evaluations} evaluations in {p.solve_time_s:.3f} s, "
               f"start y = {p.start.y_m:.3f} m, z = {p.start.z_m:.3f} m ({p.start.source})")
+    print(cloud.summary())
+    for w in (*cloud.warnings, *dig_warnings):
+        print(f"warning: {w}")
     print(f"wrote {', '.join(str(out / w) for w in written)}")
     return 0

@@ -1,7 +1,9 @@
-"""`hil surface [CLOUD] [--rig FILE] [--k K] [--out DIR]`: read a point cloud (default: the bundled
-sample pile), crop it by the rig's [surface] box, fit the PRS surface for every k of the rig's
-grid (Eq. 2-5), print the table (R^2 of Eq. 26, hold-out R^2, RMSE, fit time) with the chosen k
-and why, and write DIR/surface.json plus the Fig. 9 and Fig. 10 style PNGs."""
+"""`hil surface [CLOUD ...] [--rig FILE] [--k K] [--out DIR]`: read one or more point clouds
+(default: the bundled sample pile), place each in the machine frame by its pose (rig [lidar] or a
+CLOUD.pose.toml sidecar), crop by the rig's [surface] box, merge, remove dust and rain returns,
+find occlusion holes (rig [scan]), fit the PRS surface for every k of the rig's grid (Eq. 2-5),
+print the table (R^2 of Eq. 26, hold-out R^2, RMSE, fit time) with the chosen k and why, and
+write DIR/surface.json plus the Fig. 9 and Fig. 10 style PNGs."""
 
 from __future__ import annotations
 
@@ -17,9 +19,10 @@ log = logging.getLogger(__name__)
 def register(sub) -> None:
     p = sub.add_parser("surface", help="fit the pile surface to a point cloud (grid search over k)",
                        description=__doc__)
-    p.add_argument("cloud", nargs="?", metavar="CLOUD",
-                   help="point cloud (.las .laz .ply .pcd .xyz .csv .txt .npy .npz); default: the "
-                        "bundled sample pile")
+    p.add_argument("cloud", nargs="*", metavar="CLOUD",
+                   help="point cloud(s) (.las .laz .ply .pcd .xyz .csv .txt .npy .npz), merged; each "
+                        "placed by its CLOUD.pose.toml if present, else the rig's [lidar]; default: "
+                        "the bundled sample pile")
     p.add_argument("--rig", metavar="FILE", help="rig file (default: the embedded rig)")
     p.add_argument("--k", type=int, metavar="K",
                    help="write the surface of this order instead of the rule's choice (added to the grid)")
@@ -32,24 +35,24 @@ def run(args) -> int:
     # imported here, not at module level: every `hil` command registers this module, and the
     # fit's scipy import is only needed when a surface is fitted (as in hil/commands/plan.py)
     from hil.rig import load_rig
-    from planner.cloud import crop_to_rig, read_cloud, sample_pile_path
     from planner.prs import grid_search
+    from planner.scans import prepare_files
 
     rig = load_rig(args.rig)
     sp = rig.surface
-    path = Path(args.cloud) if args.cloud else sample_pile_path()
-    label = str(path) if args.cloud else f"{path.name} (bundled sample pile)"
-    raw = read_cloud(path)
-    pts = crop_to_rig(raw, sp, str(path))
+    cloud = prepare_files(args.cloud, rig)
+    pts = cloud.points
     k_grid = tuple(sp.k_grid)
     if args.k is not None:
         if not 1 <= args.k <= 16:
             raise UserError(f"--k {args.k}: the order must be between 1 and 16")
         k_grid = tuple(sorted(set(k_grid) | {args.k}))
-    grid = grid_search(pts, k_grid, sp.holdout_fraction, sp.r2_gain_min, source=str(path))
+    grid = grid_search(pts, k_grid, sp.holdout_fraction, sp.r2_gain_min, source=cloud.source)
     k_out = args.k if args.k is not None else grid.chosen_k
-    print(f"{label}: {len(raw)} points, {len(pts)} in the crop box x {list(sp.crop_x_m)}, "
-          f"y {list(sp.crop_y_m)}, z {list(sp.crop_z_m)} m")
+    print(f"crop box x {list(sp.crop_x_m)}, y {list(sp.crop_y_m)}, z {list(sp.crop_z_m)} m")
+    print(cloud.summary())
+    for w in cloud.warnings:
+        print(f"warning: {w}")
     print(grid.format_table())
     if args.k is not None:
         print(f"writing k = {args.k} as asked (--k)")
@@ -58,7 +61,8 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     doc = grid.to_dict()
     doc.update({
-        "source": str(path), "n_points_raw": int(len(raw)), "n_points": int(len(pts)),
+        "source": cloud.source, "n_points_raw": cloud.n_raw, "n_points": int(len(pts)),
+        "scan": cloud.to_dict(),
         "crop": {"x_m": list(sp.crop_x_m), "y_m": list(sp.crop_y_m), "z_m": list(sp.crop_z_m)},
         "k": k_out, "k_from": "--k" if args.k is not None else "rule",
         "surface": grid.fit(k_out).surface.to_dict(), "rig": rig.source, "rig_sha256": rig.sha256,
@@ -68,7 +72,7 @@ def run(args) -> int:
     if not args.no_figures:
         from planner.surface_figures import fig9, fig10
 
-        name = path.name
+        name = ", ".join(s.name for s in cloud.scans)
         written.append(fig9(pts, grid, out / "fig9_surface_residual.png",
                             title=f"PRS surface and absolute residual for each k: {name}"))
         written.append(fig10(grid, out / "fig10_r2_time.png",
