@@ -169,14 +169,16 @@ Angle = Annotated[float, Field(ge=-360, le=360)]
 
 
 class LidarPose(Section):
-    """Mounting pose of the LiDAR on the machine: the sensor frame's origin in the machine frame
-    (m) and its orientation as roll, pitch, yaw (deg) about the machine's x, y, z axes, applied
-    in that order (docs/scans.md). p_machine = Rz(yaw) Ry(pitch) Rx(roll) p_sensor + t.
-    All zero: the cloud is already in the machine frame."""
+    """Mounting pose of the LiDAR on the machine (planner/pose.py, docs/scans.md): the sensor's
+    position in the machine frame (m), its axis convention, and its roll (about the forward axis,
+    right side down), pitch (about the lateral axis, looking up) and yaw (about the vertical,
+    turned left) in degrees: p_machine = Rz(yaw) Rx(pitch) Ry(roll) A p_sensor + t.
+    All zero and "rfu": the cloud is already in the machine frame."""
 
     x_m: float = 0.0
     y_m: float = 0.0
     z_m: float = 0.0
+    axes: Literal["rfu", "flu"] = "rfu"
     roll_deg: Angle = 0.0
     pitch_deg: Angle = 0.0
     yaw_deg: Angle = 0.0

@@ -36,8 +36,10 @@ from planner.pose import Pose, pose_for
 
 log = logging.getLogger(__name__)
 
-GROUND_TOLERANCE_M = 0.15  # [X] the ground of a placed cloud should sit at z = 0 within this
-GROUND_PERCENTILE = 1.0  # the ground level is read as this percentile of z (dust below is rare)
+GROUND_TOLERANCE_M = 0.15  # [X] the ground of a placed cloud should sit at z = 0 within this ...
+GROUND_TILT_MAX_DEG = 5.0  # [X] ... and be level within this (a wrong pitch or roll tilts it; the fit reads 1.9° on the level sample pile, whose ground is a narrow strip before a rounded toe)
+GROUND_CELLS_FRACTION = 0.25  # the lowest quarter of the cells' lowest points start the ground fit
+GROUND_BAND_M = 0.02  # then the cells within this of the plane are the ground (a few rounds)
 MIN_POINTS = 10  # fewer points left after cleaning cannot carry a surface
 
 
@@ -81,7 +83,7 @@ class PreparedCloud:
     coverage: Coverage
     dig_x_m: tuple[float, float]
     dig_y_m: tuple[float, float]
-    ground_z_m: float
+    ground: dict  # z_m at the dig plane, tilt_deg, slopes, cells: the plane under the pile
     warnings: tuple[str, ...] = field(default=())
 
     @property
@@ -130,7 +132,7 @@ class PreparedCloud:
             "coverage": self.coverage.to_dict(),
             "dig_strip": {"x_m": list(self.dig_x_m), "y_m": list(self.dig_y_m),
                           "holes": [h.to_dict() for h in self.dig_holes]},
-            "ground_z_m": self.ground_z_m, "warnings": list(self.warnings),
+            "ground": self.ground, "warnings": list(self.warnings),
         }
 
 
@@ -198,18 +200,42 @@ def prepare(scans: Sequence[Scan], rig) -> PreparedCloud:
                     for s, n, r in zip(scans, crops, removed))
     dig_x, dig_y = dig_strip(rig)
     cov = find_holes(P, *_grid_box(P, dig_x, dig_y, sp), st.hole_cell_m, st.hole_min_area_m2)
-    ground = float(np.percentile(P[:, 2], GROUND_PERCENTILE))
+    ground = ground_plane(P, st.hole_cell_m, rig.dig.plane_x_m, float(np.mean(dig_y)))
     warnings = []
-    if abs(ground) > GROUND_TOLERANCE_M:
-        warnings.append(f"{label}: the ground (the {GROUND_PERCENTILE:g} % lowest points) is at "
-                        f"z = {ground:.2f} m, not 0 as the machine frame puts it: check the LiDAR "
-                        f"pose (rig [lidar] or the scan's {'.pose.toml'} sidecar)")
+    if abs(ground["z_m"]) > GROUND_TOLERANCE_M or ground["tilt_deg"] > GROUND_TILT_MAX_DEG:
+        warnings.append(f"{label}: the ground under the pile is at z = {ground['z_m']:.2f} m at the "
+                        f"dig plane and tilted by {ground['tilt_deg']:.1f}° (the machine frame puts it "
+                        f"at 0, level): check the LiDAR pose (rig [lidar] or the scan's .pose.toml "
+                        f"sidecar), unless the ground really is so")
     for h in cov.holes_in(dig_x, dig_y):
         warnings.append(f"{label}: no points in {h.describe()}, in the dig strip: the surface is "
                         f"extrapolated there")
     for w in warnings:
         log.warning("%s", w)
     return PreparedCloud(P, label, reports, outliers, cov, dig_x, dig_y, ground, tuple(warnings))
+
+
+def ground_plane(P: np.ndarray, cell_m: float, x0_m: float, y0_m: float) -> dict:
+    """The plane z = a + b (x - x0) + c (y - y0) under the pile, fitted to the lowest point of
+    each cell: first to the lowest quarter of them, then twice to the cells within GROUND_BAND_M
+    of the plane. A wrong pose shows as a ground away from z = 0 or tilted."""
+    cell = np.floor(P[:, :2] / cell_m).astype(np.int64)
+    key = cell[:, 0] * 1_000_003 + cell[:, 1]
+    order = np.lexsort((P[:, 2], key))
+    ks = key[order]
+    first = order[np.r_[True, ks[1:] != ks[:-1]]]  # the lowest point of each cell
+    low = P[first]
+    use = low[:, 2] <= np.quantile(low[:, 2], GROUND_CELLS_FRACTION)
+    A = np.column_stack([np.ones(len(low)), low[:, 0] - x0_m, low[:, 1] - y0_m])
+    coef = np.zeros(3)
+    for _ in range(5):
+        if np.count_nonzero(use) < 3:
+            break
+        coef = np.linalg.lstsq(A[use], low[use, 2], rcond=None)[0]
+        use = np.abs(A @ coef - low[:, 2]) <= GROUND_BAND_M
+    tilt = math.degrees(math.atan(math.hypot(coef[1], coef[2])))
+    return {"z_m": float(coef[0]), "slope_x": float(coef[1]), "slope_y": float(coef[2]),
+            "tilt_deg": tilt, "at_m": [x0_m, y0_m], "cells": int(np.count_nonzero(use))}
 
 
 def _grid_box(P, dig_x, dig_y, sp):
