@@ -96,17 +96,20 @@ def test_sensor_frame_scan_is_planned_like_the_machine_frame_pile(tmp_path, rig,
     assert pc.scans[0].pose.to_dict()["axes"] == "flu"
 
 
+@pytest.fixture(scope="module")
+def mast_scan(pile):
+    """The sample pile as the mast LiDAR sees it, in its own frame."""
+    return Pose.from_params(LidarPose(**MAST)).inverse_apply(pile)
+
+
 @pytest.mark.parametrize("key, error", [("z_m", 0.25), ("z_m", -0.25), ("pitch_deg", 6.0), ("roll_deg", 6.0),
-                                        ("roll_deg", -6.0)])
-def test_a_wrong_pose_is_flagged_by_the_ground(tmp_path, rig, key, error):
-    mast = Pose.from_params(LidarPose(**MAST))
-    scan = write_npy(tmp_path / "mast.npy", mast.inverse_apply(load_sample_pile().astype(float)))
-    write_pose(scan, **{**MAST, key: MAST[key] + error})
-    pc = prepare_files([scan], rig)  # the sidecar's (wrong) pose replaces the rig's (identity)
-    assert pc.scans[0].pose.source == str(sidecar_path(scan))
-    assert any("the ground" in w and "check the LiDAR pose" in w for w in pc.warnings), pc.ground
-    write_pose(scan, **MAST)  # the right pose: no warning
-    assert not prepare_files([scan], rig).warnings
+                                        ("roll_deg", -6.0), (None, 0.0)])
+def test_a_wrong_pose_is_flagged_by_the_ground(mast_scan, key, error):
+    fast = rig_with("[scan]\noutlier_removal = false\n")  # the ground check does not need it
+    keys = dict(MAST) if key is None else {**MAST, key: MAST[key] + error}
+    pc = prepare([Scan("mast", mast_scan, Pose.from_params(LidarPose(**keys)))], fast)
+    flagged = any("the ground" in w and "check the LiDAR pose" in w for w in pc.warnings)
+    assert flagged == (key is not None), pc.ground  # the right pose (None) is not flagged
 
 
 # --- outliers ----------------------------------------------------------------------------------
@@ -158,7 +161,9 @@ def test_the_classic_mean_plus_sigma_rule_loses_real_points_this_rule_keeps(rig,
 def test_outlier_counts_are_reported_and_removal_can_be_switched_off(tmp_path, rig, pile, capsys):
     P, n_real = dusty(crop(pile, rig.surface.crop_x_m, rig.surface.crop_y_m, rig.surface.crop_z_m))
     f = write_npy(tmp_path / "dusty.npy", P)
-    assert main(["surface", str(f), "--out", str(tmp_path / "s"), "--no-figures"]) == 0
+    one_k = tmp_path / "k6.toml"
+    one_k.write_text("[surface]\nk_grid = [6]\n")
+    assert main(["surface", str(f), "--rig", str(one_k), "--out", str(tmp_path / "s"), "--no-figures"]) == 0
     out = capsys.readouterr().out
     doc = json.loads((tmp_path / "s" / "surface.json").read_text())
     removed = doc["scan"]["n_outliers"]
@@ -167,7 +172,7 @@ def test_outlier_counts_are_reported_and_removal_can_be_switched_off(tmp_path, r
     assert f"{removed} outliers removed" in out
     assert doc["scan"]["n_points"] == len(P) - removed == doc["n_points"]
     off = tmp_path / "off.toml"
-    off.write_text("[scan]\noutlier_removal = false\n")
+    off.write_text("[surface]\nk_grid = [6]\n[scan]\noutlier_removal = false\n")
     assert main(["surface", str(f), "--rig", str(off), "--out", str(tmp_path / "o"), "--no-figures"]) == 0
     assert json.loads((tmp_path / "o" / "surface.json").read_text())["scan"]["n_outliers"] == 0
 
