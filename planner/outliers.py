@@ -17,9 +17,10 @@ incidence angle); the median is the typical surface return's (dust stays far bel
 returns); and spacing_factor says what an outlier is in the scan's own terms: a return whose
 neighbours are more than spacing_factor times farther apart than a surface return at its range.
 r is measured from each point's own sensor (the scan's pose origin). Measured on the cropped
-sample pile with 3000 dust returns along the rays of its two scanners (docs/scans.md): k = 8,
-factor 3 removes 100 % of them and 0.01 % of the real returns; the classic rule at n = 2 removes
-2-4 % of the real returns of the clean pile.
+sample pile with 3 % dust returns along the rays of its two scanners (benchmarks/bench_scans.py,
+docs/scans.md): k = 8, factor 3 removes 100 % of them and 0.01 % of the real returns, with or
+without the dust; the classic rule at n = 2 removes the dust too, but 4.6 % of the real returns
+of the same pile scanned clean.
 
 Neighbours come from scipy.spatial.cKDTree (one query for all points, one worker thread so a
 busy rig computer is not fought over); the rest is numpy over arrays.
