@@ -84,7 +84,7 @@ def _rule_rows(P, n_real, o, k, fac) -> list[str]:
 
 
 def _outliers(rig, quick) -> list[str]:
-    reps = 1 if quick else 3
+    reps = 1 if quick else 2
     P0, params = _dense_scan(quick)
     box = (rig.surface.crop_x_m, rig.surface.crop_y_m, rig.surface.crop_z_m)
     P0 = crop(P0, *box)
@@ -138,7 +138,7 @@ def _outliers(rig, quick) -> list[str]:
 
 
 def _pipeline(rig, quick) -> list[str]:
-    reps = 3 if quick else 7
+    reps = 3 if quick else 5
     P = load_sample_pile().astype(float)
     pose = Pose.from_params(rig.lidar)
     mast = Pose.from_params(LidarPose(**MAST))
@@ -275,8 +275,12 @@ def _pose_errors(rig) -> list[str]:
 
 
 def run(quick: bool = False) -> str:
+    import os
+
     rig = load_rig()
-    lines = ["## Real scans (`planner.scans`: pose, outliers, merge, holes)", ""]
+    load = os.getloadavg()[0]
+    lines = ["## Real scans (`planner.scans`: pose, outliers, merge, holes)", "",
+             f"Load average at the start: {load:.1f} on {os.cpu_count()} cores (times scale with it).", ""]
     lines += _outliers(rig, quick)
     lines += _pipeline(rig, quick)
     lines += _merge(rig, quick)
