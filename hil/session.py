@@ -124,6 +124,8 @@ def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
     plan = plan_dig(cloud.points, scenario.rig, method=scenario.method, source=cloud.source)
     ty = plan.series["teeth_y_m"]
     dig_warnings = check_dig(cloud, plan.start.y_m, (float(ty.min()), float(ty.max())), scenario.rig)
+    for w in (*cloud.warnings, *dig_warnings):
+        log.warning("%s", w)
     log.info("planned %s dig in %.3f s", scenario.method, time.perf_counter() - t0)
     out_dir.mkdir(parents=True, exist_ok=True)
     plan_json = out_dir / "plan.json"

@@ -139,8 +139,8 @@ class PreparedCloud:
 def _pose_text(p: Pose) -> str:
     x, y, z = p.translation_m
     r, q, w = p.rpy_deg
-    return (f"pose from {p.source}: at ({x:.3f}, {y:.3f}, {z:.3f}) m, roll {r:g}°, pitch {q:g}°, "
-            f"yaw {w:g}°")
+    return (f"pose from {p.source}: at ({x:.3f}, {y:.3f}, {z:.3f}) m, axes {p.axes}, roll {r:g}°, "
+            f"pitch {q:g}°, yaw {w:g}°")
 
 
 def read_scans(paths: Sequence[str | Path], rig) -> list[Scan]:
@@ -210,8 +210,8 @@ def prepare(scans: Sequence[Scan], rig) -> PreparedCloud:
     for h in cov.holes_in(dig_x, dig_y):
         warnings.append(f"{label}: no points in {h.describe()}, in the dig strip: the surface is "
                         f"extrapolated there")
-    for w in warnings:
-        log.warning("%s", w)
+    for w in warnings:  # the callers print or log them (hil surface, hil plan, the session)
+        log.debug("%s", w)
     return PreparedCloud(P, label, reports, outliers, cov, dig_x, dig_y, ground, tuple(warnings))
 
 
@@ -255,7 +255,7 @@ def prepare_files(paths: Sequence[str | Path], rig) -> PreparedCloud:
 def check_dig(prepared: PreparedCloud, start_y_m: float, path_y_m: tuple[float, float], rig) -> list[str]:
     """Holes along a planned dig: a hole over the dig plane within dig.toe_tolerance_m of the start
     raises ScanError (rig scan.hole_at_start = "error") or is a warning ("warn"); holes in the
-    strip over the teeth's y range `path_y_m` are warnings. Returns the warnings (also logged)."""
+    strip over the teeth's y range `path_y_m` are warnings. Returns the warnings."""
     x0 = rig.dig.plane_x_m
     tol = rig.dig.toe_tolerance_m
     cov = prepared.coverage
@@ -274,7 +274,7 @@ def check_dig(prepared: PreparedCloud, start_y_m: float, path_y_m: tuple[float, 
             out.append(f"{prepared.source}: the dig from y = {lo:.2f} to {hi:.2f} m crosses a hole of "
                        f"the scan, {h.describe()}: the surface there is extrapolated")
     for w in out:
-        log.warning("%s", w)
+        log.debug("%s", w)
     return out
 
 

@@ -59,6 +59,9 @@ def run(args) -> int:
     rig = load_rig(args.rig)
     start = _parse_start(args.start)
     cloud = prepare_files(args.cloud, rig)  # errors name the file
+    print(cloud.summary())
+    for w in cloud.warnings:
+        print(f"warning: {w}")
     fit = fit_points(cloud.points, rig, args.k, source=cloud.source)
     methods = ("ptp", "tvp", "ls") if args.method == "all" else (args.method,)
     exported = plan_dig(fit.surface, rig, methods[0], start_yz_m=start, check=False)
@@ -98,8 +101,7 @@ def run(args) -> int:
               f"J = {p.J:.4f}, V = {p.V_m3:.4f} m^3 (fill {p.fill_factor:.1%}), t_f = {p.t_f_s:.2f} s, "
               f"E_per = {p.E_per_kWh_m3:.4f} kWh/m^3, {p.evaluations} evaluations in {p.solve_time_s:.3f} s, "
               f"start y = {p.start.y_m:.3f} m, z = {p.start.z_m:.3f} m ({p.start.source})")
-    print(cloud.summary())
-    for w in (*cloud.warnings, *dig_warnings):
+    for w in dig_warnings:
         print(f"warning: {w}")
     print(f"wrote {', '.join(str(out / w) for w in written)}")
     return 0
