@@ -53,9 +53,13 @@ def spacing_statistic(points: np.ndarray, origins: np.ndarray, k: int, workers: 
     """s = log(mean distance to the k nearest neighbours / range from the sensor), (N,).
 
     origins: (3,) one sensor, or (N, 3) each point's sensor."""
-    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)  # 2x faster to build, same query
-    d, _ = tree.query(points, k=k + 1, workers=workers)  # the first neighbour is the point itself
-    mean_d = np.maximum(d[:, 1:].mean(axis=1), MIN_SPACING_M)
+    tree = cKDTree(points)
+    # queried in the tree's leaf order, neighbouring queries walk the same nodes (cache): a few
+    # per cent faster than the scan's own order, for free
+    order = tree.indices
+    d, _ = tree.query(points[order], k=k + 1, workers=workers)  # the first neighbour: the point itself
+    mean_d = np.empty(len(points))
+    mean_d[order] = np.maximum(d[:, 1:].mean(axis=1), MIN_SPACING_M)
     r = np.maximum(np.linalg.norm(points - origins, axis=1), MIN_RANGE_M)
     return np.log(mean_d / r)
 
