@@ -321,3 +321,13 @@ def test_nothing_left_after_cleaning_names_the_scans(tmp_path, rig):
     scan = write_npy(tmp_path / "few.npy", [[1.0, 2.0, 0.0]] * 5)
     with pytest.raises(ScanError, match=r"few.npy: 5 point\(s\) left after outlier removal"):
         prepare_files([scan], rig)
+
+
+def test_a_scan_placed_out_of_the_crop_box_names_the_scan_and_its_pose(tmp_path, rig, pile):
+    scan = write_npy(tmp_path / "far.npy", pile[::100])
+    write_pose(scan, y_m=20.0)  # a pose 20 m off: nothing lands in the box
+    with pytest.raises(CloudError, match=r"far.npy placed by the pose from .*far.npy.pose.toml: no point "
+                                         r"inside the crop box"):
+        prepare_files([scan], rig)
+    sidecar_path(scan).unlink()  # without the sidecar the same points are in the box
+    assert len(prepare_files([scan], rig).points) > 1000
