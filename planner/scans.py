@@ -9,10 +9,10 @@
 3. the scans are merged: their points are concatenated, each remembering its sensor's origin;
 4. dust and rain returns are removed (`planner.outliers`, rig `[scan]`), ranges measured from
    each point's own sensor;
-5. the occupancy grid finds occlusion holes (`planner.holes`), and those in the dig strip (the
-   dig plane x = dig.plane_x_m widened by the dipper width, from the crowd shaft to the reach)
-   become warnings naming their extent; a hole over the start of the dig is checked once the
-   dig is planned (`check_dig`).
+5. the occupancy grid finds occlusion holes (`planner.holes`); those inside the scan and in the
+   dig strip (the dig plane x = dig.plane_x_m widened by the dipper width, from the crowd shaft
+   to the reach) become warnings naming their extent; once the dig is planned, `check_dig`
+   refuses a start in a hole and warns of any hole the dig crosses, inside or at the edge.
 
 Merging does no density equalisation: measured on the sample pile's two scanners, doubling the
 density of the overlap band moved the fit's RMSE against the true surface by 3 mm (docs/scans.md),
@@ -208,8 +208,11 @@ def prepare(scans: Sequence[Scan], rig) -> PreparedCloud:
                         f"at 0, level): check the LiDAR pose (rig [lidar] or the scan's .pose.toml "
                         f"sidecar), unless the ground really is so")
     for h in cov.holes_in(dig_x, dig_y):
-        warnings.append(f"{label}: no points in {h.describe()}, in the dig strip: the surface is "
-                        f"extrapolated there")
+        # an occlusion inside the scan is news; where the scan's coverage ends (the near-field
+        # blind zone, beyond the fan) the dig is checked once planned (check_dig)
+        if not h.at_edge:
+            warnings.append(f"{label}: no points in {h.describe()}, in the dig strip: the surface "
+                            f"is extrapolated there")
     for w in warnings:  # the callers print or log them (hil surface, hil plan, the session)
         log.debug("%s", w)
     return PreparedCloud(P, label, reports, outliers, cov, dig_x, dig_y, ground, tuple(warnings))
