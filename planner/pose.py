@@ -137,6 +137,16 @@ def read_pose(path: str | Path) -> Pose:
     return Pose.from_params(params, source=str(p))
 
 
+def write_pose(params: LidarPose, path: str | Path) -> Path:
+    """Write a pose file (`read_pose` reads it back): a `[lidar]` table of every key."""
+    from hil.rig import dump_toml  # the rig's one TOML writer
+
+    p = Path(path)
+    p.write_text("# LiDAR mounting pose of the scan beside this file (docs/scans.md)\n"
+                 + dump_toml({"lidar": params.model_dump(mode="json")}), encoding="utf-8")
+    return p
+
+
 def pose_for(scan_path: str | Path | None, rig) -> Pose:
     """The pose of one scan: its sidecar if there is one, else the rig's `[lidar]`."""
     if scan_path is not None:

@@ -331,3 +331,12 @@ def test_a_scan_placed_out_of_the_crop_box_names_the_scan_and_its_pose(tmp_path,
         prepare_files([scan], rig)
     sidecar_path(scan).unlink()  # without the sidecar the same points are in the box
     assert len(prepare_files([scan], rig).points) > 1000
+
+
+def test_a_written_pose_file_reads_back(tmp_path):
+    from planner.pose import write_pose
+
+    f = write_pose(LidarPose(**MAST), tmp_path / "scan.ply.pose.toml")
+    back = read_pose(f)
+    assert back.to_dict() == {**MAST, "from": str(f)}
+    np.testing.assert_allclose(back.rotation, Pose.from_params(LidarPose(**MAST)).rotation)
