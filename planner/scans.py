@@ -168,6 +168,8 @@ def dig_strip(rig) -> tuple[tuple[float, float], tuple[float, float]]:
 
 def prepare(scans: Sequence[Scan], rig) -> PreparedCloud:
     """Place, crop, merge, clean and check scans (module docstring); errors name the scan."""
+    if not scans:
+        raise ScanError("no scan to prepare (give at least one point-cloud file)")
     sp, st = rig.surface, rig.scan
     placed, origins, crops = [], [], []
     for i, s in enumerate(scans):
