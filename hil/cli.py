@@ -15,6 +15,7 @@ from planner.errors import UserError
 COMMANDS = [
     "rig",
     "surface",
+    "pile",
     "fmu",
     "plan",
     "run",

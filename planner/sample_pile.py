@@ -156,16 +156,19 @@ def _directions(sc: Scanner) -> np.ndarray:
     return d.reshape(-1, 3)
 
 
-def _cast(o: np.ndarray, d: np.ndarray, p: PileParams, s: ScanParams, h_max: float) -> np.ndarray:
-    """Range t (m) of the first crossing of each downward ray with the height field, nan if none."""
+def _cast(o: np.ndarray, d: np.ndarray, height, s: ScanParams, h_max: float,
+          z_floor: float = 0.0) -> np.ndarray:
+    """Range t (m) of the first crossing of each downward ray with the height field
+    ``height(x, y)`` (m), nan if none. ``z_floor`` is the lowest the field goes (0 for a pile on
+    level ground at z = 0; below 0 for tilted ground)."""
     t_top = np.maximum((o[2] - h_max) / -d[:, 2], 0.0)  # above h_max the ray cannot hit
-    # the height field is >= 0, so the ray hits by the ground at the latest; beyond the range
-    # limit a hit is dropped anyway
-    t_ground = np.minimum(o[2] / -d[:, 2], s.max_range_m + 0.5)
+    # the height field is >= z_floor, so the ray hits by that level at the latest; beyond the
+    # range limit a hit is dropped anyway
+    t_ground = np.minimum((o[2] - z_floor) / -d[:, 2], s.max_range_m + 0.5)
     t_top = np.minimum(t_top, t_ground)
     frac = np.linspace(0.0, 1.0, s.march_steps + 1)
     t = t_top[:, None] + (t_ground - t_top)[:, None] * frac[None, :]
-    gap = o[2] + t * d[:, 2:3] - pile_height(o[0] + t * d[:, 0:1], o[1] + t * d[:, 1:2], p)
+    gap = o[2] + t * d[:, 2:3] - height(o[0] + t * d[:, 0:1], o[1] + t * d[:, 1:2])
     below = gap <= 0.0
     first = np.argmax(below, axis=1)  # first sample at or below the surface
     hit = below[np.arange(t.shape[0]), first] & (first > 0)
@@ -175,7 +178,7 @@ def _cast(o: np.ndarray, d: np.ndarray, p: PileParams, s: ScanParams, h_max: flo
     dr = d[rows]
     for _ in range(s.bisect_steps):
         mid = 0.5 * (lo + hi)
-        g = o[2] + mid * dr[:, 2] - pile_height(o[0] + mid * dr[:, 0], o[1] + mid * dr[:, 1], p)
+        g = o[2] + mid * dr[:, 2] - height(o[0] + mid * dr[:, 0], o[1] + mid * dr[:, 1])
         above = g > 0.0
         lo = np.where(above, mid, lo)
         hi = np.where(above, hi, mid)
@@ -196,7 +199,7 @@ def generate(pile: PileParams = PileParams(), scan: ScanParams = ScanParams()) -
         keep = rng.random(d.shape[0]) < scan.keep_fraction
         d = d[keep & (d[:, 2] < -1e-3)]
         o = np.array([sc.x_m, sc.y_m, sc.z_m])
-        t = _cast(o, d, pile, scan, h_max)
+        t = _cast(o, d, lambda x, y: pile_height(x, y, pile), scan, h_max)
         t = t + (scan.noise_m + scan.noise_per_m * np.nan_to_num(t)) * rng.standard_normal(t.size)
         survive = rng.random(t.size) < 1.0 / (1.0 + (np.nan_to_num(t) / scan.dropout_range_m) ** 2)
         ok = np.isfinite(t) & (t > 0.0) & (t < scan.max_range_m) & survive
