@@ -251,16 +251,41 @@ def generate_scan(spec: PileSpec) -> PileScan:
 # --- writing -------------------------------------------------------------------------------------
 
 
-def write_scan(scan: PileScan | np.ndarray, path) -> Path:
-    """Write the points in the format the suffix names (every suffix `read_cloud` reads)."""
+def sensor_pose(spec: PileSpec):
+    """A mounting pose for writing pile `spec`'s scan in a LiDAR's own frame (a
+    `planner.params.LidarPose`): the lower scanner's position, the usual LiDAR axes (x forward,
+    y left, z up), pitched down to the middle of its elevation window, with a small roll (+-3 deg)
+    and yaw (+-15 deg) drawn from the seed on a stream of its own (the pile's draws are unchanged)."""
+    from planner.params import LidarPose
+
+    rng = np.random.default_rng([0x9053, spec.seed])
+    lo = scan_params(spec).scanners[0]
+    return LidarPose(x_m=lo.x_m, y_m=lo.y_m, z_m=lo.z_m, axes="flu",
+                     roll_deg=float(rng.uniform(-3.0, 3.0)),
+                     pitch_deg=0.5 * (lo.elevation_deg[0] + lo.elevation_deg[1]),
+                     yaw_deg=float(rng.uniform(-15.0, 15.0)))
+
+
+def write_scan(scan: PileScan | np.ndarray, path, pose=None) -> Path:
+    """Write the points in the format the suffix names (every suffix `read_cloud` reads).
+
+    With `pose` (a `planner.params.LidarPose`, e.g. `sensor_pose(scan.spec)`), the points are
+    written in that sensor's frame and the pose beside them as `<path>.pose.toml`, the sidecar
+    `hil surface` and `hil plan` place the scan by (docs/scans.md)."""
     pts = scan.points if isinstance(scan, PileScan) else np.asarray(scan, dtype=float)
     p = Path(path)
+    if pose is not None:
+        from planner.pose import Pose, sidecar_path, write_pose
+
+        pts = Pose.from_params(pose).inverse_apply(pts)
     suffix = p.suffix.lower()
     if suffix not in _WRITERS:
         raise PileGenError(f"{p}: cannot write suffix {p.suffix or '(none)'!r}; use one of "
                            f"{', '.join(sorted(_WRITERS))}")
     p.parent.mkdir(parents=True, exist_ok=True)
     _WRITERS[suffix](pts, p)
+    if pose is not None:
+        write_pose(pose, sidecar_path(p))
     return p
 
 

@@ -1,6 +1,7 @@
-"""`hil pile generate --seed N --out FILE [--set NAME=VALUE ...] [--truth JSON]`: write a generated
-pile scan (planner.pile_gen) in the format FILE's suffix names, for trying the planner on piles it
-has never seen. The line printed (and --truth's JSON) gives the generator's toe, crest and face."""
+"""`hil pile generate --seed N --out FILE [--set NAME=VALUE ...] [--truth JSON] [--sensor-frame]`:
+write a generated pile scan (planner.pile_gen) in the format FILE's suffix names, for trying the
+planner on piles it has never seen. The line printed (and --truth's JSON) gives the generator's
+toe, crest and face. --sensor-frame writes it as the LiDAR delivers it, with its pose beside it."""
 
 from __future__ import annotations
 
@@ -21,6 +22,9 @@ def register(sub) -> None:
     g.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a drawn parameter, e.g. --set face_deg=45 --set toe_y_m=2.4")
     g.add_argument("--truth", metavar="JSON", help="also write the drawn parameters and the truth here")
+    g.add_argument("--sensor-frame", action="store_true",
+                   help="write the points in the LiDAR's own frame (x forward, y left, z up) and its "
+                        "mounting pose beside them as FILE.pose.toml (docs/scans.md)")
     g.set_defaults(func=run)
 
 
@@ -38,13 +42,18 @@ def _overrides(items: list[str]) -> dict[str, float]:
 
 
 def run(args) -> int:
-    from planner.pile_gen import describe, generate_scan, pile_spec, write_scan
+    from planner.pile_gen import describe, generate_scan, pile_spec, sensor_pose, write_scan
 
     scan = generate_scan(pile_spec(args.seed, **_overrides(args.set)))
-    path = write_scan(scan, args.out)
+    pose = sensor_pose(scan.spec) if args.sensor_frame else None
+    path = write_scan(scan, args.out, pose=pose)
     if args.truth:
         doc = {"spec": dataclasses.asdict(scan.spec), "truth": dataclasses.asdict(scan.truth),
                "points": int(scan.points.shape[0]), "dust_points": scan.dust_points, "cloud": str(path)}
         Path(args.truth).write_text(json.dumps(doc, indent=2) + "\n")
     print(f"wrote {path}: {describe(scan)}")
+    if pose is not None:
+        print(f"in the sensor frame of the LiDAR at ({pose.x_m:.3f}, {pose.y_m:.3f}, {pose.z_m:.3f}) m, "
+              f"roll {pose.roll_deg:.2f}°, pitch {pose.pitch_deg:.2f}°, yaw {pose.yaw_deg:.2f}°: "
+              f"pose in {path}.pose.toml")
     return 0
