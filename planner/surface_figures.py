@@ -88,3 +88,33 @@ def fig10(grid: GridResult, path, title: str = "") -> Path:
     ax.set_title(title or f"Grid search over k: chosen k = {grid.chosen_k}", fontsize=10)
     fig.savefig(path, dpi=110)
     return path
+
+
+def fig_coverage(cloud, path, title: str = "") -> Path:
+    """The scan's coverage (planner.scans.PreparedCloud): the occupancy grid seen from above,
+    holes shaded and outlined with their extent, the dig strip and the dig plane drawn over it."""
+    from matplotlib.patches import Rectangle
+
+    path = Path(path)
+    cov = cloud.coverage
+    fig = Figure(figsize=(8.0, 4.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    shade = np.where(cov.occupied, 0.0, np.where(cov.labels > 0, 2.0, 1.0)).T  # (ny, nx) for imshow
+    ax.imshow(shade, origin="lower", extent=(*cov.x_m, *cov.y_m), cmap="Greys", vmin=0, vmax=2.5,
+              interpolation="nearest", aspect="equal")
+    for h in cov.holes:
+        ax.add_patch(Rectangle((h.x_m[0], h.y_m[0]), h.x_m[1] - h.x_m[0], h.y_m[1] - h.y_m[0],
+                               fill=False, edgecolor="tab:red", linewidth=1.2))
+        ax.annotate(f"{h.area_m2:.2f} m²", (h.x_m[1], h.y_m[1]), fontsize=7, color="tab:red")
+    dx, dy = cloud.dig_x_m, cloud.dig_y_m
+    ax.add_patch(Rectangle((dx[0], dy[0]), dx[1] - dx[0], dy[1] - dy[0], fill=False,
+                           edgecolor="tab:blue", linestyle="--", linewidth=1.2, label="dig strip"))
+    ax.axvline(0.5 * (dx[0] + dx[1]), color="tab:blue", linewidth=0.8, label="dig plane")
+    ax.set_xlabel("x (m, lateral)")
+    ax.set_ylabel("y (m, forward)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(title or f"coverage: {cov.occupied_fraction:.1%} of {cov.cell_m:g} m cells, "
+                          f"{len(cov.holes)} hole(s) (grey: empty, dark: hole)", fontsize=9)
+    fig.savefig(path, dpi=110)
+    return path

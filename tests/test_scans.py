@@ -251,6 +251,9 @@ def test_an_occluded_patch_is_reported_with_its_extent(tmp_path, rig, pile, caps
     assert 2.40 - c <= h.y_m[0] <= 2.40 + c and 2.75 - c <= h.y_m[1] <= 2.75 + c
     assert not h.at_edge and h in pc.dig_holes
     assert any("in the dig strip" in w and "x [0.8" in w for w in pc.warnings)
+    from planner.surface_figures import fig_coverage
+
+    assert fig_coverage(pc, tmp_path / "coverage.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["plan", str(f), "--out", str(tmp_path / "p"), "--no-figures"]) == 0
     out = capsys.readouterr().out
     assert "warning:" in out and "crosses a hole" in out

@@ -3,7 +3,7 @@
 CLOUD.pose.toml sidecar), crop by the rig's [surface] box, merge, remove dust and rain returns,
 find occlusion holes (rig [scan]), fit the PRS surface for every k of the rig's grid (Eq. 2-5),
 print the table (R^2 of Eq. 26, hold-out R^2, RMSE, fit time) with the chosen k and why, and
-write DIR/surface.json plus the Fig. 9 and Fig. 10 style PNGs."""
+write DIR/surface.json plus the Fig. 9 and Fig. 10 style PNGs and DIR/coverage.png (the holes)."""
 
 from __future__ import annotations
 
@@ -70,13 +70,14 @@ def run(args) -> int:
     (out / "surface.json").write_text(json.dumps(doc, indent=1) + "\n")
     written = [out / "surface.json"]
     if not args.no_figures:
-        from planner.surface_figures import fig9, fig10
+        from planner.surface_figures import fig9, fig10, fig_coverage
 
         name = ", ".join(s.name for s in cloud.scans)
         written.append(fig9(pts, grid, out / "fig9_surface_residual.png",
                             title=f"PRS surface and absolute residual for each k: {name}"))
         written.append(fig10(grid, out / "fig10_r2_time.png",
                              title=f"R² and fit time against k ({name}); chosen k = {grid.chosen_k}"))
+        written.append(fig_coverage(cloud, out / "coverage.png"))
     for w in written:
         print(f"wrote {w}")
     return 0
