@@ -38,9 +38,9 @@ from planner.errors import UserError
 log = logging.getLogger(__name__)
 
 C_DIR = Path(__file__).resolve().parent / "c"
-C_SOURCES = ("model.c", "fmi2Functions.c")      # FMI 2.0
-C_SOURCES_FMI3 = ("model.c", "fmi3Functions.c")  # FMI 3.0
-C_HEADERS = ("model.h",)
+C_SOURCES = ("model.c", "fmi_core.c", "fmi2Functions.c")      # FMI 2.0
+C_SOURCES_FMI3 = ("model.c", "fmi_core.c", "fmi3Functions.c")  # FMI 3.0: the same model and core
+C_HEADERS = ("model.h", "fmi_core.h")
 FMI3_NAME = f"{MODEL_IDENTIFIER}-fmi3.fmu"
 CFLAGS = ["-std=gnu99", "-O2", "-fno-math-errno", "-shared", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra",
           "-Wno-unused-parameter"]
@@ -64,7 +64,7 @@ def fmi2_include_dir() -> Path:
 def source_digest(rig=None) -> str:
     """Digest of everything that goes into the FMU: C sources, variable table, this builder."""
     h = hashlib.sha256()
-    for name in C_SOURCES + C_SOURCES_FMI3[1:] + C_HEADERS:
+    for name in dict.fromkeys(C_SOURCES + C_SOURCES_FMI3 + C_HEADERS):
         h.update(name.encode())
         h.update((C_DIR / name).read_bytes())
     h.update(table_digest(variable_table(rig)).encode())

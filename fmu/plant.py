@@ -15,6 +15,7 @@ instance in `close()` (a context manager; `close()` runs in a `finally`).
 from __future__ import annotations
 
 import ctypes
+import enum
 import logging
 import os
 import shutil
@@ -26,35 +27,19 @@ import numpy as np
 
 from fmu.build import BuildError, build_fmu, ensure_fmu
 from fmu.variables import REAL_OUTPUTS, parameter_values
+from fmu.variables import STATUS_BITS as _STATUS_TABLE
 from planner.errors import UserError
 
 __all__ = ["ShovelPlant", "PlantError", "PlantOutputs", "build_fmu", "ensure_fmu", "BuildError",
-           "OUTPUT_NAMES", "STATUS_BITS"]
+           "OUTPUT_NAMES", "STATUS_BITS", "StatusBit"]
 
 log = logging.getLogger(__name__)
 
-# status_word bits (the C model's ST_* in fmu/c/model.h; docs/fmu.md)
-ENABLED = 1 << 0             # drives enabled and running (brakes open)
-BRAKED = 1 << 1              # brakes applied: disabled, faulted, or before the first step
-HOIST_TORQUE_LIMIT = 1 << 2  # the hoist speed loop hit its torque limit during the step
-CROWD_TORQUE_LIMIT = 1 << 3
-HOIST_POWER_LIMIT = 1 << 4   # ... its power limit
-CROWD_POWER_LIMIT = 1 << 5
-SLACK_ROPE = 1 << 6          # rope tension below zero during the step
-HOIST_WIRE_BREAK = 1 << 7    # NAMUR NE43 fault on the hoist reference (4-20 mA only)
-CROWD_WIRE_BREAK = 1 << 8
-CUTTING = 1 << 9             # teeth below the pile surface
-GEOMETRY_FAULT = 1 << 10     # the motion left the modelled envelope; brakes applied
-HOIST_DEADBAND = 1 << 11     # a non-zero hoist command below the deadband was suppressed
-CROWD_DEADBAND = 1 << 12
-
-STATUS_BITS = {
-    "enabled": ENABLED, "braked": BRAKED, "hoist_torque_limit": HOIST_TORQUE_LIMIT,
-    "crowd_torque_limit": CROWD_TORQUE_LIMIT, "hoist_power_limit": HOIST_POWER_LIMIT,
-    "crowd_power_limit": CROWD_POWER_LIMIT, "slack_rope": SLACK_ROPE,
-    "hoist_wire_break": HOIST_WIRE_BREAK, "crowd_wire_break": CROWD_WIRE_BREAK, "cutting": CUTTING,
-    "geometry_fault": GEOMETRY_FAULT, "hoist_deadband": HOIST_DEADBAND, "crowd_deadband": CROWD_DEADBAND,
-}
+# status_word bits: one IntFlag, generated (like the C header's ST_*) from fmu.variables.STATUS_BITS
+StatusBit = enum.IntFlag("StatusBit", {name.upper(): 1 << bit for bit, (name, _d) in enumerate(_STATUS_TABLE)})
+StatusBit.__doc__ = "The bits of the FMU's status_word (docs/fmu.md)."
+STATUS_BITS = {name: int(StatusBit[name.upper()]) for name, _d in _STATUS_TABLE}
+globals().update({b.name: int(b) for b in StatusBit})  # ENABLED, BRAKED, ... as plain ints
 
 # Real outputs in FMU order; the plant contract is the first 18 plus status_word.
 REAL_OUTPUT_NAMES: tuple[str, ...] = tuple(n for n, _u, _d in REAL_OUTPUTS)

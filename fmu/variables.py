@@ -57,6 +57,7 @@ UNITS: dict[str, tuple[dict[str, int], float]] = {
     "deg": ({"rad": 1}, math.pi / 180.0),
     "N": ({"kg": 1, "m": 1, "s": -2}, 1.0),
     "N.m": ({"kg": 1, "m": 2, "s": -2}, 1.0),
+    "N.m.s": ({"kg": 1, "m": 2, "s": -1}, 1.0),
     "W": ({"kg": 1, "m": 2, "s": -3}, 1.0),
     "J": ({"kg": 1, "m": 2, "s": -2}, 1.0),
     "Pa": ({"kg": 1, "m": -1, "s": -2}, 1.0),
@@ -69,6 +70,10 @@ UNITS: dict[str, tuple[dict[str, int], float]] = {
     "rpm/s": ({"rad": 1, "s": -2}, 2.0 * math.pi / 60.0),
     "mA": ({"A": 1}, 1e-3),
 }
+
+# Integer-coded choices of the rig's [plant] section (their index is the FMU parameter's value)
+RESISTANCE_LAWS = ("planner", "machine")
+FORCE_MEASUREMENTS = ("load_cell", "torque")
 
 POS = {"lo": 0.0, "lo_open": True}
 NONNEG = {"lo": 0.0}
@@ -92,6 +97,11 @@ def _drive_params(which: str) -> list[tuple]:
         (f"{which}_current_lag_s", "s", g("current_lag_s"), POS, f"{which} current-loop first-order lag"),
         (f"{which}_analog_filter_s", "s", g("analog_filter_s"), NONNEG, f"{which} analog-input smoothing time constant (0 = off)"),
         (f"{which}_theta_coupling", "1", g("theta_coupling"), {"lo": -1.0, "hi": 1.0}, f"{which} motor speed = i (v / radius + coupling * theta_dot)"),
+        (f"{which}_power_limit_W", "W", g("power_limit_W"), NONNEG, f"{which} inverter power limit at the motor shaft (0 = overload * rated power)"),
+        (f"{which}_coulomb_friction_Nm", "N.m", g("coulomb_friction_Nm"), NONNEG, f"{which} gear Coulomb friction, referred to the motor shaft"),
+        (f"{which}_viscous_friction_Nms", "N.m.s", g("viscous_friction_Nms"), NONNEG, f"{which} gear viscous friction, referred to the motor shaft"),
+        (f"{which}_backdriven_efficiency", "1", g("backdriven_efficiency"), {"lo": 0.0, "hi": 1.0}, f"{which} gear efficiency when the load drives the motor (0 = same as {which}_efficiency)"),
+        (f"{which}_motor_efficiency", "1", g("motor_efficiency"), {"lo": 0.0, "lo_open": True, "hi": 1.0}, f"{which} motor efficiency at rated load (electrical energy: copper and iron losses)"),
     ]
 
 
@@ -113,9 +123,28 @@ RIG_REAL_PARAMS: list[tuple] = [
     ("dipper_width_m", "m", lambda r: r.material.dipper_width_m, POS, "cut width b"),
     ("v_smooth_m_s", "m/s", lambda r: r.material.v_smooth_m_s, POS, "F_t ramps in with tanh(|v_teeth| / v_smooth)"),
     ("resistance_field_amplitude", "1", lambda r: r.material.resistance_field_amplitude, {"lo": 0.0, "hi": 1.0}, "relative amplitude of the random field on K1"),
+    ("resistance_depth_exponent", "1", lambda r: r.plant.resistance_depth_exponent, {"lo": 1.0, "hi": 2.0}, "machine law: F_t grows as h^n (Zelenin: n = 1.35)"),
+    ("resistance_reference_depth_m", "m", lambda r: r.plant.resistance_reference_depth_m, POS, "machine law: depth at which the specific resistance is K1"),
+    ("resistance_angle_coeff_per_deg", "1", lambda r: r.plant.resistance_angle_coeff_per_deg, {"lo": 0.0, "hi": 0.05}, "machine law: F_t ~ (1 + c delta), delta the cutting angle in degrees (Zelenin: 0.0075)"),
+    ("resistance_reference_angle_deg", "deg", lambda r: r.plant.resistance_reference_angle_deg, {"lo": 0.0, "hi": 90.0}, "machine law: cutting angle at which the specific resistance is K1"),
+    ("resistance_inertia_factor", "1", lambda r: r.plant.resistance_inertia_factor, {"lo": 0.0, "hi": 10.0}, "machine law: N_a of the inertial term rho v^2 b h N_a (Reece)"),
+    ("fill_efficiency", "1", lambda r: r.plant.fill_efficiency, {"lo": 0.0, "lo_open": True, "hi": 1.0}, "share of the swept material that enters the empty dipper"),
+    ("fill_hindrance_exponent", "1", lambda r: r.plant.fill_hindrance_exponent, {"lo": 0.0, "hi": 20.0}, "inflow * (1 - (V / V_heaped)^n): the fuller the dipper, the less enters (0 = off)"),
+    ("heap_factor", "1", lambda r: r.plant.heap_factor, {"lo": 1.0, "hi": 3.0}, "heaped capacity / V_n"),
+    ("spill_time_s", "s", lambda r: r.plant.spill_time_s, NONNEG, "material above the capacity spills with this time constant (0 = no spill)"),
+    ("spill_elevation_deg", "deg", lambda r: r.plant.spill_elevation_deg, {"lo": -90.0, "hi": 90.0}, "handle elevation (theta - 90 deg) at which an uncut dipper holds only V_n"),
+    ("heaped_elevation_deg", "deg", lambda r: r.plant.heaped_elevation_deg, {"lo": -90.0, "hi": 90.0}, "handle elevation at which an uncut dipper holds its heaped capacity"),
+    ("load_start_frac", "1", lambda r: r.plant.load_start_frac, {"lo": 0.0, "hi": 1.0}, "the load lies on the dipper from r + load_start_frac L_d ..."),
+    ("load_end_frac", "1", lambda r: r.plant.load_end_frac, {"lo": 0.0, "hi": 1.0}, "... to r + load_end_frac L_d (uniform)"),
+    ("boulder_radius_m", "m", lambda r: r.plant.boulder_radius_m, POS, "radius of a boulder in the pile"),
+    ("boulder_factor", "1", lambda r: r.plant.boulder_factor, {"lo": 1.0, "hi": 20.0}, "cutting resistance at a boulder's centre, in units of the surrounding material's"),
+    ("boulder_depth_m", "m", lambda r: r.plant.boulder_depth_m, NONNEG, "boulders lie up to this depth below the surface"),
+    ("boulder_y_min_m", "m", lambda r: r.plant.boulder_y_m[0], {}, "boulders lie between y = boulder_y_min_m ..."),
+    ("boulder_y_max_m", "m", lambda r: r.plant.boulder_y_m[1], {}, "... and boulder_y_max_m"),
     *_drive_params("hoist"),
     *_drive_params("crowd"),
     ("deadband_rpm", "rpm", lambda r: r.signal.deadband_rpm, NONNEG, "speed commands below this do not move the motor [P]"),
+    ("analog_output_delay_s", "s", lambda r: r.signal.analog_output_delay_s, {"lo": 0.0, "hi": 0.1}, "PLC analog-output update delay (transport delay of the references)"),
     ("hoist_full_scale_rpm", "rpm", lambda r: r.signal.hoist_full_scale_rpm, POS, "hoist speed at 20 mA"),
     ("crowd_full_scale_rpm", "rpm", lambda r: r.signal.crowd_full_scale_rpm, POS, "crowd speed at 20 mA"),
     ("ne43_valid_low_mA", "mA", lambda r: r.signal.ne43_valid_mA[0], NONNEG, "NAMUR NE43 lower end of the valid range (4-20 mA only)"),
@@ -134,6 +163,13 @@ RIG_REAL_PARAMS: list[tuple] = [
 RIG_INT_PARAMS: list[tuple] = [
     ("resistance_field_seed", None, lambda r: r.material.resistance_field_seed, NONNEG, "seed of the resistance field"),
     ("noise_seed", None, lambda r: r.fmu.noise_seed, NONNEG, "seed of the sensor noise"),
+    ("resistance_law", None, lambda r: RESISTANCE_LAWS.index(r.plant.resistance_law), {"lo": 0, "hi": len(RESISTANCE_LAWS) - 1}, "0: the planner's K1 b h; 1: the machine's (Zelenin depth and angle, Reece inertia)"),
+    ("boulder_count", None, lambda r: r.plant.boulder_count, {"lo": 0, "hi": 16}, "boulders in the pile (0 = none)"),
+    ("boulder_seed", None, lambda r: r.plant.boulder_seed, NONNEG, "seed of the boulders' positions"),
+    ("inverter_adc_bits", None, lambda r: r.signal.inverter_adc_bits, {"lo": 0, "hi": 24}, "inverter analog-input resolution over 0-20 mA (0 = exact)"),
+    ("hoist_encoder_ppr", None, lambda r: r.drives.hoist.encoder_ppr, {"lo": 0, "hi": 1 << 20}, "hoist encoder pulses per revolution, x4 decoded (0 = exact speed)"),
+    ("crowd_encoder_ppr", None, lambda r: r.drives.crowd.encoder_ppr, {"lo": 0, "hi": 1 << 20}, "crowd encoder pulses per revolution, x4 decoded (0 = exact speed)"),
+    ("force_measurement", None, lambda r: FORCE_MEASUREMENTS.index(r.plant.force_measurement), {"lo": 0, "hi": len(FORCE_MEASUREMENTS) - 1}, "hoist_force_N/crowd_force_N are 0: load cells; 1: the inverters' torque estimates"),
 ]
 
 RIG_BOOL_PARAMS: list[tuple] = [
@@ -172,8 +208,8 @@ REAL_OUTPUTS = [
     ("theta_rad", "rad", "handle angle from the downward vertical"),
     ("volume_m3", "m3", "loaded volume V"),
     ("fill_factor", "1", "V / V_n"),
-    ("hoist_energy_J", "J", "integral of the hoist motor shaft power"),
-    ("crowd_energy_J", "J", "integral of the crowd motor shaft power"),
+    ("hoist_energy_J", "J", "E_h of Eq. 15: integral of rope tension times rope speed (load side)"),
+    ("crowd_energy_J", "J", "E_c of Eq. 16: integral of rack force times handle speed (load side)"),
     ("theta_dot_rad_s", "rad/s", "handle angular speed"),
     ("rope_length_m", "m", "rope length from the sheave reference point to E"),
     ("rope_angle_rad", "rad", "angle between rope and handle (varpi)"),
@@ -185,8 +221,43 @@ REAL_OUTPUTS = [
     ("kinetic_energy_J", "J", "kinetic energy of handle and dipper (without the motors)"),
     ("potential_energy_J", "J", "potential energy of handle and dipper relative to O"),
     ("resistance_work_J", "J", "work done against the digging resistance"),
+    ("hoist_shaft_energy_J", "J", "integral of the hoist motor shaft power (torque * speed)"),
+    ("crowd_shaft_energy_J", "J", "integral of the crowd motor shaft power (torque * speed)"),
+    ("hoist_electrical_energy_J", "J", "hoist motor electrical input: shaft energy + copper and iron losses"),
+    ("crowd_electrical_energy_J", "J", "crowd motor electrical input: shaft energy + copper and iron losses"),
+    ("hoist_gear_loss_J", "J", "energy lost in the hoist gear (efficiency and friction)"),
+    ("crowd_gear_loss_J", "J", "energy lost in the crowd gear (efficiency and friction)"),
+    ("crowd_rack_moment_work_J", "J", "work of the crowd rack's moment about O (kappa r_p F_c theta_dot), not in Eq. 16"),
+    ("motor_kinetic_energy_J", "J", "kinetic energy of the two motors (J w^2 / 2)"),
+    ("material_energy_J", "J", "kinetic + potential energy the material had when it entered the dipper (net of spill)"),
+    ("hoist_load_cell_N", "N", "rope tension at the handle end (what a load cell reads, without noise)"),
+    ("crowd_load_cell_N", "N", "rack force along the handle (what a load cell reads, without noise)"),
+    ("swept_volume_m3", "m3", "volume swept by the teeth (2-D Eq. 11, what the planner calls V)"),
+    ("spilled_volume_m3", "m3", "material spilled from the dipper so far"),
+    ("load_mass_kg", "kg", "mass of the material in the dipper"),
+    ("cutting_angle_deg", "deg", "angle between the dipper's axis and the teeth's path"),
 ]
 INT_OUTPUTS = [("status_word", "status bits, see docs/fmu.md")]
+
+# The status_word bits, in bit order: the C header's ST_* and fmu.plant's StatusBit are generated
+# from this one list (docs/fmu.md lists them too).
+STATUS_BITS: tuple[tuple[str, str], ...] = (
+    ("enabled", "drives enabled and running (brakes open)"),
+    ("braked", "brakes applied: disabled, faulted, or before the first step"),
+    ("hoist_torque_limit", "the hoist speed loop hit its torque limit during the step"),
+    ("crowd_torque_limit", "the crowd speed loop hit its torque limit during the step"),
+    ("hoist_power_limit", "the hoist hit its power limit during the step"),
+    ("crowd_power_limit", "the crowd hit its power limit during the step"),
+    ("slack_rope", "rope tension below zero during the step"),
+    ("hoist_wire_break", "NE43 fault on the hoist reference (latched)"),
+    ("crowd_wire_break", "NE43 fault on the crowd reference (latched)"),
+    ("cutting", "teeth below the pile surface"),
+    ("geometry_fault", "the motion left the modelled envelope; brakes applied"),
+    ("hoist_deadband", "a non-zero hoist command below the deadband was suppressed"),
+    ("crowd_deadband", "a non-zero crowd command below the deadband was suppressed"),
+    ("spilling", "material is spilling from the dipper"),
+    ("boulder", "the teeth are in a boulder"),
+)
 
 
 def surface_beta_name(i: int, j: int) -> str:
@@ -228,9 +299,30 @@ def variable_table(rig=None) -> tuple[Variable, ...]:
     return tuple(out)
 
 
+# The `ideal` plant set: the FMU parameters that make the plant the planner's model (Eq. 10, the
+# planner's resistance law and swept volume, ideal load cells). Everything else (structure,
+# drives' speed loops and limits, signal chain up to the deadband) is the rig's, as for `machine`.
+def ideal_overrides(rig) -> dict[str, float | int | bool]:
+    vals: dict[str, float | int | bool] = {
+        "resistance_law": RESISTANCE_LAWS.index("planner"), "resistance_field_enabled": False,
+        "boulder_count": 0, "fill_efficiency": 1.0, "fill_hindrance_exponent": 0.0, "spill_time_s": 0.0,
+        "load_start_frac": 0.0, "load_end_frac": 1.0,
+        "force_measurement": FORCE_MEASUREMENTS.index("load_cell"),
+        "sensor_noise_rpm": 0.0, "sensor_noise_N": 0.0, "inverter_adc_bits": 0, "analog_output_delay_s": 0.0,
+    }
+    for d in ("hoist", "crowd"):
+        vals.update({f"{d}_coulomb_friction_Nm": 0.0, f"{d}_viscous_friction_Nms": 0.0,
+                     f"{d}_backdriven_efficiency": 0.0, f"{d}_encoder_ppr": 0})
+    return vals
+
+
+PLANT_SETS = ("machine", "ideal")
+
+
 def parameter_values(rig, surface: Surface | None = None,
                      start_yz_m: tuple[float, float] | None = None) -> dict[str, float | int | bool]:
-    """Values of every parameter for `rig`, `surface` (None = no pile) and the start pose."""
+    """Values of every parameter for `rig` (its `[plant] set`), `surface` (None = no pile) and
+    the start pose."""
     vals: dict[str, float | int | bool] = {}
     for name, _u, get, _b, _d in RIG_REAL_PARAMS:
         vals[name] = float(get(rig))
@@ -238,6 +330,8 @@ def parameter_values(rig, surface: Surface | None = None,
         vals[name] = int(get(rig))
     for name, get, _d in RIG_BOOL_PARAMS:
         vals[name] = bool(get(rig))
+    if rig.plant.set == "ideal":
+        vals.update(ideal_overrides(rig))
     if start_yz_m is not None:
         vals["start_teeth_y_m"], vals["start_teeth_z_m"] = float(start_yz_m[0]), float(start_yz_m[1])
     vals.update(surface_values(surface))
@@ -295,6 +389,7 @@ def c_header(table: tuple[Variable, ...], guid: str) -> str:
         f"#define VR3_BOOL_BASE {VR3_BOOL_BASE}u",
         f"#define VR3_TIME {VR3_TIME}u",
     ]
+    lines += [f"#define ST_{name.upper()} (1u << {bit})  /* {desc} */" for bit, (name, desc) in enumerate(STATUS_BITS)]
     for typ, prefix, ctype in (("Real", "R", "double"), ("Integer", "I", "int"), ("Boolean", "B", "int")):
         vs = _by_type(table, typ)
         lines.append(f"#define N_{prefix} {len(vs)}")
@@ -347,6 +442,7 @@ def model_description_xml(table: tuple[Variable, ...], guid: str, step_s: float 
         '    canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="false">',
         "    <SourceFiles>",
         '      <File name="model.c"/>',
+        '      <File name="fmi_core.c"/>',
         '      <File name="fmi2Functions.c"/>',
         "    </SourceFiles>",
         "  </CoSimulation>",

@@ -16,7 +16,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from fmu.params import FmuParams
+from fmu.params import FmuParams, PlantParams
 from logs.limits import Comparison
 from planner.errors import UserError
 from planner.params import (
@@ -56,17 +56,29 @@ class Rig(Section):
     registers: RegisterMap
     fmu: FmuParams
     comparison: Comparison
+    plant: PlantParams = PlantParams()
 
     # Where it came from, for recordings and messages (not part of the TOML).
     source: str = "<embedded default>"
     sha256: str = ""
+
+    @property
+    def plant_set(self) -> str:
+        """The plant set the FMU runs as: "machine" or "ideal" (`[plant] set`)."""
+        return self.plant.set
+
+    def plant_comparison(self) -> Comparison:
+        """The comparison limits of the plant set: `[comparison]`, for `ideal` with
+        `[plant.ideal_limits]` over it."""
+        return self.plant.comparison(self.comparison)
 
     def to_toml(self) -> str:
         """The effective rig as TOML (the `hil rig show` output)."""
         return dump_toml(self.toml_dict())
 
     def toml_dict(self) -> dict[str, Any]:
-        return self.model_dump(mode="json", exclude={"source", "sha256"})
+        # exclude_none: an unset optional key ([plant.ideal_limits]) is absent, as in the file
+        return self.model_dump(mode="json", exclude={"source", "sha256"}, exclude_none=True)
 
 
 def default_rig_text() -> str:

@@ -96,7 +96,7 @@ def load_scenario(path: str | Path | None = None, *, link: str | None = None,
     rig_file = Path(rig_path) if rig_path else resolve(body.rig)
     rig = load_rig(rig_file)
     try:
-        limits = Comparison.model_validate({**rig.comparison.model_dump(), **sf.limits})
+        limits = Comparison.model_validate({**rig.plant_comparison().model_dump(), **sf.limits})
     except ValidationError as exc:
         raise ScenarioError(_format_errors(f"{label}: limits", exc)) from None
     for what, q in (("cloud", resolve(body.cloud)), ("setpoints", resolve(body.setpoints))):

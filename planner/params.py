@@ -181,6 +181,14 @@ class Drive(Section):
     current_lag_s: Pos
     analog_filter_s: NonNeg
     theta_coupling: Annotated[float, Field(ge=-1, le=1)]
+    # The plant's drive train beyond the planner's constant efficiency (docs/fmu.md); the
+    # defaults are an ideal gear and motor, so rig files written before these keys still load.
+    power_limit_W: NonNeg = 0.0  # inverter power limit at the shaft; 0 = overload * rated_power_W
+    coulomb_friction_Nm: NonNeg = 0.0  # gear friction referred to the motor shaft
+    viscous_friction_Nms: NonNeg = 0.0
+    backdriven_efficiency: Fraction = 0.0  # 0 = same as efficiency
+    motor_efficiency: Annotated[float, Field(gt=0, le=1)] = 0.88
+    encoder_ppr: Annotated[int, Field(ge=0, le=1 << 20)] = 0  # 0 = exact speed
 
 
 class Drives(Section):
@@ -198,6 +206,8 @@ class Signal(Range):
     counts_full_scale: Annotated[int, Field(gt=0, le=65535)]
     ne43_valid_mA: tuple[NonNeg, NonNeg]
     ne43_fault_mA: tuple[NonNeg, NonNeg]
+    inverter_adc_bits: Annotated[int, Field(ge=0, le=24)] = 0  # 0 = exact
+    analog_output_delay_s: Annotated[float, Field(ge=0, le=0.1)] = 0.0
 
     @property
     def zero_mA(self) -> float:

@@ -44,11 +44,12 @@ def test_fmu_ships_sources_that_compile_on_their_own(fmu_path, tmp_path):
     with zipfile.ZipFile(fmu_path) as z:
         members = set(z.namelist())
         z.extractall(tmp_path)
-    assert {"modelDescription.xml", "sources/model.c", "sources/fmi2Functions.c", "sources/model.h",
-            "sources/shovel_variables.h", "binaries/linux64/ShovelDrive.so"} <= members
+    assert {"modelDescription.xml", "sources/model.c", "sources/fmi_core.c", "sources/fmi2Functions.c",
+            "sources/model.h", "sources/fmi_core.h", "sources/shovel_variables.h",
+            "binaries/linux64/ShovelDrive.so"} <= members
     md = read_model_description(str(fmu_path))
     listed = [f for b in md.buildConfigurations for fs in b.sourceFileSets for f in fs.sourceFiles]
-    assert listed == ["model.c", "fmi2Functions.c"]
+    assert listed == ["model.c", "fmi_core.c", "fmi2Functions.c"]
     sources = [str(tmp_path / "sources" / f) for f in listed]
     out = tmp_path / "rebuilt.so"
     subprocess.run(["gcc", "-std=gnu99", "-shared", "-fPIC", f"-I{fmi2_include_dir()}", *sources, "-o", str(out), "-lm"],
@@ -74,14 +75,19 @@ def test_model_description_and_c_header_agree_with_the_variable_table(fmu_path):
     assert md.guid in header
 
 
-def test_status_bits_agree_between_c_and_python():
+def test_status_bits_agree_between_c_and_python(fmu_path):
+    # one table (fmu.variables.STATUS_BITS) makes both the header's ST_* and fmu.plant.StatusBit
     from fmu import plant
     from fmu.build import C_DIR
 
-    c_bits = {name: 1 << int(bit) for name, bit in
-              re.findall(r"#define ST_(\w+)\s+\(1u << (\d+)\)", (C_DIR / "model.h").read_text())}
+    with zipfile.ZipFile(fmu_path) as z:
+        header = z.read("sources/shovel_variables.h").decode()
+    c_bits = {name: 1 << int(bit) for name, bit in re.findall(r"#define ST_(\w+) \(1u << (\d+)\)", header)}
     assert c_bits == {name.upper(): bit for name, bit in plant.STATUS_BITS.items()}
-    assert all(getattr(plant, name) == bit for name, bit in c_bits.items())
+    assert all(getattr(plant, name) == bit == plant.StatusBit[name] for name, bit in c_bits.items())
+    assert len(c_bits) >= 15
+    # no second, hand-written copy of the bits in the C sources
+    assert not any(re.search(r"#define ST_\w+\s+\(1u <<", (C_DIR / f).read_text()) for f in ("model.h", "model.c"))
 
 
 def test_parameter_defaults_are_the_embedded_rig(fmu_path):
@@ -107,8 +113,9 @@ def test_simulate_fmu_runs_it_end_to_end(fmu_path):
     res = simulate_fmu(str(fmu_path), stop_time=2.0, output_interval=0.01, input=signals,
                        output=["hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "status_word"])
     assert len(res) == len(t)
-    assert res["hoist_speed_rpm"][-1] == pytest.approx(6.0 / 20.0 * 1460.0, rel=0.02)
-    assert res["crowd_speed_rpm"][-1] == pytest.approx(4.0 / 20.0 * 1430.0, rel=0.02)
+    sig = load_rig().signal  # the FMU's defaults are the embedded rig's (machine plant: noise, encoder)
+    assert res["hoist_speed_rpm"][-1] == pytest.approx(6.0 / 20.0 * sig.hoist_full_scale_rpm, rel=0.02)
+    assert res["crowd_speed_rpm"][-1] == pytest.approx(4.0 / 20.0 * sig.crowd_full_scale_rpm, rel=0.02)
     assert np.all(res["hoist_force_N"] > 0)
 
 

@@ -1,87 +1,58 @@
-/* FMI 3.0 co-simulation shim of ShovelDrive: the same model as fmi2Functions.c behind the FMI 3.0
- * API. Value references are unique across types in FMI 3.0: Float64 variables keep their index,
+/* FMI 3.0 co-simulation shim of ShovelDrive: the FMI 3.0 API over the shared core (fmi_core.c).
+ * Value references are unique across types in FMI 3.0: Float64 variables keep their index,
  * Int32 variables are offset by VR3_INT_BASE and Booleans by VR3_BOOL_BASE (shovel_variables.h).
  * The standard headers (fmi3Functions.h, fmi3FunctionTypes.h, fmi3PlatformTypes.h) are supplied
  * by the importer. */
-#include <math.h>
-#include <stdarg.h>
-#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include "fmi3Functions.h"
-#include "model.h"
-
-#define S_INSTANTIATED (1 << 0)
-#define S_INIT         (1 << 1)
-#define S_STEP         (1 << 2)
-#define S_TERMINATED   (1 << 3)
-#define S_ERROR        (1 << 4)
-#define S_ANY_LIVE     (S_INSTANTIATED | S_INIT | S_STEP | S_TERMINATED | S_ERROR)
+#include "fmi_core.h"
 
 typedef struct {
-    ModelData m;
+    ModelData m;  /* first: an fmi3Instance is also a ModelData* */
     fmi3InstanceEnvironment env;
     fmi3LogMessageCallback log;
 } Instance;
 
-static void log_message(ModelData *m, fmi3Status status, const char *category, const char *fmt, va_list ap) {
+#define M(c) ((ModelData *)(c))
+
+static void emit(ModelData *m, int status, const char *category, const char *text) {
     Instance *in = (Instance *)m;
-    if (!in->log) return;
-    if (status < fmi3Error && !m->logging_on) return;  /* errors are always reported */
-    char buf[1024];
-    vsnprintf(buf, sizeof buf, fmt, ap);
-    in->log(in->env, status, category, buf);  /* FMI 3.0 messages are plain text */
+    if (in->log) in->log(in->env, (fmi3Status)status, category, text);  /* FMI 3.0 messages are plain text */
 }
 
-static void model_log(ModelData *m, int is_error, const char *fmt, ...) {
-    va_list ap;
-    va_start(ap, fmt);
-    log_message(m, is_error ? fmi3Error : fmi3OK, is_error ? "logStatusError" : "logEvents", fmt, ap);
-    va_end(ap);
-}
-
-static void log_error(ModelData *m, const char *fmt, ...) {
-    va_list ap;
-    va_start(ap, fmt);
-    log_message(m, fmi3Error, "logStatusError", fmt, ap);
-    va_end(ap);
-}
-
-static int allowed(fmi3Instance c, const char *fn, int mask) {
-    if (!c) return 0;
-    ModelData *m = &((Instance *)c)->m;
-    if (m->state & mask) return 1;
-    log_error(m, "%s: not allowed in the current state (bad call sequence)", fn);
-    return 0;
-}
-
-static fmi3Status unsupported(fmi3Instance c, const char *fn) {
-    if (c) log_error(&((Instance *)c)->m, "%s is not supported by ShovelDrive", fn);
-    return fmi3Error;
-}
+static fmi3Status unsupported(fmi3Instance c, const char *fn) { return (fmi3Status)core_unsupported(M(c), fn); }
 
 static fmi3Status no_variables(fmi3Instance c, const char *fn, size_t n) {
     if (!c) return fmi3Error;
     if (n == 0) return fmi3OK;
-    log_error(&((Instance *)c)->m, "%s: ShovelDrive has no variables of this type", fn);
+    core_log_error(M(c), "%s: ShovelDrive has no variables of this type", fn);
     return fmi3Error;
+}
+
+static int args_ok(ModelData *m, const char *fn, size_t nvr, size_t nValues) {
+    if (!m) return 0;
+    if (nvr != nValues) { core_log_error(m, "%s: %u values for %u scalar variables", fn, (unsigned)nValues, (unsigned)nvr); return 0; }
+    return 1;
 }
 
 const char *fmi3GetVersion(void) { return fmi3Version; }
 
 fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, size_t nCategories, const fmi3String categories[]) {
     (void)nCategories; (void)categories;
-    if (!allowed(instance, "fmi3SetDebugLogging", S_ANY_LIVE)) return fmi3Error;
-    ((Instance *)instance)->m.logging_on = loggingOn != 0;
-    return fmi3OK;
+    return (fmi3Status)core_set_logging(M(instance), "fmi3SetDebugLogging", loggingOn);
+}
+
+static fmi3Instance cosimulation_only(fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage) {
+    if (logMessage) logMessage(env, fmi3Error, "logStatusError", "ShovelDrive supports co-simulation only");
+    return NULL;
 }
 
 fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
                                           fmi3Boolean visible, fmi3Boolean loggingOn, fmi3InstanceEnvironment instanceEnvironment,
                                           fmi3LogMessageCallback logMessage) {
     (void)instanceName; (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
-    if (logMessage) logMessage(instanceEnvironment, fmi3Error, "logStatusError", "ShovelDrive supports co-simulation only");
-    return NULL;
+    return cosimulation_only(instanceEnvironment, logMessage);
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
@@ -90,8 +61,7 @@ fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3Stri
                                                fmi3LockPreemptionCallback lockPreemption, fmi3UnlockPreemptionCallback unlockPreemption) {
     (void)instanceName; (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
     (void)clockUpdate; (void)lockPreemption; (void)unlockPreemption;
-    if (logMessage) logMessage(instanceEnvironment, fmi3Error, "logStatusError", "ShovelDrive supports co-simulation only");
-    return NULL;
+    return cosimulation_only(instanceEnvironment, logMessage);
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
@@ -116,12 +86,11 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     in->env = instanceEnvironment;
     in->log = logMessage;
     ModelData *m = &in->m;
+    m->emit = emit;
     const char *name = instanceName ? instanceName : "";
     m->instance_name = (char *)malloc(strlen(name) + 1);
     if (m->instance_name) strcpy(m->instance_name, name);
-    m->logging_on = loggingOn != 0;
-    model_reset(m);
-    m->state = S_INSTANTIATED;
+    core_instantiated(m, loggingOn);
     return in;
 }
 
@@ -135,152 +104,62 @@ void fmi3FreeInstance(fmi3Instance instance) {
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance,
                                        fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
     (void)toleranceDefined; (void)tolerance; (void)stopTimeDefined; (void)stopTime;
-    if (!allowed(instance, "fmi3EnterInitializationMode", S_INSTANTIATED)) return fmi3Error;
-    ModelData *m = &((Instance *)instance)->m;
-    if (startTime != 0.0) {
-        log_error(m, "fmi3EnterInitializationMode: startTime must be 0 (got %g)", startTime);
-        return fmi3Error;
-    }
-    m->state = S_INIT;
-    return fmi3OK;
+    const char *fn = "fmi3EnterInitializationMode";
+    if (!core_allowed(M(instance), fn, S_INSTANTIATED)) return fmi3Error;
+    if (core_start_time(M(instance), fn, startTime) != ST_OK) return fmi3Error;
+    return (fmi3Status)core_enter_init(M(instance), fn);
 }
 
-fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
-    if (!allowed(instance, "fmi3ExitInitializationMode", S_INIT)) return fmi3Error;
-    ModelData *m = &((Instance *)instance)->m;
-    if (model_initialize(m, model_log) != 0) {
-        log_error(m, "fmi3ExitInitializationMode: invalid parameters, see the messages above");
-        m->state = S_ERROR;
-        return fmi3Error;
-    }
-    m->state = S_STEP;
-    return fmi3OK;
-}
-
-fmi3Status fmi3Terminate(fmi3Instance instance) {
-    if (!allowed(instance, "fmi3Terminate", S_STEP | S_ERROR)) return fmi3Error;
-    ((Instance *)instance)->m.state = S_TERMINATED;
-    return fmi3OK;
-}
-
-fmi3Status fmi3Reset(fmi3Instance instance) {
-    if (!allowed(instance, "fmi3Reset", S_ANY_LIVE)) return fmi3Error;
-    ModelData *m = &((Instance *)instance)->m;
-    model_reset(m);
-    m->state = S_INSTANTIATED;
-    return fmi3OK;
-}
-
-#define GET_ALLOWED (S_INIT | S_STEP | S_TERMINATED | S_ERROR)
-#define SET_ALLOWED (S_INSTANTIATED | S_INIT | S_STEP)
-
-static int settable(ModelData *m, const char *fn, const char *name, unsigned char causality) {
-    if (causality == 2) { log_error(m, "%s: %s is an output and cannot be set", fn, name); return 0; }
-    if (causality == 0 && !(m->state & (S_INSTANTIATED | S_INIT))) {
-        log_error(m, "%s: parameter %s is fixed and can only be set before initialisation ends", fn, name);
-        return 0;
-    }
-    return 1;
-}
-
-static int args_ok(ModelData *m, const char *fn, const void *vr, size_t nvr, const void *values, size_t nValues) {
-    if (nvr != nValues) { log_error(m, "%s: %u values for %u scalar variables", fn, (unsigned)nValues, (unsigned)nvr); return 0; }
-    if (nvr > 0 && (!vr || !values)) return 0;
-    return 1;
-}
+fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) { return (fmi3Status)core_exit_init(M(instance), "fmi3ExitInitializationMode"); }
+fmi3Status fmi3Terminate(fmi3Instance instance) { return (fmi3Status)core_terminate(M(instance), "fmi3Terminate"); }
+fmi3Status fmi3Reset(fmi3Instance instance) { return (fmi3Status)core_reset(M(instance), "fmi3Reset"); }
 
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                           fmi3Float64 values[], size_t nValues) {
-    if (!allowed(instance, "fmi3GetFloat64", GET_ALLOWED)) return fmi3Error;
-    ModelData *m = &((Instance *)instance)->m;
-    if (!args_ok(m, "fmi3GetFloat64", valueReferences, nValueReferences, values, nValues)) return fmi3Error;
-    if (m->state == S_INIT) model_prepare(m);
-    for (size_t k = 0; k < nValueReferences; ++k) {
-        fmi3ValueReference vr = valueReferences[k];
-        if (vr == VR3_TIME) { values[k] = (double)m->n_steps * m->dt; continue; }
-        if (vr >= N_R) { log_error(m, "fmi3GetFloat64: unknown value reference %u", (unsigned)vr); return fmi3Error; }
-        values[k] = m->r[vr];
-    }
-    return fmi3OK;
+    if (instance && !args_ok(M(instance), "fmi3GetFloat64", nValueReferences, nValues)) return fmi3Error;
+    return (fmi3Status)core_get_real(M(instance), "fmi3GetFloat64", valueReferences, nValueReferences, values, VR3_TIME);
 }
 
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                           const fmi3Float64 values[], size_t nValues) {
-    if (!allowed(instance, "fmi3SetFloat64", SET_ALLOWED)) return fmi3Error;
-    ModelData *m = &((Instance *)instance)->m;
-    if (!args_ok(m, "fmi3SetFloat64", valueReferences, nValueReferences, values, nValues)) return fmi3Error;
-    for (size_t k = 0; k < nValueReferences; ++k) {
-        fmi3ValueReference vr = valueReferences[k];
-        if (vr >= N_R) { log_error(m, "fmi3SetFloat64: unknown value reference %u", (unsigned)vr); return fmi3Error; }
-        if (!settable(m, "fmi3SetFloat64", R_NAME[vr], R_CAUSALITY[vr])) return fmi3Error;
-        m->r[vr] = values[k];
-    }
-    return fmi3OK;
+    if (instance && !args_ok(M(instance), "fmi3SetFloat64", nValueReferences, nValues)) return fmi3Error;
+    return (fmi3Status)core_set_real(M(instance), "fmi3SetFloat64", valueReferences, nValueReferences, values);
 }
 
 fmi3Status fmi3GetInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                         fmi3Int32 values[], size_t nValues) {
-    if (!allowed(instance, "fmi3GetInt32", GET_ALLOWED)) return fmi3Error;
-    ModelData *m = &((Instance *)instance)->m;
-    if (!args_ok(m, "fmi3GetInt32", valueReferences, nValueReferences, values, nValues)) return fmi3Error;
-    if (m->state == S_INIT) model_prepare(m);
-    for (size_t k = 0; k < nValueReferences; ++k) {
-        fmi3ValueReference vr = valueReferences[k] - VR3_INT_BASE;
-        if (valueReferences[k] < VR3_INT_BASE || vr >= N_I) {
-            log_error(m, "fmi3GetInt32: unknown value reference %u", (unsigned)valueReferences[k]);
-            return fmi3Error;
-        }
-        values[k] = m->i[vr];
-    }
-    return fmi3OK;
+    if (instance && !args_ok(M(instance), "fmi3GetInt32", nValueReferences, nValues)) return fmi3Error;
+    return (fmi3Status)core_get_int(M(instance), "fmi3GetInt32", valueReferences, nValueReferences, values, VR3_INT_BASE);
 }
 
 fmi3Status fmi3SetInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                         const fmi3Int32 values[], size_t nValues) {
-    if (!allowed(instance, "fmi3SetInt32", SET_ALLOWED)) return fmi3Error;
-    ModelData *m = &((Instance *)instance)->m;
-    if (!args_ok(m, "fmi3SetInt32", valueReferences, nValueReferences, values, nValues)) return fmi3Error;
-    for (size_t k = 0; k < nValueReferences; ++k) {
-        fmi3ValueReference vr = valueReferences[k] - VR3_INT_BASE;
-        if (valueReferences[k] < VR3_INT_BASE || vr >= N_I) {
-            log_error(m, "fmi3SetInt32: unknown value reference %u", (unsigned)valueReferences[k]);
-            return fmi3Error;
-        }
-        if (!settable(m, "fmi3SetInt32", I_NAME[vr], I_CAUSALITY[vr])) return fmi3Error;
-        m->i[vr] = values[k];
-    }
-    return fmi3OK;
+    if (instance && !args_ok(M(instance), "fmi3SetInt32", nValueReferences, nValues)) return fmi3Error;
+    return (fmi3Status)core_set_int(M(instance), "fmi3SetInt32", valueReferences, nValueReferences, values, VR3_INT_BASE);
 }
 
 fmi3Status fmi3GetBoolean(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                           fmi3Boolean values[], size_t nValues) {
-    if (!allowed(instance, "fmi3GetBoolean", GET_ALLOWED)) return fmi3Error;
-    ModelData *m = &((Instance *)instance)->m;
-    if (!args_ok(m, "fmi3GetBoolean", valueReferences, nValueReferences, values, nValues)) return fmi3Error;
+    const char *fn = "fmi3GetBoolean";
+    if (!core_allowed(M(instance), fn, GET_ALLOWED) || !args_ok(M(instance), fn, nValueReferences, nValues)) return fmi3Error;
+    if (nValueReferences > 0 && (!valueReferences || !values)) return fmi3Error;
     for (size_t k = 0; k < nValueReferences; ++k) {
-        fmi3ValueReference vr = valueReferences[k] - VR3_BOOL_BASE;
-        if (valueReferences[k] < VR3_BOOL_BASE || vr >= N_B) {
-            log_error(m, "fmi3GetBoolean: unknown value reference %u", (unsigned)valueReferences[k]);
-            return fmi3Error;
-        }
-        values[k] = m->b[vr] != 0;
+        int j = core_bool_index(M(instance), fn, valueReferences[k], VR3_BOOL_BASE, 0);
+        if (j < 0) return fmi3Error;
+        values[k] = M(instance)->b[j] != 0;
     }
     return fmi3OK;
 }
 
 fmi3Status fmi3SetBoolean(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                           const fmi3Boolean values[], size_t nValues) {
-    if (!allowed(instance, "fmi3SetBoolean", SET_ALLOWED)) return fmi3Error;
-    ModelData *m = &((Instance *)instance)->m;
-    if (!args_ok(m, "fmi3SetBoolean", valueReferences, nValueReferences, values, nValues)) return fmi3Error;
+    const char *fn = "fmi3SetBoolean";
+    if (!core_allowed(M(instance), fn, SET_ALLOWED) || !args_ok(M(instance), fn, nValueReferences, nValues)) return fmi3Error;
+    if (nValueReferences > 0 && (!valueReferences || !values)) return fmi3Error;
     for (size_t k = 0; k < nValueReferences; ++k) {
-        fmi3ValueReference vr = valueReferences[k] - VR3_BOOL_BASE;
-        if (valueReferences[k] < VR3_BOOL_BASE || vr >= N_B) {
-            log_error(m, "fmi3SetBoolean: unknown value reference %u", (unsigned)valueReferences[k]);
-            return fmi3Error;
-        }
-        if (!settable(m, "fmi3SetBoolean", B_NAME[vr], B_CAUSALITY[vr])) return fmi3Error;
-        m->b[vr] = values[k] ? 1 : 0;
+        int j = core_bool_index(M(instance), fn, valueReferences[k], VR3_BOOL_BASE, 1);
+        if (j < 0) return fmi3Error;
+        M(instance)->b[j] = values[k] ? 1 : 0;
     }
     return fmi3OK;
 }
@@ -289,28 +168,14 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
                       fmi3Boolean noSetFMUStatePriorToCurrentPoint, fmi3Boolean *eventHandlingNeeded,
                       fmi3Boolean *terminateSimulation, fmi3Boolean *earlyReturn, fmi3Float64 *lastSuccessfulTime) {
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (!allowed(instance, "fmi3DoStep", S_STEP)) return fmi3Error;
-    ModelData *m = &((Instance *)instance)->m;
     if (eventHandlingNeeded) *eventHandlingNeeded = false;
     if (terminateSimulation) *terminateSimulation = false;
     if (earlyReturn) *earlyReturn = false;
-    double now = (double)m->n_steps * m->dt;
-    if (lastSuccessfulTime) *lastSuccessfulTime = now;
-    if (!(fabs(currentCommunicationPoint - now) <= 1e-9 * (1.0 + fabs(now)))) {
-        log_error(m, "fmi3DoStep: communication point %.12g s does not match the FMU's time %.12g s", currentCommunicationPoint, now);
-        return fmi3Error;
-    }
-    double n = communicationStepSize / m->dt, n_round = floor(n + 0.5);
-    if (!(communicationStepSize > 0.0) || n_round < 1.0 || fabs(n - n_round) > 1e-6 || n_round > 1e9) {
-        log_error(m, "fmi3DoStep: communication step %.12g s is not a positive multiple of the internal step %.12g s",
-                  communicationStepSize, m->dt);
-        return fmi3Error;
-    }
-    m->sticky = 0;
-    model_step(m, (int)n_round);
-    model_outputs(m, 1);
-    if (lastSuccessfulTime) *lastSuccessfulTime = (double)m->n_steps * m->dt;
-    return fmi3OK;
+    if (!instance) return fmi3Error;
+    if (lastSuccessfulTime) *lastSuccessfulTime = core_time(M(instance));
+    int st = core_do_step(M(instance), "fmi3DoStep", currentCommunicationPoint, communicationStepSize);
+    if (lastSuccessfulTime) *lastSuccessfulTime = core_time(M(instance));
+    return (fmi3Status)st;
 }
 
 /* ---- not offered by ShovelDrive: they log and return fmi3Error ---- */
