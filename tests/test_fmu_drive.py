@@ -24,8 +24,12 @@ from hil.rig import load_rig, parse_rig
 from planner.surface import Surface
 
 RPM = 2.0 * math.pi / 60.0
-RIG = load_rig()
-NO_RAMP = parse_rig("[drives.hoist]\nramp_rpm_s = 1e6\nanalog_filter_s = 0.0\n"
+# The inverter chain is tested on the ideal plant set: no noise, no encoder, no friction, no ADC
+# steps, so each behaviour is seen alone (the machine set's effects: tests/test_fmu_machine.py).
+IDEAL = '[plant]\nset = "ideal"\n'
+RIG = parse_rig(IDEAL)
+FS = {"hoist": RIG.signal.hoist_full_scale_rpm, "crowd": RIG.signal.crowd_full_scale_rpm}
+NO_RAMP = parse_rig(IDEAL + "[drives.hoist]\nramp_rpm_s = 1e6\nanalog_filter_s = 0.0\n"
                     "[drives.crowd]\nramp_rpm_s = 1e6\nanalog_filter_s = 0.0\n")
 # a straight pile face rising 1.2 m per m from the default start pose (y = 2.3 m, z = 0.05 m)
 FACE = Surface(np.array([[0.05, 1.2], [0.0, 0.0]]), 0.0, 1.0, 2.3, 1.0)
@@ -51,20 +55,23 @@ def rise_and_overshoot(t, w, target):
     return t90 - t10, (w.max() - target) / target
 
 
-@pytest.mark.parametrize("drive,fs", [("hoist", 1460.0), ("crowd", 1430.0)])
-def test_speed_loop_step_response(fmu_path, drive, fs):
+@pytest.mark.parametrize("drive", ["hoist", "crowd"])
+def test_speed_loop_step_response(fmu_path, drive):
+    fs = FS[drive]
     # The bare PI loop (ramp and filter off): K_p = J w_c, K_i = J w_c^2/4 put a double pole at
-    # w_c/2 and a zero at w_c/4: 13.5 % overshoot, 10-90 % rise 73 ms for w_c = 20 rad/s.
+    # w_c/2 and a zero at w_c/4: 13.5 % overshoot, 10-90 % rise 24 ms for w_c = 60 rad/s; the
+    # 3 ms current-loop lag adds phase lag: measured 21 ms and 16 %.
     target = 200.0
     out = step_response(fmu_path, NO_RAMP, drive, mA_for(target, fs))
     rise, over = rise_and_overshoot(out["time_s"], out[f"{drive}_speed_rpm"], target)
-    assert 0.055 <= rise <= 0.085
-    assert 0.10 <= over <= 0.18
+    assert 0.017 <= rise <= 0.028
+    assert 0.12 <= over <= 0.20
     assert out[f"{drive}_speed_rpm"][-1] == pytest.approx(target, rel=0.01)
-    # With the default 3000 rpm/s ramp and 4 ms input smoothing the ramp sets the rise.
+    # With the default 3000 rpm/s ramp and 4 ms input smoothing the ramp sets the rise
+    # (10-90 % of a 67 ms ramp: 53 ms).
     out = step_response(fmu_path, RIG, drive, mA_for(target, fs))
     rise, over = rise_and_overshoot(out["time_s"], out[f"{drive}_speed_rpm"], target)
-    assert 0.07 <= rise <= 0.10
+    assert 0.040 <= rise <= 0.065
     assert 0.08 <= over <= 0.18
     assert out[f"{drive}_speed_rpm"][-1] == pytest.approx(target, rel=0.01)
 
@@ -72,11 +79,11 @@ def test_speed_loop_step_response(fmu_path, drive, fs):
 def test_commands_below_the_deadband_do_not_move_the_motor(fmu_path):
     n = 100
     with ShovelPlant(fmu_path, RIG) as p:
-        out = p.run(np.full(n, mA_for(45.0, 1460.0)), np.full(n, mA_for(45.0, 1430.0)))
+        out = p.run(np.full(n, mA_for(45.0, FS["hoist"])), np.full(n, mA_for(45.0, FS["crowd"])))
         assert np.abs(out["hoist_speed_rpm"]).max() < 0.5
         assert np.abs(out["crowd_speed_rpm"]).max() < 0.5
         assert np.all(out["status_word"][5:] & HOIST_DEADBAND) and np.all(out["status_word"][5:] & CROWD_DEADBAND)
-        out = p.run(np.full(n, mA_for(60.0, 1460.0)), np.full(n, mA_for(60.0, 1430.0)))
+        out = p.run(np.full(n, mA_for(60.0, FS["hoist"])), np.full(n, mA_for(60.0, FS["crowd"])))
     assert out["hoist_speed_rpm"][-1] == pytest.approx(60.0, abs=1.0)
     assert out["crowd_speed_rpm"][-1] == pytest.approx(60.0, abs=1.0)
     assert not out["status_word"][-1] & HOIST_DEADBAND
@@ -84,7 +91,7 @@ def test_commands_below_the_deadband_do_not_move_the_motor(fmu_path):
 
 def test_torque_limit_saturates_at_overload_times_rated_torque(fmu_path):
     for overload in (1.5, 1.2):
-        rig = parse_rig(f"[drives.hoist]\nramp_rpm_s = 1e6\noverload = {overload}\n")
+        rig = parse_rig(IDEAL + f"[drives.hoist]\nramp_rpm_s = 1e6\noverload = {overload}\n")
         out = step_response(fmu_path, rig, "hoist", 15.0, t_end=0.6)
         T_max = overload * rig.drives.hoist.rated_torque_Nm
         torque = out["hoist_torque_Nm"]
@@ -93,12 +100,12 @@ def test_torque_limit_saturates_at_overload_times_rated_torque(fmu_path):
         saturated = out["status_word"] & HOIST_TORQUE_LIMIT != 0
         assert saturated.sum() >= 10  # the limit held for a while, then the loop recovered
         assert not saturated[-1]
-        assert out["hoist_speed_rpm"][-1] == pytest.approx(15.0 / 20.0 * 1460.0, rel=0.02)
+        assert out["hoist_speed_rpm"][-1] == pytest.approx(15.0 / 20.0 * FS["hoist"], rel=0.02)
 
 
 def test_power_limit_caps_torque_times_speed(fmu_path):
     # a 1.5 kW hoist motor: the power limit 1.5 * 1.5 kW binds above 2250 W / 73.65 N m = 292 rpm
-    rig = parse_rig("[drives.hoist]\nramp_rpm_s = 1e6\nrated_power_W = 1500.0\n")
+    rig = parse_rig(IDEAL + "[drives.hoist]\nramp_rpm_s = 1e6\nrated_power_W = 1500.0\npower_limit_W = 0.0\n")
     out = step_response(fmu_path, rig, "hoist", 15.0, t_end=1.5)
     P_max = 1.5 * 1500.0
     power = out["hoist_power_W"]
@@ -112,8 +119,9 @@ def test_power_limit_caps_torque_times_speed(fmu_path):
 
 
 def test_energy_bookkeeping(fmu_path):
-    # Work in = change of mechanical energy + work against the pile: sum_k eta_k (E_k - J_k w_k^2/2)
-    # = dKE + dPE + W_res. The material mass is held at zero so the front end's mass is constant.
+    # Ideal set, constant mass: work in = change of mechanical energy + work against the pile,
+    # sum_k eta_k (E_shaft,k - J_k w_k^2/2) = dKE + dPE + W_res, and the load-side energies of
+    # Eq. 15-16 (+ the rack moment's work, which Eq. 16 leaves out) are the same sum.
     n = 5000
     h = 0.001
     t = np.arange(n) * h
@@ -123,20 +131,23 @@ def test_energy_bookkeeping(fmu_path):
     with ShovelPlant(fmu_path, RIG, surface=FACE, step_s=h, parameters={"density_kg_m3": 0.0}) as p:
         o0 = p.outputs
         out = p.run(hoist, crowd, names=("hoist_speed_rpm", "crowd_speed_rpm", "hoist_power_W", "crowd_power_W",
-                                         "hoist_energy_J", "crowd_energy_J", "kinetic_energy_J",
+                                         "hoist_shaft_energy_J", "crowd_shaft_energy_J", "hoist_energy_J",
+                                         "crowd_energy_J", "crowd_rack_moment_work_J", "kinetic_energy_J",
                                          "potential_energy_J", "resistance_work_J", "status_word"))
     hd, cd = RIG.drives.hoist, RIG.drives.crowd
-    work_in = (hd.efficiency * (out["hoist_energy_J"] - 0.5 * hd.inertia_kgm2 * (out["hoist_speed_rpm"] * RPM) ** 2)
-               + cd.efficiency * (out["crowd_energy_J"] - 0.5 * cd.inertia_kgm2 * (out["crowd_speed_rpm"] * RPM) ** 2))
+    work_in = (hd.efficiency * (out["hoist_shaft_energy_J"] - 0.5 * hd.inertia_kgm2 * (out["hoist_speed_rpm"] * RPM) ** 2)
+               + cd.efficiency * (out["crowd_shaft_energy_J"] - 0.5 * cd.inertia_kgm2 * (out["crowd_speed_rpm"] * RPM) ** 2))
     stored = (out["kinetic_energy_J"] - o0["kinetic_energy_J"] + out["potential_energy_J"] - o0["potential_energy_J"]
               + out["resistance_work_J"])
     assert out["resistance_work_J"][-1] > 1000.0 and np.any(out["status_word"] & CUTTING)
     np.testing.assert_allclose(work_in, stored, rtol=0, atol=1e-6 * np.abs(stored).max())
+    load_side = out["hoist_energy_J"] + out["crowd_energy_J"] + out["crowd_rack_moment_work_J"]
+    np.testing.assert_allclose(load_side, stored, rtol=0, atol=1e-6 * np.abs(stored).max())
     for d in ("hoist", "crowd"):
         integral = np.concatenate([[0.0], np.cumsum(0.5 * (out[f"{d}_power_W"][1:] + out[f"{d}_power_W"][:-1]) * h)])
         integral += 0.5 * out[f"{d}_power_W"][0] * h
-        scale = np.abs(out[f"{d}_energy_J"]).max()
-        assert np.abs(integral - out[f"{d}_energy_J"]).max() < 0.01 * scale
+        scale = np.abs(out[f"{d}_shaft_energy_J"]).max()
+        assert np.abs(integral - out[f"{d}_shaft_energy_J"]).max() < 0.01 * scale
 
 
 def test_rope_speed_is_the_rate_of_rope_reeled_in(fmu_path):
@@ -171,13 +182,13 @@ def test_disable_applies_the_brakes_and_release_does_not_sag(fmu_path):
 
 
 def test_ne43_wire_break_trips_the_drives(fmu_path):
-    rig = parse_rig('[signal]\nrange = "4-20mA"\n')
+    rig = parse_rig(IDEAL + '[signal]\nrange = "4-20mA"\n')
     with ShovelPlant(fmu_path, rig, logging_on=True) as p:
         out = p.run(np.full(50, 4.0), np.full(50, 4.0))
         assert not np.any(out["status_word"] & HOIST_WIRE_BREAK) and np.all(out["status_word"][1:] & ENABLED)
         assert abs(out["hoist_speed_rpm"][-1]) < 0.5  # 4 mA is zero speed
         out = p.run(np.full(150, 12.0), np.full(150, 4.0))
-        assert out["hoist_speed_rpm"][-1] == pytest.approx(0.5 * 1460.0, rel=0.02)
+        assert out["hoist_speed_rpm"][-1] == pytest.approx(0.5 * FS["hoist"], rel=0.02)
         out = p.run(np.full(50, 1.0), np.full(50, 4.0))  # broken wire: below 3.6 mA
         assert np.all(out["status_word"] & HOIST_WIRE_BREAK) and np.all(out["status_word"] & BRAKED)
         assert any("hoist reference 1 mA" in m and "wire break" in m for m in p.messages)  # logged once
@@ -206,7 +217,8 @@ def test_invalid_parameters_fail_initialisation_with_a_message(fmu_path, params,
     assert "rejected" in str(err.value)
 
 
-def test_sensor_noise_is_seeded_and_off_by_default(fmu_path):
+def test_sensor_noise_is_seeded_and_off_in_the_ideal_set(fmu_path):
+    assert load_rig().fmu.sensor_noise_rpm > 0 and load_rig().plant.set == "machine"  # on in rehearsal
     def run(**params):
         with ShovelPlant(fmu_path, RIG, parameters=params) as p:
             return p.run(np.full(300, 6.0), np.full(300, 6.0))
@@ -223,7 +235,8 @@ def test_sensor_noise_is_seeded_and_off_by_default(fmu_path):
     assert 160.0 < f.std() < 240.0
 
 
-def test_resistance_field_is_bounded_seeded_and_off_by_default(fmu_path):
+def test_resistance_field_is_bounded_seeded_and_off_in_the_ideal_set(fmu_path):
+    assert load_rig().material.resistance_field_enabled  # on in the machine set
     names = ("tangential_resistance_N", "cut_depth_m", "teeth_y_m", "teeth_z_m", "theta_dot_rad_s", "handle_speed_m_s",
              "r_m")
 
@@ -269,6 +282,6 @@ def test_a_closed_plant_refuses_to_step(fmu_path):
 
 
 def test_a_seed_beyond_32_bits_is_refused_by_name_not_wrapped(fmu_path):
-    rig = parse_rig("[fmu]\nnoise_seed = 3000000000\n")
+    rig = parse_rig(IDEAL + "[fmu]\nnoise_seed = 3000000000\n")
     with pytest.raises(PlantError, match=r"noise_seed = 3000000000 does not fit the FMU's 32-bit Integer"):
         ShovelPlant(fmu_path, rig)

@@ -1,0 +1,146 @@
+"""The machine plant set's effects, one at a time, and the energy audit over a dig with every
+effect on. What each effect is and where it comes from: docs/fmu.md."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fmu.plant import BOULDER, SPILLING, ShovelPlant
+from hil.rig import parse_rig
+from planner.cloud import load_sample_pile
+from planner.plan import plan_dig
+
+RPM = 2.0 * math.pi / 60.0
+MACHINE = parse_rig('[plant]\nset = "machine"\n')
+IDEAL = parse_rig('[plant]\nset = "ideal"\n')
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return plan_dig(load_sample_pile(), MACHINE, check=False)
+
+
+def dig(fmu_path, plan, rig, names, **parameters):
+    prof = plan.profile
+    with ShovelPlant(fmu_path, rig, surface=plan.surface, start_yz_m=plan.start_yz_m, step_s=prof.cycle_s,
+                     parameters=parameters) as p:
+        first = p.outputs
+        out = p.run(prof["hoist_setpoint_mA"], prof["crowd_setpoint_mA"], names=names)
+    return first, out
+
+
+AUDIT = ("hoist_shaft_energy_J", "crowd_shaft_energy_J", "kinetic_energy_J", "potential_energy_J",
+         "resistance_work_J", "hoist_gear_loss_J", "crowd_gear_loss_J", "motor_kinetic_energy_J",
+         "material_energy_J", "hoist_energy_J", "crowd_energy_J", "crowd_rack_moment_work_J",
+         "hoist_electrical_energy_J", "crowd_electrical_energy_J", "volume_m3", "spilled_volume_m3", "status_word")
+
+
+def test_energy_audit_over_a_dig_with_every_effect_on(fmu_path, plan):
+    # motor shaft energy = dPE + dKE (front end and motors) + resistance work + gear losses
+    #                      - the energy the material brought with it (its PE at the dipper)
+    o0, out = dig(fmu_path, plan, MACHINE, AUDIT)
+    motor = out["hoist_shaft_energy_J"][-1] + out["crowd_shaft_energy_J"][-1]
+    parts = {
+        "dPE": out["potential_energy_J"][-1] - o0["potential_energy_J"],
+        "dKE": out["kinetic_energy_J"][-1] - o0["kinetic_energy_J"] + out["motor_kinetic_energy_J"][-1],
+        "resistance": out["resistance_work_J"][-1],
+        "losses": out["hoist_gear_loss_J"][-1] + out["crowd_gear_loss_J"][-1],
+        "material": -out["material_energy_J"][-1],
+    }
+    assert out["volume_m3"][-1] > 0.1 and parts["losses"] > 0.05 * motor and parts["resistance"] > 0.2 * motor
+    assert abs(parts["material"]) > 0.002 * motor  # the material's PE is in the balance, and matters at 0.5 %
+    assert sum(parts.values()) == pytest.approx(motor, rel=0.005)
+    # the load side of the gears is the same balance without the losses and the motors' KE
+    load = out["hoist_energy_J"][-1] + out["crowd_energy_J"][-1] + out["crowd_rack_moment_work_J"][-1]
+    assert load == pytest.approx(motor - parts["losses"] - out["motor_kinetic_energy_J"][-1], rel=0.005)
+    # and the electrical energy exceeds the shaft's by the motors' losses (IE2 efficiencies)
+    el = out["hoist_electrical_energy_J"][-1] + out["crowd_electrical_energy_J"][-1]
+    assert motor < el < motor / 0.8
+
+
+def test_the_audit_can_fail_without_the_material_term(fmu_path, plan):
+    o0, out = dig(fmu_path, plan, MACHINE, AUDIT)
+    motor = out["hoist_shaft_energy_J"][-1] + out["crowd_shaft_energy_J"][-1]
+    without = (out["potential_energy_J"][-1] - o0["potential_energy_J"] + out["kinetic_energy_J"][-1]
+               - o0["kinetic_energy_J"] + out["motor_kinetic_energy_J"][-1] + out["resistance_work_J"][-1])
+    assert without != pytest.approx(motor, rel=0.005)  # the losses alone are > 5 %
+
+
+def test_friction_and_back_driven_efficiency_cost_energy(fmu_path, plan):
+    names = ("hoist_shaft_energy_J", "crowd_shaft_energy_J", "hoist_gear_loss_J")
+    _, base = dig(fmu_path, plan, MACHINE, names)
+    _, stiff = dig(fmu_path, plan, MACHINE, names, hoist_coulomb_friction_Nm=3.0, crowd_coulomb_friction_Nm=1.5)
+    assert stiff["hoist_gear_loss_J"][-1] > base["hoist_gear_loss_J"][-1] + 1000.0
+    assert stiff["hoist_shaft_energy_J"][-1] > base["hoist_shaft_energy_J"][-1]
+
+
+def test_a_dipper_tilted_down_spills_and_an_overfull_one_stops_taking_in(fmu_path, plan):
+    names = ("volume_m3", "swept_volume_m3", "spilled_volume_m3", "status_word")
+    _, base = dig(fmu_path, plan, MACHINE, names)
+    # a dipper that only holds V_n with the handle 30 degrees above horizontal spills at the end
+    _, tilt = dig(fmu_path, plan, MACHINE, names, spill_elevation_deg=30.0, heaped_elevation_deg=60.0)
+    assert tilt["spilled_volume_m3"][-1] > 0.005 and np.any(tilt["status_word"] & SPILLING)
+    assert tilt["volume_m3"][-1] == pytest.approx(base["volume_m3"][-1] - tilt["spilled_volume_m3"][-1], abs=0.02)
+    # no hindrance, full efficiency, a small heap: the dipper fills to its heaped capacity, spills the rest
+    _, full = dig(fmu_path, plan, MACHINE, names, fill_efficiency=1.0, fill_hindrance_exponent=0.0, heap_factor=1.0)
+    assert full["volume_m3"][-1] <= 0.16 * 1.0 + 0.005 < full["swept_volume_m3"][-1]
+
+
+def test_boulders_raise_the_resistance_where_the_teeth_meet_them(fmu_path, plan):
+    names = ("tangential_resistance_N", "status_word")
+    _, base = dig(fmu_path, plan, MACHINE, names, boulder_count=0)
+    _, rock = dig(fmu_path, plan, MACHINE, names, boulder_count=8, boulder_depth_m=0.3)
+    hit = (rock["status_word"] & BOULDER) != 0
+    assert hit.sum() > 10 and not np.any(base["status_word"] & BOULDER)
+    assert rock["tangential_resistance_N"][hit].max() > 1.3 * base["tangential_resistance_N"][hit].max()
+
+
+def test_machine_resistance_law_depends_on_depth_speed_and_angle(fmu_path, plan):
+    names = ("tangential_resistance_N", "cut_depth_m", "cutting_angle_deg", "teeth_y_m")
+    off = dict(resistance_field_enabled=False, boulder_count=0)
+    _, law = dig(fmu_path, plan, MACHINE, names, **off)
+    _, lin = dig(fmu_path, plan, MACHINE, names, **off, resistance_law=0)
+    cut = law["cut_depth_m"] > 0.02
+    ratio = law["tangential_resistance_N"][cut] / lin["tangential_resistance_N"][cut]
+    h, delta = law["cut_depth_m"][cut], law["cutting_angle_deg"][cut]
+    rig = MACHINE.plant
+    expected = ((h / rig.resistance_reference_depth_m) ** (rig.resistance_depth_exponent - 1.0)
+                * (1 + rig.resistance_angle_coeff_per_deg * delta) / (1 + rig.resistance_angle_coeff_per_deg * rig.resistance_reference_angle_deg))
+    # the same path (the speed loops hold it) within a few %, plus the small inertial term
+    assert np.median(ratio / expected) == pytest.approx(1.0, abs=0.05)
+    assert ratio.max() / ratio.min() > 1.3  # it varies with depth and angle along the cut
+
+
+def test_the_bench_reads_encoder_steps_adc_steps_and_delayed_references(fmu_path):
+    h = 0.01
+    n = 150
+    mA = np.where(np.arange(n) * h > 0.3, 7.0, 0.0)
+    quiet = dict(sensor_noise_rpm=0.0, sensor_noise_N=0.0)
+    with ShovelPlant(fmu_path, MACHINE, step_s=h, parameters=quiet) as p:
+        enc = p.run(mA, np.zeros(n), names=("hoist_speed_rpm",))["hoist_speed_rpm"]
+    step_rpm = 60.0 / (4 * MACHINE.drives.hoist.encoder_ppr * h)  # one count in one cycle
+    counts = enc / step_rpm
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+    with ShovelPlant(fmu_path, MACHINE, step_s=0.001, parameters={**quiet, "hoist_encoder_ppr": 0}) as p:
+        t = np.arange(600) * 0.001
+        late = p.run(np.where(t >= 0.1, 7.0, 0.0), np.zeros(600), names=("hoist_reference_rpm",))["hoist_reference_rpm"]
+    with ShovelPlant(fmu_path, MACHINE, step_s=0.001, parameters={**quiet, "hoist_encoder_ppr": 0, "analog_output_delay_s": 0.0}) as p:
+        now = p.run(np.where(t >= 0.1, 7.0, 0.0), np.zeros(600), names=("hoist_reference_rpm",))["hoist_reference_rpm"]
+    first = lambda x: int(np.argmax(x > 1.0))  # noqa: E731
+    assert first(late) - first(now) == round(MACHINE.signal.analog_output_delay_s / 0.001)
+
+
+def test_torque_based_forces_carry_friction_and_inertia_errors(fmu_path, plan):
+    names = ("hoist_force_N", "hoist_load_cell_N", "hoist_torque_Nm", "hoist_speed_rpm")
+    quiet = dict(sensor_noise_rpm=0.0, sensor_noise_N=0.0)
+    _, est = dig(fmu_path, plan, MACHINE, names, **quiet)
+    _, cell = dig(fmu_path, plan, MACHINE, names, **quiet, force_measurement=0)
+    np.testing.assert_array_equal(cell["hoist_force_N"], cell["hoist_load_cell_N"])
+    hd = MACHINE.drives.hoist
+    np.testing.assert_allclose(est["hoist_force_N"], hd.efficiency * hd.gear_ratio / hd.radius_m * est["hoist_torque_Nm"],
+                               rtol=1e-9)
+    err = (est["hoist_force_N"] - est["hoist_load_cell_N"]) / np.abs(est["hoist_load_cell_N"]).max()
+    assert 0.005 < np.sqrt(np.mean(err ** 2)) < 0.15
