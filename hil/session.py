@@ -131,6 +131,13 @@ def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
     return Planned(plan.profile, plan, plan_json, plan.surface, tuple(plan.start_yz_m))
 
 
+def plant_label(link_url: str, plant_set: str) -> str:
+    """What the recording says about the plant behind `link_url`."""
+    if link_url.startswith("fmu"):
+        return f"ShovelDrive FMU, {plant_set} plant set (in process)"
+    return f"behind {link_url}: the ShovelDrive FMU's {plant_set} plant set if it is an emulated PLC or drives with this rig"
+
+
 def run_metadata(scenario: Scenario, link_url: str, planned: Planned, fmu_path: Path | None) -> dict[str, str]:
     plan = planned.plan
     return {
@@ -144,6 +151,10 @@ def run_metadata(scenario: Scenario, link_url: str, planned: Planned, fmu_path: 
         "rig_sha256": scenario.rig.sha256,
         "fmu_sha256": sha256_file(fmu_path),
         "link": link_url,
+        # which plant ran: the FMU's plant set ("machine" or "ideal") when the far end simulates
+        # it (fmu:, or an emulated PLC/drives started with this rig); a real machine has its own
+        "plant_set": scenario.rig.plant_set,
+        "plant": plant_label(link_url, scenario.rig.plant_set),
         "planner": planned.method or scenario.method,
         "setpoints_source": str(scenario.setpoints) if scenario.setpoints else "planned in this run",
         "cycle_s": repr(scenario.cycle_s),

@@ -7,7 +7,9 @@ before it), and the lag metric reports that as about one cycle.
 
 Metrics per signal (hoist/crowd motor speed, hoist/crowd force): RMSE, RMSE in % of the planned
 peak, largest error, lag by cross-correlation, R². Then fill factor and mechanical energy
-E_h + E_c (Eq. 15-16) planned against actual, energy per volume (J₃, Eq. 14), timing (lateness
+E_h + E_c (Eq. 15-16) planned against actual, both on the load side (∫F·v dt), energy per volume
+(J₃, Eq. 14); the motor-shaft and electrical energies beside them under their own names (no
+limit: the plan has no losses to compare them with), timing (lateness
 p50/p99/max, overruns), error events and completeness. A metric with a limit in `Comparison`
 passes or fails; a limited metric whose data the recording lacks is reported as not evaluated
 (`passed=None`), never as a pass.
@@ -324,23 +326,54 @@ def _planned_energy_J(rec: Recording, t_end: float) -> float | None:
 
 
 def _actual_energy_J(rec: Recording) -> tuple[float, float] | None:
-    """(t_end, actual E_h + E_c): the link's cumulative energies (extra.hoist_energy_J,
-    extra.crowd_energy_J), else the integral of its powers (extra.hoist_power_W, ...)."""
+    """(t_end, actual E_h + E_c) on the load side, the actual of Eq. 15-16: the plant's
+    cumulative load-side energies (extra.hoist_energy_J, extra.crowd_energy_J), else ∫F·v dt from
+    the recorded forces and the rope and handle speeds (extra.rope_speed_m_s,
+    extra.handle_speed_m_s). Motor-shaft and electrical energies are never used here: they
+    include the gears' and motors' losses the plan does not hold (`other_energies_J`)."""
     h = _actual_at_end(rec, "hoist_energy_J")
     c = _actual_at_end(rec, "crowd_energy_J")
     if h is not None and c is not None:
         return min(h[0], c[0]), h[1] + c[1]
     fb = rec.feedback
-    if all(k in fb for k in ("t_s", "extra.hoist_power_W", "extra.crowd_power_W")):
-        tc, e = _cumulative(fb["t_s"], fb["extra.hoist_power_W"] + fb["extra.crowd_power_W"])
+    need = ("t_s", "hoist_force_N", "crowd_force_N", "extra.rope_speed_m_s", "extra.handle_speed_m_s")
+    if all(k in fb for k in need):
+        power_W = fb["hoist_force_N"] * fb["extra.rope_speed_m_s"] + fb["crowd_force_N"] * fb["extra.handle_speed_m_s"]
+        tc, e = _cumulative(fb["t_s"], power_W)
         if len(tc) >= 2:
             return float(tc[-1]), float(e[-1])
     return None
 
 
+# Energies reported beside the load-side actual, each under its own name: (metric, the plant's
+# cumulative outputs, else the power outputs to integrate).
+OTHER_ENERGIES = (
+    ("energy.motor_shaft_J", ("hoist_shaft_energy_J", "crowd_shaft_energy_J"), ("hoist_power_W", "crowd_power_W"),
+     "∫T·ω dt at the motor shafts (load side + gear losses + the motors' kinetic energy)"),
+    ("energy.electrical_J", ("hoist_electrical_energy_J", "crowd_electrical_energy_J"), None,
+     "motor electrical input (shaft + copper and iron losses); Table 5's E_per is likely this"),
+)
+
+
+def other_energies_J(rec: Recording) -> dict[str, float]:
+    """Motor-shaft and electrical energy at the end of the feedback, by metric name, for those
+    the recording has."""
+    out: dict[str, float] = {}
+    fb = rec.feedback
+    for metric, cumulative, powers, _note in OTHER_ENERGIES:
+        ends = [_actual_at_end(rec, n) for n in cumulative]
+        if all(e is not None for e in ends):
+            out[metric] = sum(e[1] for e in ends)
+        elif powers and all(f"extra.{p}" in fb for p in powers) and "t_s" in fb:
+            tc, e = _cumulative(fb["t_s"], sum(fb[f"extra.{p}"] for p in powers))
+            if len(tc) >= 2:
+                out[metric] = float(e[-1])
+    return out
+
+
 def energies_J(rec: Recording) -> tuple[float | None, float | None]:
-    """(planned, actual) E_h + E_c (Eq. 15-16) up to the last feedback that has them; the plan
-    is read at that same time, so a cut-off run compares like with like."""
+    """(planned, actual) load-side E_h + E_c (Eq. 15-16) up to the last feedback that has them;
+    the plan is read at that same time, so a cut-off run compares like with like."""
     act = _actual_energy_J(rec)
     if act is None:
         return None, None
@@ -403,14 +436,21 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
                           "fill factor (or volume and V_n) missing from plan or feedback"))
 
     e_p, e_a = energies_J(rec)
-    metrics.append(_check("energy.planned_J", e_p, "J", None))
-    metrics.append(_check("energy.actual_J", e_a, "J", None))
+    metrics.append(_check("energy.planned_J", e_p, "J", None, "load side, Eq. 15-16"))
+    metrics.append(_check("energy.actual_J", e_a, "J", None, "load side ∫F·v dt, Eq. 15-16"))
     e_err = 100.0 * abs(e_a - e_p) / abs(e_p) if e_a is not None and e_p else None  # a regenerating plan has E < 0
-    metrics.append(_check("energy.error_pct", e_err, "%", limits.energy_error_pct_max, "" if e_err is not None else
+    metrics.append(_check("energy.error_pct", e_err, "%", limits.energy_error_pct_max, "load side against load side" if e_err is not None else
                           "hoist/crowd energy missing from plan or feedback"))
     vol = actual_volume_m3(rec)
     if e_a is not None and vol:
         metrics.append(_check("energy.per_volume_kWh_m3", e_a / J_PER_KWH / vol, "kWh/m3", None, "J3, Eq. 14, actual"))
+    others = other_energies_J(rec)
+    for metric, _c, _p, note in OTHER_ENERGIES:
+        if metric in others:
+            metrics.append(_check(metric, others[metric], "J", None, note))
+    if "energy.electrical_J" in others and vol:
+        metrics.append(_check("energy.electrical_per_volume_kWh_m3", others["energy.electrical_J"] / J_PER_KWH / vol,
+                              "kWh/m3", None, "E_per of Table 5 if it is electrical"))
 
     tm = rec.timing
     late = tm.get("lateness_s")
@@ -458,6 +498,7 @@ class RunSummary:
     energy_per_volume_kWh_m3: float | None
     rmse_vs_reference: dict[str, float]  # actual vs the reference run's actual, per signal
     truncated: bool
+    plant_set: str = ""  # the plant that ran ("machine", "ideal"; "" if not recorded)
 
 
 def _attached_rig(rec: Recording) -> dict:
@@ -506,5 +547,6 @@ def summarise_runs(recs: list[Recording]) -> list[RunSummary]:
                 t, p, a = align(ref["t_s"], ref[name], fb["t_s"], fb[name])
                 rm[name] = rmse(p, a)
         out.append(RunSummary(rec.label, _meta_float(rec, "J"), j_act, vol, ff, t_f,
-                              e_a / J_PER_KWH / vol if e_a is not None and vol else None, rm, rec.truncated))
+                              e_a / J_PER_KWH / vol if e_a is not None and vol else None, rm, rec.truncated,
+                              rec.metadata.get("plant_set", "")))
     return out

@@ -67,7 +67,7 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path)
         "timing": plots.timing_histogram(rec, out / "timing_hist.png", cycle_s(rec)),
     }
     paths["junit"] = write_junit([comparison], out / "junit.xml")
-    doc = {"recording": str(rec.path), "status": rec.status_line(), "metadata": rec.metadata,
+    doc = {"recording": str(rec.path), "status": rec.status_line(), "plant": plant_of(rec), "metadata": rec.metadata,
            "plan_meta": rec.plan_meta, **comparison.to_dict()}
     paths["metrics"] = out / "metrics.json"
     paths["metrics"].write_text(json.dumps(doc, indent=2, allow_nan=False))
@@ -75,6 +75,7 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path)
     verdict = "PASS" if comparison.passed else "FAIL"
     body = [
         f'<div class="banner {"cut" if rec.truncated else "ok"}">{html.escape(rec.status_line())}</div>',
+        f'<div class="banner ok">Plant: <b>{html.escape(plant_of(rec))}</b></div>',
         f'<div class="banner {"ok" if comparison.passed else "bad"}"><b>{verdict}</b>: '
         f"{sum(m.passed is True for m in comparison.metrics)} limits met, {len(comparison.failures)} exceeded, "
         f"{sum(m.checked and m.passed is None for m in comparison.metrics)} not evaluated</div>",
@@ -100,6 +101,15 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path)
     return paths
 
 
+def plant_of(rec: Recording) -> str:
+    """Which plant ran, from the recording's metadata (`plant`, `plant_set`)."""
+    label = rec.metadata.get("plant") or ""
+    plant_set = rec.metadata.get("plant_set") or ""
+    if label:
+        return label
+    return f"{plant_set} plant set" if plant_set else "not recorded (a recording made before plant sets existed)"
+
+
 def _fmt(v, digits: int = 4) -> str:
     if v is None:
         return ""
@@ -110,7 +120,7 @@ def _fmt(v, digits: int = 4) -> str:
     return "" if not math.isfinite(f) else f"{f:.{digits}g}"
 
 
-SUMMARY_HEAD = ["run", "J planned", "J actual", "V / m3", "fill factor", "t_f / s", "E_per / kWh m-3"] + [
+SUMMARY_HEAD = ["run", "plant", "J planned", "J actual", "V / m3", "fill factor", "t_f / s", "E_per / kWh m-3"] + [
     f"RMSE {s} vs first" for s in SIGNALS
 ]
 
@@ -118,7 +128,7 @@ SUMMARY_HEAD = ["run", "J planned", "J actual", "V / m3", "fill factor", "t_f / 
 def summary_rows(summaries: list[RunSummary]) -> list[list[str]]:
     rows = []
     for s in summaries:
-        rows.append([s.label + (" (cut off)" if s.truncated else ""), _fmt(s.J), _fmt(s.J_actual), _fmt(s.V_m3),
+        rows.append([s.label + (" (cut off)" if s.truncated else ""), s.plant_set or "?", _fmt(s.J), _fmt(s.J_actual), _fmt(s.V_m3),
                      _fmt(s.fill_factor),
                      _fmt(s.t_f_s), _fmt(s.energy_per_volume_kWh_m3)]
                     + [_fmt(s.rmse_vs_reference.get(n)) for n in SIGNALS])

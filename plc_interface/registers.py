@@ -35,8 +35,12 @@ EXTRA_INPUT_NAMES = (
     "fill_factor",
     "hoist_torque_Nm",
     "crowd_torque_Nm",
-    "hoist_energy_J",
-    "crowd_energy_J",
+    "hoist_energy_J",  # load side, Eq. 15
+    "crowd_energy_J",  # load side, Eq. 16
+    "hoist_shaft_energy_J",
+    "crowd_shaft_energy_J",
+    "hoist_electrical_energy_J",
+    "crowd_electrical_energy_J",
 )
 
 

@@ -152,8 +152,9 @@ def test_summary_of_several_runs_against_the_first(tmp_path, good):
 
 
 def test_energy_from_forces_and_speeds_when_no_energy_columns(tmp_path):
-    """Eq. 15-16 on the plan (E_h = ∫F_h v_r dt, E_c = ∫F_c ṙ dt) against the integral of the
-    powers a link reports, when neither side records cumulative energies."""
+    """Eq. 15-16 on the plan (E_h = ∫F_h v_r dt, E_c = ∫F_c ṙ dt) against the same integral of
+    the recorded forces and speeds, when neither side records cumulative energies. The motor
+    shaft powers are reported beside it under their own name, never compared with the plan."""
     from logs.recorder import Recorder
     from planner.profile import SetpointProfile
 
@@ -167,14 +168,17 @@ def test_energy_from_forces_and_speeds_when_no_energy_columns(tmp_path):
     with Recorder(path, {}) as rec:
         rec.plan(prof, 0)
         for k, ts in enumerate(t.tolist()):
-            rec.feedback(k, cycle=k, t_s=ts, hoist_speed_rpm=0.0, crowd_speed_rpm=0.0, hoist_force_N=0.0,
-                         crowd_force_N=0.0, status_word=0, fault_code=0, heartbeat_echo=0, cycle_counter=k,
-                         extra={"hoist_power_W": 100.0, "crowd_power_W": 130.0})
+            rec.feedback(k, cycle=k, t_s=ts, hoist_speed_rpm=0.0, crowd_speed_rpm=0.0, hoist_force_N=1000.0,
+                         crowd_force_N=500.0, status_word=0, fault_code=0, heartbeat_echo=0, cycle_counter=k,
+                         extra={"rope_speed_m_s": 0.1, "handle_speed_m_s": 0.26,
+                                "hoist_power_W": 150.0, "crowd_power_W": 200.0})
     comp = compare_run(read_recording(path), LIMITS)
     assert comp["energy.planned_J"].value == pytest.approx(2.0 * (1000 * 0.1 + 500 * 0.2))
     assert comp["energy.actual_J"].value == pytest.approx(2.0 * 230.0)
     assert comp["energy.error_pct"].value == pytest.approx(15.0)
     assert comp["energy.error_pct"].passed is False  # limit 10 %
+    assert comp["energy.motor_shaft_J"].value == pytest.approx(2.0 * 350.0)  # beside it, not in the error
+    assert comp["energy.motor_shaft_J"].limit is None
 
 
 def test_energy_error_of_a_plan_with_negative_energy_is_positive_and_can_fail(tmp_path):
@@ -193,9 +197,9 @@ def test_energy_error_of_a_plan_with_negative_energy_is_positive_and_can_fail(tm
     with Recorder(path, {}) as rec:
         rec.plan(prof, 0)
         for k, ts in enumerate(t.tolist()):
-            rec.feedback(k, cycle=k, t_s=ts, hoist_speed_rpm=0.0, crowd_speed_rpm=0.0, hoist_force_N=0.0,
-                         crowd_force_N=0.0, status_word=0, fault_code=0, heartbeat_echo=0, cycle_counter=k,
-                         extra={"hoist_power_W": 100.0, "crowd_power_W": 130.0})
+            rec.feedback(k, cycle=k, t_s=ts, hoist_speed_rpm=0.0, crowd_speed_rpm=0.0, hoist_force_N=1000.0,
+                         crowd_force_N=500.0, status_word=0, fault_code=0, heartbeat_echo=0, cycle_counter=k,
+                         extra={"rope_speed_m_s": 0.1, "handle_speed_m_s": 0.26})
     comp = compare_run(read_recording(path), LIMITS)
     assert comp["energy.planned_J"].value == pytest.approx(2.0 * (-100.0 + 10.0))
     assert comp["energy.error_pct"].value == pytest.approx(100.0 * (460.0 + 180.0) / 180.0)
