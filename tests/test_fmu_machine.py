@@ -144,3 +144,16 @@ def test_torque_based_forces_carry_friction_and_inertia_errors(fmu_path, plan):
                                rtol=1e-9)
     err = (est["hoist_force_N"] - est["hoist_load_cell_N"]) / np.abs(est["hoist_load_cell_N"]).max()
     assert 0.005 < np.sqrt(np.mean(err ** 2)) < 0.15
+
+
+def test_the_drives_meet_table_2_by_one_rule():
+    from fmu.sizing import sizing_rows
+
+    rows = {r.quantity: r for r in sizing_rows(MACHINE)}
+    for q in ("hoist force", "crowd force", "hoist speed", "hoist power", "crowd power"):
+        assert abs(rows[q].error) < 0.005, q
+    # 20 mA sits above v_ha by the theta coupling's allowance, no more
+    assert 0.0 < rows["crowd speed"].error < 0.15
+    # and a drive that does not meet the rule is seen: the notes' 1430 rpm crowd full scale
+    slow = parse_rig("[signal]\ncrowd_full_scale_rpm = 1430.0\n")
+    assert {r.quantity: r for r in sizing_rows(slow)}["crowd speed"].error > 0.5

@@ -147,7 +147,7 @@ static double gear_factor(const Drive *d, double P_W) {
 
 static double friction(const Drive *d, double w) {
     /* Coulomb smoothed over +-1 rad/s (10 rpm), plus viscous */
-    return d->T_coul * tanh(w) + d->b_visc * w;
+    return (d->T_coul > 0.0 ? d->T_coul * tanh(w) : 0.0) + d->b_visc * w;
 }
 
 /* Dipper capacity: heaped while cutting (the bank closes the mouth); out of the bank it falls
@@ -160,11 +160,58 @@ static double capacity(const ModelData *m, double th, int cutting) {
     return Vn * clamp(1.0 + (el - es) / 45.0, 0.0, 1.0);
 }
 
-/* Right-hand side of the mechanism for motor torques Te; fills mc. Returns 0 if the pose is valid. */
-static int mechanism(const ModelData *m, const double *x, const double Te[2], Mechanism *mc, double *dx) {
+/* The material's slowly varying factors, evaluated once per internal step at its start and held
+ * over the Runge-Kutta stages (they change by far less than a per mille in 1 ms; the energy
+ * bookkeeping stays exact because the stages use the same values): the multiplier on K1 (random
+ * field, boulders, the machine law's depth and angle factors), the flow hindrance and the
+ * dipper's capacity. */
+typedef struct { double k_mult, hind, cap, onset, eta[2], T_f[2]; int in_boulder; } Hold;
+
+static void material_hold(const ModelData *m, const double *x, const Geometry *gp, const double Te[2], Hold *hd) {
+    Geometry g;
+    if (gp) g = *gp; else geometry(m, x[X_TH], x[X_R], &g);
+    /* the drive train's friction and the direction of power flow, from the motor speeds at the
+     * step's start and the torques held over it (a zero-order hold, like the torques) */
+    const Drive *dh = &m->d[HOIST], *dc = &m->d[CROWD];
+    double w[2] = {dh->i / dh->radius * (x[X_R] * g.sw * x[X_THD] - g.cw * x[X_RD]),
+                   dc->i * (dc->kappa * x[X_THD] + x[X_RD] / dc->radius)};
+    for (int k = 0; k < 2; ++k) {
+        hd->eta[k] = gear_factor(&m->d[k], Te[k] * w[k]);
+        hd->T_f[k] = friction(&m->d[k], w[k]);
+    }
+    double h = m->k > 0 ? surface_height(m, g.D_y) - g.D_z : 0.0;
+    if (h < 0.0) h = 0.0;
+    double k = 1.0;
+    hd->in_boulder = 0;
+    {   /* the resistance's onset with the teeth's speed, tanh(|v| / v_smooth) */
+        double vr = x[X_RD], vt = (x[X_R] + P(L_d_m)) * x[X_THD];
+        hd->onset = h > 0.0 ? tanh(sqrt(vr * vr + vt * vt) / P(v_smooth_m_s)) : 0.0;
+    }
+    if (h > 0.0) {
+        if (m->b[B_resistance_field_enabled]) k *= 1.0 + P(resistance_field_amplitude) * field(m, g.D_y);
+        if (m->n_boulders > 0) k *= 1.0 + (P(boulder_factor) - 1.0) * boulders(m, g.D_y, g.D_z, &hd->in_boulder);
+        if (m->i[I_resistance_law] != 0) {
+            /* Zelenin: cutting force ~ h^1.35 (1 + 0.0075 delta), K1 the specific resistance at
+             * the reference depth and cutting angle */
+            double v_r = x[X_RD], v_t = (x[X_R] + P(L_d_m)) * x[X_THD];
+            double delta = atan2(fabs(v_t), v_r) / DEG, c = P(resistance_angle_coeff_per_deg);
+            k *= pow(h / P(resistance_reference_depth_m), P(resistance_depth_exponent) - 1.0)
+                 * (1.0 + c * delta) / (1.0 + c * P(resistance_reference_angle_deg));
+        }
+    }
+    double Vh = P(heap_factor) * P(V_n_m3), V = x[X_V] > 0.0 ? x[X_V] : 0.0, n_h = P(fill_hindrance_exponent);
+    hd->hind = n_h > 0.0 ? 1.0 - pow(clamp(V / Vh, 0.0, 1.0), n_h) : 1.0;
+    hd->cap = capacity(m, x[X_TH], h > 0.0);
+    hd->k_mult = k;
+}
+
+/* Right-hand side of the mechanism for motor torques Te and held material factors; fills mc.
+ * Returns 0 if the pose is valid. */
+static int mechanism(const ModelData *m, const double *x, const double Te[2], const Hold *hold, Mechanism *mc, double *dx,
+                     const Geometry *pre) {
     double th = x[X_TH], r = x[X_R], thd = x[X_THD], rd = x[X_RD];
     Geometry *g = &mc->g;
-    geometry(m, th, r, g);
+    if (pre) *g = *pre; else geometry(m, th, r, g);  /* pre: the same pose, already evaluated */
     if (!g->ok || !isfinite(th + r + thd + rd)) return -1;
     double Ld = P(L_d_m), grav = P(gravity_m_s2), b = P(dipper_width_m), rho = P(density_kg_m3);
     Masses ms;
@@ -177,41 +224,26 @@ static int mechanism(const ModelData *m, const double *x, const double Te[2], Me
     double vz = rd * g->er_z + (r + Ld) * thd * g->et_z;
     double v = sqrt(vy * vy + vz * vz);
     double v_r = rd, v_t = (r + Ld) * thd;  /* teeth velocity along e_r and e_theta */
-    double h = 0.0, Ft = 0.0, delta = atan2(fabs(v_t), v_r) / DEG;
-    int in_boulder = 0;
+    double h = 0.0, Ft = 0.0;
     if (m->k > 0) {
         h = surface_height(m, g->D_y) - g->D_z;
         if (h < 0.0) h = 0.0;
     }
     if (h > 0.0) {
-        double K1 = P(K1_Pa);
-        if (m->b[B_resistance_field_enabled]) K1 *= 1.0 + P(resistance_field_amplitude) * field(m, g->D_y);
-        if (m->n_boulders > 0) K1 *= 1.0 + (P(boulder_factor) - 1.0) * boulders(m, g->D_y, g->D_z, &in_boulder);
-        double onset = tanh(v / P(v_smooth_m_s));
-        if (m->i[I_resistance_law] == 0) {
-            Ft = K1 * b * h * onset;  /* the planner's law */
-        } else {
-            /* Zelenin: cutting force ~ h^1.35 (1 + 0.0075 delta); Reece: inertial term
-             * rho v^2 b h N_a of the material set in motion. K1 is the specific resistance at
-             * the reference depth and cutting angle. */
-            double c = P(resistance_angle_coeff_per_deg);
-            double depth = pow(h / P(resistance_reference_depth_m), P(resistance_depth_exponent) - 1.0);
-            double angle = (1.0 + c * delta) / (1.0 + c * P(resistance_reference_angle_deg));
-            Ft = (K1 * b * h * depth * angle + rho * v * v * b * h * P(resistance_inertia_factor)) * onset;
-        }
+        /* the planner's law K1 b h, times the held field, boulder, depth and angle factors; the
+         * machine law adds Reece's inertial term rho v^2 b h N_a of the material set in motion */
+        Ft = P(K1_Pa) * hold->k_mult * b * h;
+        if (m->i[I_resistance_law] != 0) Ft += rho * v * v * b * h * P(resistance_inertia_factor);
+        Ft *= hold->onset;
     }
     double Fn = P(psi) * Ft;
 
     /* material: inflow with fill efficiency and hindrance, spill above the capacity */
     double dVs = (h > 0.0 && vy > 0.0) ? b * h * vy : 0.0;  /* 2-D Eq. 11 */
-    double Vh = P(heap_factor) * P(V_n_m3), V = x[X_V] > 0.0 ? x[X_V] : 0.0;
-    double n_h = P(fill_hindrance_exponent);
-    double hind = n_h > 0.0 ? 1.0 - pow(clamp(V / Vh, 0.0, 1.0), n_h) : 1.0;
-    double dV_in = P(fill_efficiency) * dVs * hind, dV_spill = 0.0;
-    if (P(spill_time_s) > 0.0) {
-        double cap = capacity(m, th, h > 0.0);
-        if (V > cap) dV_spill = (V - cap) / P(spill_time_s);
-    }
+    double V = x[X_V] > 0.0 ? x[X_V] : 0.0;
+    double dV_in = P(fill_efficiency) * dVs * hold->hind, dV_spill = 0.0;
+    if (P(spill_time_s) > 0.0 && V > hold->cap) dV_spill = (V - hold->cap) / P(spill_time_s);
+    int in_boulder = hold->in_boulder;
 
     const Drive *dh = &m->d[HOIST], *dc = &m->d[CROWD];
     double kh = dh->i / dh->radius;
@@ -224,8 +256,7 @@ static int mechanism(const ModelData *m, const double *x, const double Te[2], Me
     double En = -g->u_z * Ey + g->u_y * Ez;
     mc->adot_qd_h = kh * (g->cw * r * thd * thd + 2.0 * g->sw * rd * thd - En * En / g->l_free);
 
-    double eh = gear_factor(dh, Te[HOIST] * w_h), ec = gear_factor(dc, Te[CROWD] * w_c);
-    double Tfh = friction(dh, w_h), Tfc = friction(dc, w_c);
+    double eh = hold->eta[HOIST], ec = hold->eta[CROWD], Tfh = hold->T_f[HOIST], Tfc = hold->T_f[CROWD];
     double Jh = eh * dh->J, Jc = ec * dc->J;
     double M11 = ms.I + Jh * mc->a_h[0] * mc->a_h[0] + Jc * mc->a_c[0] * mc->a_c[0];
     double M12 = Jh * mc->a_h[0] * mc->a_h[1] + Jc * mc->a_c[0] * mc->a_c[1];
@@ -245,7 +276,8 @@ static int mechanism(const ModelData *m, const double *x, const double Te[2], Me
     mc->F_c = dc->i / dc->radius * mc->T_out[CROWD];
     mc->w[HOIST] = w_h; mc->w[CROWD] = w_c;
     mc->I = ms.I; mc->dI = ms.dI; mc->M = ms.M; mc->m_load = ms.m_load;
-    mc->h = h; mc->F_t = Ft; mc->F_n = Fn; mc->vy_teeth = vy; mc->cut_angle_deg = delta;
+    mc->h = h; mc->F_t = Ft; mc->F_n = Fn; mc->vy_teeth = vy;
+    mc->cut_angle_deg = dx ? 0.0 : atan2(fabs(v_t), v_r) / DEG;  /* an output only; the law uses the held angle */
     mc->dV_in = dV_in; mc->dV_spill = dV_spill; mc->in_boulder = in_boulder;
     if (dx) {
         double v_rope = r * g->sw * thd - g->cw * rd;
@@ -278,9 +310,10 @@ static int mechanism(const ModelData *m, const double *x, const double Te[2], Me
 }
 
 /* Motor speeds (rad/s) at state x: what the inverters' speed loops measure. */
-static int motor_speeds(const ModelData *m, const double *x, double *w_h, double *w_c) {
+static int motor_speeds(const ModelData *m, const double *x, double *w_h, double *w_c, Geometry *gout) {
     Geometry g;
     geometry(m, x[X_TH], x[X_R], &g);
+    if (gout) *gout = g;
     if (!g.ok) return -1;
     const Drive *dh = &m->d[HOIST], *dc = &m->d[CROWD];
     *w_h = dh->i / dh->radius * (x[X_R] * g.sw * x[X_THD] - g.cw * x[X_RD]);
@@ -293,7 +326,9 @@ static int holding_torques(const ModelData *m, double T[2], Mechanism *mc) {
     double zero[2] = {0.0, 0.0}, xs[NX];
     memcpy(xs, m->x, sizeof xs);
     xs[X_THD] = xs[X_RD] = 0.0;
-    if (mechanism(m, xs, zero, mc, NULL) != 0) return -1;
+    Hold hold;
+    material_hold(m, xs, NULL, zero, &hold);
+    if (mechanism(m, xs, zero, &hold, mc, NULL, NULL) != 0) return -1;
     const Drive *dh = &m->d[HOIST], *dc = &m->d[CROWD];
     Masses ms;
     masses(m, xs[X_R], xs[X_V], &ms);
@@ -553,7 +588,8 @@ static void geometry_fault(ModelData *m) {
 
 int model_step(ModelData *m, int n_sub) {
     double dt = m->dt, w_h = 0.0, w_c = 0.0;
-    int have_speeds = 0;  /* w_h, w_c belong to m->x (measured at the end of the previous substep) */
+    Geometry g0;          /* the pose of m->x, with the speeds */
+    int have_speeds = 0;  /* w_h, w_c, g0 belong to m->x (measured at the end of the previous substep) */
     for (int s = 0; s < n_sub; ++s, ++m->n_steps) {
         int enable = m->b[B_enable] != 0;
         double mA[2];
@@ -583,32 +619,34 @@ int model_step(ModelData *m, int n_sub) {
             m->braked = 0;
         }
         double k1[NX], k2[NX], k3[NX], k4[NX], xs[NX];
-        if (!have_speeds && motor_speeds(m, m->x, &w_h, &w_c) != 0) { geometry_fault(m); continue; }
+        if (!have_speeds && motor_speeds(m, m->x, &w_h, &w_c, &g0) != 0) { geometry_fault(m); continue; }
         inverter(m, HOIST, cmd_h, w_h, ST_HOIST_TORQUE_LIMIT, ST_HOIST_POWER_LIMIT);
         inverter(m, CROWD, cmd_c, w_c, ST_CROWD_TORQUE_LIMIT, ST_CROWD_POWER_LIMIT);
         double Te[2] = {m->d[HOIST].T_e, m->d[CROWD].T_e};
         Mechanism tmp;
-        int bad = mechanism(m, m->x, Te, &mc, k1);
+        Hold hold;
+        material_hold(m, m->x, &g0, Te, &hold);
+        int bad = mechanism(m, m->x, Te, &hold, &mc, k1, &g0);
         if (!bad) {
             if (mc.F_h < 0.0) m->sticky |= ST_SLACK_ROPE;
             if (mc.dV_spill > 0.0) m->sticky |= ST_SPILLING;
             if (mc.in_boulder) m->sticky |= ST_BOULDER;
             for (int j = 0; j < NX; ++j) xs[j] = m->x[j] + 0.5 * dt * k1[j];
-            bad = mechanism(m, xs, Te, &tmp, k2);
+            bad = mechanism(m, xs, Te, &hold, &tmp, k2, NULL);
         }
         if (!bad) {
             for (int j = 0; j < NX; ++j) xs[j] = m->x[j] + 0.5 * dt * k2[j];
-            bad = mechanism(m, xs, Te, &tmp, k3);
+            bad = mechanism(m, xs, Te, &hold, &tmp, k3, NULL);
         }
         if (!bad) {
             for (int j = 0; j < NX; ++j) xs[j] = m->x[j] + dt * k3[j];
-            bad = mechanism(m, xs, Te, &tmp, k4);
+            bad = mechanism(m, xs, Te, &hold, &tmp, k4, NULL);
         }
         if (bad) { geometry_fault(m); have_speeds = 0; continue; }
         for (int j = 0; j < NX; ++j) m->x[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
         /* The new pose must be valid too: the outputs (and the next substep) evaluate the
          * mechanism there, which fills nothing outside the envelope. */
-        have_speeds = motor_speeds(m, m->x, &w_h, &w_c) == 0;
+        have_speeds = motor_speeds(m, m->x, &w_h, &w_c, &g0) == 0;
         if (!have_speeds) geometry_fault(m);
     }
     return 0;
@@ -643,7 +681,9 @@ void model_outputs(ModelData *m, int with_noise) {
         if (m->k > 0) { double h = surface_height(m, mc.g.D_y) - mc.g.D_z; mc.h = h > 0 ? h : 0.0; } else mc.h = 0.0;
     } else {
         double Te[2] = {dh->T_e, dc->T_e};
-        mechanism(m, m->x, Te, &mc, NULL);
+        Hold hold;
+        material_hold(m, m->x, NULL, Te, &hold);
+        mechanism(m, m->x, Te, &hold, &mc, NULL, NULL);
         Th = Te[HOIST]; Tc = Te[CROWD];
         Fh = mc.F_h;
         Fc = mc.F_c;
