@@ -207,8 +207,11 @@ class ShovelPlant:
             "_setBoolean": ("fmi2SetBoolean", [vp, _c_uint_p, n, _c_int_p]),
             "_exitInit": ("fmi2ExitInitializationMode", [vp]),
         }
+        # run()'s variants take the value array as a plain address (a row of its result array)
+        signatures["_getReal_at"] = ("fmi2GetReal", [vp, _c_uint_p, n, vp])
+        signatures["_getInteger_at"] = ("fmi2GetInteger", [vp, _c_uint_p, n, vp])
         for attr, (name, argtypes) in signatures.items():
-            fn = getattr(dll, name)
+            fn = dll[name]  # a function object of its own: its argtypes do not touch another's
             fn.argtypes, fn.restype = argtypes, ctypes.c_int
             setattr(self, attr, fn)
 
@@ -308,34 +311,43 @@ class ShovelPlant:
             self._setBoolean(self._c, self._en_vr, 1, self._en_val)
             self._enable_dirty = False
         n = len(h)
-        real = np.empty((n, len(REAL_OUTPUT_NAMES)))
-        status = np.empty(n, dtype=np.int64)
-        cf, inv, inval, doStep, getReal = self._c, self._in_vr, self._in_val, self._doStep, self._getReal
-        outvr, nout, outp, buf = self._out_vr, len(self._out), self._out_ptr, self._out
-        st_vr, st_val, getInt = self._st_vr, self._st_val, self._getInteger
+        unknown = [nm for nm in names if nm != "status_word" and nm not in _INDEX]
+        if unknown:
+            raise PlantError(f"run: no plant output {unknown[0]!r}")
+        # Only the outputs asked for, written by fmi2GetReal straight into their row of `real`
+        # (an address per step, no copy): per step the Python side is the pace, not the model.
+        real_names = [nm for nm in dict.fromkeys(names) if nm != "status_word"]
+        m = len(real_names)
+        rowvr = (ctypes.c_uint * max(m, 1))(*(self._vars[nm].valueReference for nm in real_names))
+        real = np.empty((n, max(m, 1)))
+        status = np.empty(n, dtype=np.int32)
+        row0, stride, st0 = real.ctypes.data, real.strides[0], status.ctypes.data
+        cf, inv, inval, doStep = self._c, self._in_vr, self._in_val, self._doStep
+        getReal, getInt, st_vr = self._getReal_at, self._getInteger_at, self._st_vr
         setReal, hstep = self._setReal, self.step_s
         k0 = self._k
+        enable = self._enable
         # plain Python floats and bools: indexing numpy scalars per step costs more than the model
         for i, (hm, cm, e) in enumerate(zip(h.tolist(), c_mA.tolist(), en.tolist())):
             inval[0] = hm
             inval[1] = cm
             setReal(cf, inv, 2, inval)
-            if e != self._enable:
-                self._enable = e
+            if e != enable:
+                enable = self._enable = e
                 self._en_val[0] = int(e)
                 self._setBoolean(cf, self._en_vr, 1, self._en_val)
             if doStep(cf, (k0 + i) * hstep, hstep, 1) > 1:
                 self._k = k0 + i
                 raise PlantError(self._failure(f"fmi2DoStep failed at t = {(k0 + i) * hstep:.3f} s"))
-            getReal(cf, outvr, nout, outp)
-            real[i] = buf
-            getInt(cf, st_vr, 1, st_val)
-            status[i] = st_val[0]
+            if m:
+                getReal(cf, rowvr, m, row0 + i * stride)
+            getInt(cf, st_vr, 1, st0 + 4 * i)
         self._k = k0 + n
-        self._outputs = PlantOutputs(self._out.copy(), int(status[-1]) if n else self._outputs.status_word, self.time_s)
+        self._read()  # the latest outputs, all of them, for `outputs`
         out = {"time_s": (k0 + 1 + np.arange(n)) * hstep}
+        col = {nm: j for j, nm in enumerate(real_names)}
         for name in names:
-            out[name] = status if name == "status_word" else real[:, _INDEX[name]]
+            out[name] = status.astype(np.int64) if name == "status_word" else real[:, col[name]]
         return out
 
     @property

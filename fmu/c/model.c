@@ -101,10 +101,33 @@ static double surface_height(const ModelData *m, double y) {
     return f;
 }
 
-static double field(const ModelData *m, double y) {
+static double field_sum(const ModelData *m, double y) {
     double g = 0.0;
     for (int n = 0; n < N_FIELD; ++n) g += m->field_w[n] * sin(m->field_k[n] * y + m->field_phase[n]);
     return g;
+}
+
+/* The field, interpolated linearly in its 1 mm table (error below 0.3 % of A for the shortest,
+ * 40 mm wavelength; a convex combination, so still |g| <= 1), or summed outside the table. */
+static double field(const ModelData *m, double y) {
+    double u = (y - m->field_y0) / FIELD_DY;
+    if (!(u >= 0.0 && u < FIELD_TABLE - 1)) return field_sum(m, y);
+    int j = (int)u;
+    double f = u - j;
+    return m->field_tab[j] + f * (m->field_tab[j + 1] - m->field_tab[j]);
+}
+
+/* tanh, exactly +-1 where the double tanh rounds to it (|x| > 19.5), without computing it */
+static double tanh_fast(double x) { return x > 19.5 ? 1.0 : (x < -19.5 ? -1.0 : tanh(x)); }
+
+/* x^n for x in [0, 1]: repeated products for whole n (the rig's 6), pow otherwise */
+static double power_of(double x, double n) {
+    if (n == floor(n) && n <= 16.0) {
+        double r = 1.0;
+        for (int k = 0; k < (int)n; ++k) r *= x;
+        return r;
+    }
+    return pow(x, n);
 }
 
 /* Extra resistance of the boulders at the teeth, in units of the material's: sum of smooth
@@ -141,13 +164,13 @@ static void masses(const ModelData *m, double r, double V, Masses *ms) {
  * continuous through zero power. eta_back = 0: the planner's constant factor both ways. */
 static double gear_factor(const Drive *d, double P_W) {
     if (d->eta_back <= 0.0) return d->eta;
-    double s = 0.5 * (1.0 + tanh(P_W / 20.0));
+    double s = 0.5 * (1.0 + tanh_fast(P_W / 20.0));
     return s * d->eta + (1.0 - s) / d->eta_back;
 }
 
 static double friction(const Drive *d, double w) {
     /* Coulomb smoothed over +-1 rad/s (10 rpm), plus viscous */
-    return (d->T_coul > 0.0 ? d->T_coul * tanh(w) : 0.0) + d->b_visc * w;
+    return (d->T_coul > 0.0 ? d->T_coul * tanh_fast(w) : 0.0) + d->b_visc * w;
 }
 
 /* Dipper capacity: heaped while cutting (the bank closes the mouth); out of the bank it falls
@@ -185,7 +208,7 @@ static void material_hold(const ModelData *m, const double *x, const Geometry *g
     hd->in_boulder = 0;
     {   /* the resistance's onset with the teeth's speed, tanh(|v| / v_smooth) */
         double vr = x[X_RD], vt = (x[X_R] + P(L_d_m)) * x[X_THD];
-        hd->onset = h > 0.0 ? tanh(sqrt(vr * vr + vt * vt) / P(v_smooth_m_s)) : 0.0;
+        hd->onset = h > 0.0 ? tanh_fast(sqrt(vr * vr + vt * vt) / P(v_smooth_m_s)) : 0.0;
     }
     if (h > 0.0) {
         if (m->b[B_resistance_field_enabled]) k *= 1.0 + P(resistance_field_amplitude) * field(m, g.D_y);
@@ -200,7 +223,7 @@ static void material_hold(const ModelData *m, const double *x, const Geometry *g
         }
     }
     double Vh = P(heap_factor) * P(V_n_m3), V = x[X_V] > 0.0 ? x[X_V] : 0.0, n_h = P(fill_hindrance_exponent);
-    hd->hind = n_h > 0.0 ? 1.0 - pow(clamp(V / Vh, 0.0, 1.0), n_h) : 1.0;
+    hd->hind = n_h > 0.0 ? 1.0 - power_of(clamp(V / Vh, 0.0, 1.0), n_h) : 1.0;
     hd->cap = capacity(m, x[X_TH], h > 0.0);
     hd->k_mult = k;
 }
@@ -409,6 +432,8 @@ void model_prepare(ModelData *m) {
         wsum += m->field_w[n];
     }
     for (int n = 0; n < N_FIELD; ++n) m->field_w[n] /= wsum;
+    m->field_y0 = P(start_teeth_y_m) - 1.0;
+    for (int j = 0; j < FIELD_TABLE; ++j) m->field_tab[j] = field_sum(m, m->field_y0 + j * FIELD_DY);
 
     /* Boulders in the dig plane: y uniform in [boulder_y_min_m, boulder_y_max_m], centres from
      * one radius to boulder_depth_m below the surface (seeded). */

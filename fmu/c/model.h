@@ -17,6 +17,8 @@
 #define N_FIELD 8            /* sinusoids in the resistance random field */
 #define MAX_BOULDERS 16
 #define AO_DELAY_MAX 1024    /* internal steps of PLC analog-output delay the model can hold */
+#define FIELD_TABLE 4096     /* the random field tabulated at 1 mm from 1 m behind the start pose */
+#define FIELD_DY 0.001
 
 /* mechanism and bookkeeping state, integrated together by RK4 */
 enum {
@@ -96,6 +98,7 @@ typedef struct ModelData {
     int k;                           /* PRS order in use, 0..MAX_K */
     double prof[MAX_K];              /* f_s(plane_x, y) = sum_j prof[j] w^j */
     double field_k[N_FIELD], field_phase[N_FIELD], field_w[N_FIELD];
+    double field_y0, field_tab[FIELD_TABLE];
     int n_boulders;
     double boulder_y[MAX_BOULDERS], boulder_z[MAX_BOULDERS];
 
