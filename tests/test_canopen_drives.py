@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fmu.plant import ShovelPlant
-from hil.rig import load_rig
+from hil.rig import load_rig, parse_rig
 from hil.runner import FINISHED, Runner
 from planner.profile import SetpointProfile
 from planner.signal import mA_to_rpm, rpm_to_mA
@@ -39,7 +39,7 @@ _n = itertools.count()
 
 @pytest.fixture(scope="module")
 def rig():
-    return load_rig()
+    return parse_rig('[plant]\nset = "ideal"\n')  # the drives and their link on their own: ideal load cells, no noise
 
 
 @pytest.fixture
