@@ -120,18 +120,18 @@ def _fmt(v, digits: int = 4) -> str:
     return "" if not math.isfinite(f) else f"{f:.{digits}g}"
 
 
-SUMMARY_HEAD = ["run", "plant", "J planned", "J actual", "V / m3", "fill factor", "t_f / s", "E_per / kWh m-3"] + [
+SUMMARY_HEAD = ["run", "J planned", "J actual", "V / m3", "fill factor", "t_f / s", "E_per / kWh m-3"] + [
     f"RMSE {s} vs first" for s in SIGNALS
-]
+] + ["plant"]
 
 
 def summary_rows(summaries: list[RunSummary]) -> list[list[str]]:
     rows = []
     for s in summaries:
-        rows.append([s.label + (" (cut off)" if s.truncated else ""), s.plant_set or "?", _fmt(s.J), _fmt(s.J_actual), _fmt(s.V_m3),
+        rows.append([s.label + (" (cut off)" if s.truncated else ""), _fmt(s.J), _fmt(s.J_actual), _fmt(s.V_m3),
                      _fmt(s.fill_factor),
                      _fmt(s.t_f_s), _fmt(s.energy_per_volume_kWh_m3)]
-                    + [_fmt(s.rmse_vs_reference.get(n)) for n in SIGNALS])
+                    + [_fmt(s.rmse_vs_reference.get(n)) for n in SIGNALS] + [s.plant_set or "?"])
     return rows
 
 

@@ -61,7 +61,8 @@ def test_deadband_and_full_scale():
     assert list(h_mA[:2]) == [0.0, 0.0] and list(c_mA[:2]) == [0.0, 0.0]
     assert h_mA[2] == pytest.approx(20.0) and h_mA[3] == pytest.approx(20.0)
     four = s.model_copy(update={"range": "4-20mA"})
-    h4, _ = setpoints_mA(np.array([0.0, h.rated_speed_rpm / 2]), np.zeros(2), RIG.drives, four)
+    # 20 mA is the full scale (the Table 2 rope speed, docs/fmu.md), not the rated speed
+    h4, _ = setpoints_mA(np.array([0.0, s.hoist_full_scale_rpm / 2]), np.zeros(2), RIG.drives, four)
     assert h4[0] == pytest.approx(4.0) and h4[1] == pytest.approx(12.0)
     # the rated rope speed maps to 20 mA
     rated_mA, _ = setpoints_mA(hoist_speed_rpm(np.array([speed_at_rated_m_s(h)]), h), np.zeros(1), RIG.drives, s)

@@ -47,8 +47,11 @@ def stop(proc, sig=signal.SIGTERM):
 
 
 @pytest.fixture(scope="module")
-def emulator(fmu_path):
-    proc, url, port = start_emulator(fmu_path)
+def emulator(fmu_path, tmp_path_factory):
+    # the ideal plant set: no sensor noise, so two reads of the resting plant give the same values
+    rig = tmp_path_factory.mktemp("rig") / "ideal.toml"
+    rig.write_text('[plant]\nset = "ideal"\n')
+    proc, url, port = start_emulator(fmu_path, "--rig", str(rig))
     yield url, port
     assert stop(proc, signal.SIGTERM) == 0  # SIGTERM stops it cleanly
     assert "stopped after" in proc.stdout.read()

@@ -84,13 +84,13 @@ def test_write_read_round_trip_against_the_emulated_plc(plc):
         assert fb.status_word & STATUS_READY and fb.fault_code == 0
         c0 = fb.cycle_counter
         run_until(link, Setpoints(0.0, 0.0, CTRL_ENABLE), lambda fb: fb.status_word & STATUS_READY)
-        target = 8.0 / 20.0 * 1460.0
+        target = 8.0 / 20.0 * RIG.signal.hoist_full_scale_rpm
         fb = run_until(link, Setpoints(8.0, 4.0, RUN), lambda fb: abs(fb.hoist_speed_rpm - target) < 0.02 * target
-                       and fb.crowd_speed_rpm > 0.9 * 4.0 / 20.0 * 1430.0)
+                       and fb.crowd_speed_rpm > 0.9 * 4.0 / 20.0 * RIG.signal.crowd_full_scale_rpm)
         fb = run_cycles(link, Setpoints(8.0, 4.0, RUN), 0.3)  # and it stays there
         assert fb.status_word == STATUS_READY | STATUS_RUNNING
-        assert fb.hoist_speed_rpm == pytest.approx(8.0 / 20.0 * 1460.0, rel=0.05)
-        assert fb.crowd_speed_rpm == pytest.approx(4.0 / 20.0 * 1430.0, rel=0.05)
+        assert fb.hoist_speed_rpm == pytest.approx(8.0 / 20.0 * RIG.signal.hoist_full_scale_rpm, rel=0.05)
+        assert fb.crowd_speed_rpm == pytest.approx(4.0 / 20.0 * RIG.signal.crowd_full_scale_rpm, rel=0.05)
         # The heartbeat rides in the next write, and the PLC echoes it at its next scan.
         assert link._heartbeat - fb.heartbeat_echo in (1, 2)
         assert (fb.cycle_counter - c0) % 65536 >= 30  # the PLC scans on its own clock (0.3 s alone)

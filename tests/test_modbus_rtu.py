@@ -13,13 +13,14 @@ import time
 
 import pytest
 
-from hil.rig import load_rig
+from hil.rig import load_rig, parse_rig
 from plc_interface.emulated_plc import EmulatedPLC
 from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
 from plc_interface.link import STATUS_READY, LinkError, Setpoints, open_link
 from plc_interface.modbus_link import LinkUnreachable, ModbusRtuLink, WrongUnitId
 
 RIG = load_rig()
+IDEAL = parse_rig('[plant]\nset = "ideal"\n')  # a plant without sensor noise: the resting values are stable
 
 
 @pytest.fixture
@@ -41,7 +42,7 @@ def pty_pair(tmp_path):
 @pytest.fixture
 def rtu_plc(pty_pair, fmu_path):
     plc_end, bench_end = pty_pair
-    plc = EmulatedPLC(RIG, fmu_plant_factory(RIG, str(fmu_path), None, None), rtu_port=plc_end,
+    plc = EmulatedPLC(RIG, fmu_plant_factory(IDEAL, str(fmu_path), None, None), rtu_port=plc_end,
                       plant_fault_mask=fmu_fault_mask()).start()
     yield plc, bench_end
     plc.stop()
