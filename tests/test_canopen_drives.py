@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fmu.plant import ShovelPlant
-from hil.rig import load_rig, parse_rig
+from hil.rig import parse_rig
 from hil.runner import FINISHED, Runner
 from planner.profile import SetpointProfile
 from planner.signal import mA_to_rpm, rpm_to_mA
