@@ -110,12 +110,15 @@ class ShovelPlant:
     `surface` is a `planner.surface.Surface` (None: no pile, no resistance); `start_yz_m` the
     teeth position at t = 0 (None: the rig's `dig.start_y_m`, `dig.start_z_m`). `step_s` must be
     a multiple of the rig's `fmu.internal_step_s`. `parameters` overrides FMU parameters by name
-    after the rig's (for studies outside the rig's validated ranges). Raises PlantError if the FMU
+    after the rig's (for studies outside the rig's validated ranges). `boulders_yz`: boulder
+    centres (y, z) in the dig plane, as `fmu.boulders.boulders_from_scan` finds them in the
+    scan (the machine set adds them to its seeded ones). Raises PlantError if the FMU
     rejects a parameter; the message carries the FMU's own log lines.
     """
 
     def __init__(self, fmu_path, rig, surface=None, start_yz_m=None, step_s: float = 0.01,
-                 instance_name: str = "plant", logging_on: bool = False, parameters: dict | None = None):
+                 instance_name: str = "plant", logging_on: bool = False, parameters: dict | None = None,
+                 boulders_yz=None):
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import (
             FMU2Slave,
@@ -179,7 +182,7 @@ class ShovelPlant:
                 # fails; that directory is removed by close().
                 os.chdir(cwd)
                 raise PlantError(self._failure(f"the FMU could not be loaded and instantiated ({exc})")) from None
-            values = parameter_values(rig, surface, start_yz_m)
+            values = parameter_values(rig, surface, start_yz_m, boulders_yz)
             values.update(parameters or {})
             self._set_parameters(values)
             self._set_inputs_now(0.0, 0.0, True)

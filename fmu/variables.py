@@ -21,6 +21,7 @@ from planner.surface import Surface
 
 MODEL_IDENTIFIER = "ShovelDrive"
 MAX_K = 10  # largest PRS order the FMU carries (Eq. 2, k <= 10)
+MAX_SCAN_BOULDERS = 8  # boulders the FMU takes from the scan (fmu.boulders)
 # FMI 3.0 value references are unique across types: Float64 keep their index, the others are offset
 VR3_INT_BASE = 10000
 VR3_BOOL_BASE = 20000
@@ -184,6 +185,10 @@ SURFACE_REAL = [
     ("surface_y_s_m", "m", 1.0, POS, "surface scaling y_s"),
 ]
 
+# Boulders the scan shows (fmu.boulders.boulders_from_scan), set by ShovelPlant(boulders_yz=...)
+SCAN_BOULDER_REAL = [(f"scan_boulder_{i}_{c}_m", "m", 0.0, {}, f"boulder {i} from the scan: centre {c}")
+                     for i in range(MAX_SCAN_BOULDERS) for c in ("y", "z")]
+
 INPUTS = [
     ("hoist_setpoint_mA", "Real", "mA", 0.0, "hoist inverter analog speed reference"),
     ("crowd_setpoint_mA", "Real", "mA", 0.0, "crowd inverter analog speed reference"),
@@ -287,7 +292,11 @@ def variable_table(rig=None) -> tuple[Variable, ...]:
         for j in range(MAX_K):
             add(surface_beta_name(i, j), "Real", "parameter", "m", 0.0,
                 f"PRS coefficient beta[{i},{j}] of u^{i} w^{j} (Eq. 2)")
+    for name, unit, start, bounds, desc in SCAN_BOULDER_REAL:
+        add(name, "Real", "parameter", unit, start, desc, bounds)
     add("surface_k", "Integer", "parameter", None, 0, "PRS order k (0 = no pile)", {"lo": 0, "hi": MAX_K})
+    add("scan_boulder_count", "Integer", "parameter", None, 0, "boulders taken from the scan (scan_boulder_*)",
+        {"lo": 0, "hi": MAX_SCAN_BOULDERS})
     for name, unit, get, bounds, desc in RIG_INT_PARAMS:
         add(name, "Integer", "parameter", unit, int(get(rig)), desc, bounds)
     for name, get, desc in RIG_BOOL_PARAMS:
@@ -305,7 +314,7 @@ def variable_table(rig=None) -> tuple[Variable, ...]:
 def ideal_overrides(rig) -> dict[str, float | int | bool]:
     vals: dict[str, float | int | bool] = {
         "resistance_law": RESISTANCE_LAWS.index("planner"), "resistance_field_enabled": False,
-        "boulder_count": 0, "fill_efficiency": 1.0, "fill_hindrance_exponent": 0.0, "spill_time_s": 0.0,
+        "boulder_count": 0, "scan_boulder_count": 0, "fill_efficiency": 1.0, "fill_hindrance_exponent": 0.0, "spill_time_s": 0.0,
         "load_start_frac": 0.0, "load_end_frac": 1.0,
         "force_measurement": FORCE_MEASUREMENTS.index("load_cell"),
         "sensor_noise_rpm": 0.0, "sensor_noise_N": 0.0, "inverter_adc_bits": 0, "analog_output_delay_s": 0.0,
@@ -320,9 +329,10 @@ PLANT_SETS = ("machine", "ideal")
 
 
 def parameter_values(rig, surface: Surface | None = None,
-                     start_yz_m: tuple[float, float] | None = None) -> dict[str, float | int | bool]:
-    """Values of every parameter for `rig` (its `[plant] set`), `surface` (None = no pile) and
-    the start pose."""
+                     start_yz_m: tuple[float, float] | None = None,
+                     boulders_yz: list[tuple[float, float]] | None = None) -> dict[str, float | int | bool]:
+    """Values of every parameter for `rig` (its `[plant] set`), `surface` (None = no pile), the
+    start pose and the boulders the scan shows (`boulders_yz`, centres in the dig plane)."""
     vals: dict[str, float | int | bool] = {}
     for name, _u, get, _b, _d in RIG_REAL_PARAMS:
         vals[name] = float(get(rig))
@@ -335,6 +345,13 @@ def parameter_values(rig, surface: Surface | None = None,
     if start_yz_m is not None:
         vals["start_teeth_y_m"], vals["start_teeth_z_m"] = float(start_yz_m[0]), float(start_yz_m[1])
     vals.update(surface_values(surface))
+    found = list(boulders_yz or [])[:MAX_SCAN_BOULDERS]
+    vals["scan_boulder_count"] = len(found)
+    for i in range(MAX_SCAN_BOULDERS):
+        y, z = found[i] if i < len(found) else (0.0, 0.0)
+        vals[f"scan_boulder_{i}_y_m"], vals[f"scan_boulder_{i}_z_m"] = float(y), float(z)
+    if rig.plant.set == "ideal":
+        vals["scan_boulder_count"] = 0
     return vals
 
 
@@ -385,6 +402,7 @@ def c_header(table: tuple[Variable, ...], guid: str) -> str:
         "#include <math.h>",
         f'#define MODEL_GUID "{guid}"',
         f"#define MAX_K {MAX_K}",
+        f"#define MAX_SCAN_BOULDERS {MAX_SCAN_BOULDERS}",
         f"#define VR3_INT_BASE {VR3_INT_BASE}u",
         f"#define VR3_BOOL_BASE {VR3_BOOL_BASE}u",
         f"#define VR3_TIME {VR3_TIME}u",

@@ -12,6 +12,7 @@ from fmu.plant import BOULDER, SPILLING, ShovelPlant
 from hil.rig import parse_rig
 from planner.cloud import load_sample_pile
 from planner.plan import plan_dig
+from planner.surface import Surface
 
 RPM = 2.0 * math.pi / 60.0
 MACHINE = parse_rig('[plant]\nset = "machine"\n')
@@ -157,3 +158,26 @@ def test_the_drives_meet_table_2_by_one_rule():
     # and a drive that does not meet the rule is seen: the notes' 1430 rpm crowd full scale
     slow = parse_rig("[signal]\ncrowd_full_scale_rpm = 1430.0\n")
     assert {r.quantity: r for r in sizing_rows(slow)}["crowd speed"].error > 0.5
+
+
+def test_boulders_the_scan_shows_are_found_and_dug_into(fmu_path):
+    from fmu.boulders import boulders_from_scan
+    from fmu.plant import ShovelPlant
+    from planner.pile_gen import generate_scan, pile_spec
+
+    x0 = MACHINE.dig.plane_x_m
+    spec = pile_spec(3, dig_x_m=x0, boulders=((x0, 0.5, 0.25, 0.15),))
+    found = boulders_from_scan(generate_scan(spec).points, MACHINE)
+    assert any(abs(y - (spec.toe_y_m + 0.5)) < 0.1 for y, _z in found)
+    # the plant puts a boulder where it is told, and the teeth meet it there
+    face = Surface(np.array([[0.05, 1.2], [0.0, 0.0]]), 0.0, 1.0, 2.3, 1.0)
+    names = ("status_word", "teeth_y_m", "teeth_z_m")
+    run = lambda **kw: ShovelPlant(fmu_path, MACHINE, surface=face, parameters={"boulder_count": 0}, **kw)  # noqa: E731
+    with run() as p:
+        plain = p.run(np.full(300, 5.0), np.full(300, 6.0), names=names)
+    i = 200  # a boulder centred where the teeth pass at step 200
+    rock = (float(plain["teeth_y_m"][i]), float(plain["teeth_z_m"][i]))
+    with run(boulders_yz=[rock]) as p:
+        hit = p.run(np.full(300, 5.0), np.full(300, 6.0), names=names)
+    assert not np.any(plain["status_word"] & BOULDER)
+    assert np.any(hit["status_word"] & BOULDER)

@@ -446,6 +446,16 @@ void model_prepare(ModelData *m) {
         m->boulder_y[n] = y;
         m->boulder_z[n] = surface_height(m, y) - (depth > 0.0 ? depth : 0.0);
     }
+    /* and the boulders the scan shows, by name */
+    static const int scan_y[] = {R_scan_boulder_0_y_m, R_scan_boulder_1_y_m, R_scan_boulder_2_y_m, R_scan_boulder_3_y_m,
+                                 R_scan_boulder_4_y_m, R_scan_boulder_5_y_m, R_scan_boulder_6_y_m, R_scan_boulder_7_y_m};
+    static const int scan_z[] = {R_scan_boulder_0_z_m, R_scan_boulder_1_z_m, R_scan_boulder_2_z_m, R_scan_boulder_3_z_m,
+                                 R_scan_boulder_4_z_m, R_scan_boulder_5_z_m, R_scan_boulder_6_z_m, R_scan_boulder_7_z_m};
+    int ns = m->k > 0 ? m->i[I_scan_boulder_count] : 0;
+    for (int n = 0; n < ns && n < MAX_SCAN_BOULDERS && m->n_boulders < MAX_BOULDERS; ++n, ++m->n_boulders) {
+        m->boulder_y[m->n_boulders] = m->r[scan_y[n]];
+        m->boulder_z[m->n_boulders] = m->r[scan_z[n]];
+    }
     m->noise_rng = (uint64_t)m->i[I_noise_seed] * 0x9E3779B97F4A7C15ull + 7u;
 
     prepare_drive(m, HOIST);

@@ -15,7 +15,7 @@
 #include "shovel_variables.h"
 
 #define N_FIELD 8            /* sinusoids in the resistance random field */
-#define MAX_BOULDERS 16
+#define MAX_BOULDERS 24     /* 16 seeded + 8 from the scan */
 #define AO_DELAY_MAX 1024    /* internal steps of PLC analog-output delay the model can hold */
 #define FIELD_TABLE 4096     /* the random field tabulated at 1 mm from 1 m behind the start pose */
 #define FIELD_DY 0.001
