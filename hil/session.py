@@ -201,6 +201,8 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
             except Exception as exc:
                 rec.event(time.time_ns(), "link_open_failed", f"{scenario.link}: {exc}", level="error", t_s=0.0)
                 raise
+            for notice in link.notices:  # said once, at open (a PLC without the extra inputs...)
+                rec.event(time.time_ns(), "link_notice", notice, level="warning", t_s=0.0)
             runner = Runner(link, profile, cycle_s=scenario.cycle_s, realtime=scenario.realtime,
                             settle_s=scenario.settle_s, duration_s=scenario.duration_s, recorder=rec,
                             watchdog_s=rig.plc.watchdog_s, zero_mA=rig.signal.zero_mA, progress=progress,

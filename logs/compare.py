@@ -323,9 +323,30 @@ def _planned_energy_J(rec: Recording, t_end: float) -> float | None:
     return float(np.interp(t_end, tc, e)) if len(tc) >= 2 else None
 
 
+def _drive_power_W(rec: Recording) -> np.ndarray | None:
+    """Hoist + crowd power from the measured motor speeds and forces, for a PLC that publishes
+    no energies: P = F · ω r / i per drive (ω the motor speed, r the drum or pinion radius, i the
+    gear ratio, from the recording's rig). For the crowd this is the power at the pinion, which
+    includes the swing-coupling term that Eq. 16's F_c ṙ leaves out (drives.crowd.theta_coupling)."""
+    fb = rec.feedback
+    names = ("hoist_speed_rpm", "hoist_force_N", "crowd_speed_rpm", "crowd_force_N")
+    drives = _attached_rig(rec).get("drives", {})
+    if not all(k in fb for k in names) or not all(d in drives for d in ("hoist", "crowd")):
+        return None
+    total = np.zeros(len(fb["t_s"]))
+    try:
+        for d in ("hoist", "crowd"):
+            rope_m_s = fb[f"{d}_speed_rpm"] * (2 * math.pi / 60) * float(drives[d]["radius_m"]) / float(drives[d]["gear_ratio"])
+            total = total + fb[f"{d}_force_N"] * rope_m_s
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        return None
+    return total
+
+
 def _actual_energy_J(rec: Recording) -> tuple[float, float] | None:
     """(t_end, actual E_h + E_c): the link's cumulative energies (extra.hoist_energy_J,
-    extra.crowd_energy_J), else the integral of its powers (extra.hoist_power_W, ...)."""
+    extra.crowd_energy_J), else the integral of its powers (extra.hoist_power_W, ...), else
+    the integral of the power from speeds and forces (`_drive_power_W`)."""
     h = _actual_at_end(rec, "hoist_energy_J")
     c = _actual_at_end(rec, "crowd_energy_J")
     if h is not None and c is not None:
@@ -333,6 +354,11 @@ def _actual_energy_J(rec: Recording) -> tuple[float, float] | None:
     fb = rec.feedback
     if all(k in fb for k in ("t_s", "extra.hoist_power_W", "extra.crowd_power_W")):
         tc, e = _cumulative(fb["t_s"], fb["extra.hoist_power_W"] + fb["extra.crowd_power_W"])
+        if len(tc) >= 2:
+            return float(tc[-1]), float(e[-1])
+    power_W = _drive_power_W(rec) if "t_s" in fb else None
+    if power_W is not None:
+        tc, e = _cumulative(fb["t_s"], power_W)
         if len(tc) >= 2:
             return float(tc[-1]), float(e[-1])
     return None

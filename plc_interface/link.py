@@ -79,6 +79,7 @@ class Link(abc.ABC):
         self.last_write_rtt_s: float = 0.0
         self.last_read_rtt_s: float = 0.0
         self._heartbeat: int = 0
+        self.notices: list[str] = []  # what the link found at open and says once (absent extras...)
 
     # -- lifecycle ----------------------------------------------------------------------------
     @abc.abstractmethod
@@ -164,7 +165,7 @@ def link_schemes() -> list[str]:
 def open_link(url: str, rig: Rig, **kwargs) -> Link:
     """Build (not yet open) the link for `url`. Unknown schemes raise LinkError listing the known ones."""
     _load_builtin_links()
-    scheme = urlsplit(url).scheme if "://" in url else url.split(":", 1)[0]
+    scheme = url.split(":", 1)[0]  # not urlsplit: a malformed rest is the link's to report
     cls = _REGISTRY.get(scheme)
     if cls is None:
         raise LinkError(f"link {url!r}: unknown scheme {scheme!r}; known: {', '.join(sorted(_REGISTRY))}")

@@ -24,6 +24,7 @@ stops the drives if the heartbeat stops.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import socket
 import time
@@ -75,7 +76,7 @@ EXCEPTION_NAMES = {
     11: "gateway target device failed to respond",
 }
 EXCEPTION_HINTS = {
-    2: "the device does not serve these registers: check the [registers] map (and extra_inputs)",
+    2: "the device does not serve these registers: check the [registers] map (or a preset: hil rig presets)",
     3: "the device refused the value: out of its range",
     10: "no such unit behind the gateway: check plc.unit_id or ?unit=",
     11: "no such unit behind the gateway: check plc.unit_id or ?unit=",
@@ -99,12 +100,36 @@ class WrongUnitId(ModbusExceptionError):
     """The gateway/PLC says the unit id asked for is not there."""
 
 
-def _float(q: dict, key: str, default: float, url: str) -> float:
-    text = q.pop(key, default)
+# Bounds of the URL options (the rig's [plc] section has the same ones): a value outside them
+# is refused with one line naming the option, before anything is opened.
+TIMEOUT_RANGE_S = (0.001, 60.0)
+RETRIES_RANGE = (0, 10)
+BAUD_RANGE = (50, 4_000_000)
+
+
+def _option(q: dict, key: str, default, kind: type, lo, hi, url: str, unit: str = ""):
+    """Pop `key` from the query, parse it as `kind` and check lo <= value <= hi (finite)."""
+    text = q.pop(key, None)
+    if text is None:
+        return default
     try:
-        return float(text)
+        value = kind(text)
     except ValueError:
-        raise LinkError(f"link {url!r}: {key}={text!r} is not a number") from None
+        what = "an integer" if kind is int else "a number"
+        raise LinkError(f"link {url!r}: {key}={text!r} is not {what}") from None
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise LinkError(f"link {url!r}: {key}={text} is outside {lo:g}..{hi:g}{unit}")
+    return value
+
+
+def split_url(url: str):
+    """urlsplit with its ValueError (an unclosed "[" of an IPv6 host, a bad port) as a LinkError."""
+    try:
+        parts = urlsplit(url)
+        parts.port  # noqa: B018 - parsed lazily; raises on a port that is not a number
+    except ValueError as exc:
+        raise LinkError(f"link {url!r}: not a valid URL ({exc})") from None
+    return parts
 
 
 class ModbusLink(Link):
@@ -135,17 +160,50 @@ class ModbusLink(Link):
 
     # -- lifecycle ------------------------------------------------------------------------------
     def open(self) -> None:
-        """Connect within the timeout and read the input registers once (proves the unit answers)."""
+        """Connect within the timeout, probe the extras once and read the feedback once (proves
+        the unit answers and serves the core map)."""
         self.client = self._make_client()
         if not self.client.connect():
             reason = self._unreachable_reason()
             self.close()
             raise LinkUnreachable(f"{self.device}: cannot connect: {reason}")
         try:
+            self._probe_extras()
             self.read()
         except LinkError:
             self.close()
             raise
+
+    def _probe_extras(self) -> None:
+        """One read of the extras (registers.extra_inputs): exception 2 means this PLC serves the
+        core map only; the link then reads the core map and says so once (`notices`)."""
+        full = RegisterCodec.from_rig(self.rig)
+        self.codec = full
+        if not full.extra_runs:
+            return
+        (start, _), (last, count) = full.extra_runs[0], full.extra_runs[-1]
+        try:
+            self._read_blocks(f"{self.feedback_kind} (extras)", full.extra_runs, self._feedback_reader())
+        except ModbusExceptionError as exc:
+            if exc.code != 2:
+                raise
+            self.codec = full.without_extras()
+            names = ", ".join(self.rig.registers.extra_inputs)
+            self.notices.append(
+                f"{self.device}: {self.feedback_kind} registers {start}..{last + count - 1} (extras: {names}) "
+                "not served (exception 2); reading the core map only: fill factor N/A, energy from speeds and forces"
+            )
+            log.warning("%s", self.notices[-1])
+
+    @property
+    def feedback_kind(self) -> str:
+        return self.rig.registers.feedback_table
+
+    def _feedback_reader(self):
+        """FC4 for feedback in input registers, FC3 when the PLC publishes it in holding registers."""
+        if self.feedback_kind == "holding":
+            return self.client.read_holding_registers
+        return self.client.read_input_registers
 
     def close(self) -> None:
         if self.client is not None:
@@ -228,7 +286,7 @@ class ModbusLink(Link):
 
     def read(self) -> Feedback:
         t0 = time.perf_counter()
-        blocks = self._read_blocks("input", self.codec.input_runs, self.client.read_input_registers)
+        blocks = self._read_blocks(self.feedback_kind, self.codec.input_runs, self._feedback_reader())
         self.last_read_rtt_s = time.perf_counter() - t0
         return self.codec.decode_feedback(self.codec.blocks_to_image(blocks))
 
@@ -245,17 +303,10 @@ class ModbusLink(Link):
     # -- URL ------------------------------------------------------------------------------------
     @staticmethod
     def _common_query(url: str, rig: Rig) -> tuple[dict, int, float, int]:
-        q = dict(parse_qsl(urlsplit(url).query, keep_blank_values=True))
-        try:
-            unit = int(q.pop("unit", rig.plc.unit_id))
-            retries = int(q.pop("retries", rig.plc.retries))
-        except ValueError:
-            raise LinkError(f"link {url!r}: unit and retries must be integers") from None
-        if not 0 <= unit <= 247:
-            raise LinkError(f"link {url!r}: unit {unit} outside 0..247")
-        timeout = _float(q, "timeout", rig.plc.timeout_s, url)
-        if timeout <= 0:
-            raise LinkError(f"link {url!r}: timeout must be > 0 s")
+        q = dict(parse_qsl(split_url(url).query, keep_blank_values=True))
+        unit = _option(q, "unit", rig.plc.unit_id, int, 0, 255, url)
+        retries = _option(q, "retries", rig.plc.retries, int, *RETRIES_RANGE, url)
+        timeout = _option(q, "timeout", rig.plc.timeout_s, float, *TIMEOUT_RANGE_S, url, " s")
         return q, unit, timeout, retries
 
     @staticmethod
@@ -276,15 +327,14 @@ class ModbusTcpLink(ModbusLink):
     @classmethod
     def from_url(cls, url: str, rig: Rig, **_plan) -> ModbusTcpLink:
         # Plan keywords (surface=, start_yz_m=) are for in-process plants; a PLC does not take them.
-        parts = urlsplit(url)
+        parts = split_url(url)
         q, unit, timeout, retries = cls._common_query(url, rig)
         cls._reject_extra(url, q)
         if not parts.hostname:
             raise LinkError(f"link {url!r}: no host (modbus-tcp://HOST:PORT)")
-        try:
-            port = parts.port or 502
-        except ValueError:
-            raise LinkError(f"link {url!r}: bad port") from None
+        port = 502 if parts.port is None else parts.port
+        if not 1 <= port <= 65535:
+            raise LinkError(f"link {url!r}: port {port} is outside 1..65535 (none given: 502)")
         return cls(url, rig, host=parts.hostname, port=port, unit_id=unit, timeout_s=timeout, retries=retries)
 
     def _make_client(self):
@@ -314,16 +364,13 @@ class ModbusRtuLink(ModbusLink):
 
     @classmethod
     def from_url(cls, url: str, rig: Rig, **_plan) -> ModbusRtuLink:
-        parts = urlsplit(url)
+        parts = split_url(url)
         q, unit, timeout, retries = cls._common_query(url, rig)
         port = parts.path
         if not port:
             raise LinkError(f"link {url!r}: no serial port (modbus-rtu:///dev/ttyX?baud=...)")
-        try:
-            baud = int(q.pop("baud", 19200))
-            stopbits = int(q.pop("stopbits", 1))
-        except ValueError:
-            raise LinkError(f"link {url!r}: baud and stopbits must be integers") from None
+        baud = _option(q, "baud", 19200, int, *BAUD_RANGE, url, " bit/s")
+        stopbits = _option(q, "stopbits", 1, int, 1, 2, url)
         parity_in = q.pop("parity", "N")
         parity = PARITY.get(parity_in.lower())
         if parity is None:

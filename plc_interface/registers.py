@@ -45,7 +45,7 @@ class Plc(Section):
 
     cycle_s: Annotated[float, Field(ge=0.0005, le=1.0)]
     watchdog_s: Annotated[float, Field(gt=0, le=60)]
-    unit_id: Annotated[int, Field(ge=0, le=247)]
+    unit_id: Annotated[int, Field(ge=0, le=255)]  # 255: Modbus TCP's "no gateway" unit
     timeout_s: Annotated[float, Field(gt=0, le=60)]
     retries: Annotated[int, Field(ge=0, le=10)]
     setpoint_max_mA: Annotated[float, Field(gt=0, le=65.535)] = 24.0
@@ -57,7 +57,9 @@ class RegisterMap(Section):
     word_order: Literal["big", "little"]
     setpoint_unit: Literal["uA", "counts"] = "uA"
     feedback_type: Literal["float32", "int32", "int16"] = "float32"
-    feedback_scale: Annotated[float, Field(gt=0)] = 1.0
+    feedback_scale: Annotated[float, Field(gt=0, le=1e6)] = 1.0
+    force_scale: Annotated[float, Field(ge=0, le=1e6)] = 0.0  # counts per N; 0: feedback_scale
+    feedback_table: Literal["input", "holding"] = "input"
     hoist_setpoint_uA: Addr
     crowd_setpoint_uA: Addr
     control_word: Addr
@@ -73,17 +75,35 @@ class RegisterMap(Section):
     extra_inputs: tuple[str, ...] = ()
     extra_inputs_start: Addr = 12
 
+    def scale_of(self, name: str) -> float:
+        """Register counts per unit of a measured value (integer feedback types only)."""
+        if name.endswith("_force_N") and self.force_scale > 0:
+            return self.force_scale
+        return self.feedback_scale
+
     def holding_layout(self) -> list[tuple[str, int, int]]:
         """(name, address, width) of every holding register, by address."""
         return sorted(((n, getattr(self, n), 1) for n in HOLDING), key=lambda t: t[1])
 
-    def input_layout(self) -> list[tuple[str, int, int]]:
-        """(name, address, width) of every input register value, by address."""
+    def core_feedback_layout(self) -> list[tuple[str, int, int]]:
+        """(name, address, width) of the core feedback (speeds, forces, status words), by address."""
         w = TYPE_WIDTH[self.feedback_type]
         out = [(n, getattr(self, n), w) for n in INPUT_MEASURED]
         out += [(n, getattr(self, n), 1) for n in INPUT_UINT16]
-        out += [(n, self.extra_inputs_start + 2 * i, 2) for i, n in enumerate(self.extra_inputs)]
         return sorted(out, key=lambda t: t[1])
+
+    def extra_layout(self) -> list[tuple[str, int, int]]:
+        """(name, address, width) of the optional extras (float32 each), by address."""
+        return [(n, self.extra_inputs_start + 2 * i, 2) for i, n in enumerate(self.extra_inputs)]
+
+    def input_layout(self) -> list[tuple[str, int, int]]:
+        """(name, address, width) of every feedback value (core and extras), by address; they live
+        in the input registers, or in the holding registers with feedback_table = "holding"."""
+        return sorted(self.core_feedback_layout() + self.extra_layout(), key=lambda t: t[1])
+
+    def without_extras(self) -> RegisterMap:
+        """The same map with no extras (what a PLC that serves only the core map is read with)."""
+        return self.model_copy(update={"extra_inputs": ()})
 
     @model_validator(mode="after")
     def _no_overlap(self):
@@ -103,6 +123,10 @@ class RegisterMap(Section):
                         raise ValueError(f"{kind} {name}: register {a} overlaps {used[a]}")
                     used[a] = name
 
-        check("holding register", self.holding_layout())
-        check("input register", self.input_layout())
+        if self.feedback_table == "holding":
+            # One table carries both directions (an S7 MB_SERVER data block): no overlap across them.
+            check("holding register", self.holding_layout() + self.input_layout())
+        else:
+            check("holding register", self.holding_layout())
+            check("input register", self.input_layout())
         return self

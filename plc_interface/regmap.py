@@ -114,7 +114,16 @@ class RegisterCodec:
 
     @cached_property
     def input_runs(self) -> list[tuple[int, int]]:
+        """Runs of the feedback registers (input, or holding with feedback_table = "holding")."""
         return _runs(self.registers.input_layout())
+
+    @cached_property
+    def extra_runs(self) -> list[tuple[int, int]]:
+        return _runs(self.registers.extra_layout())
+
+    def without_extras(self) -> RegisterCodec:
+        """The codec of the core map alone (for a PLC that does not serve the extras)."""
+        return RegisterCodec(self.registers.without_extras(), self.signal, self.plc)
 
     # -- setpoints ----------------------------------------------------------------------------
     def check_setpoints(self, sp: Setpoints) -> None:
@@ -179,7 +188,7 @@ class RegisterCodec:
                 image[addr + i] = w
 
         for name in INPUT_MEASURED:
-            put(getattr(r, name), encode_value(getattr(fb, name), r.feedback_type, r.word_order, r.feedback_scale))
+            put(getattr(r, name), encode_value(getattr(fb, name), r.feedback_type, r.word_order, r.scale_of(name)))
         for name in INPUT_UINT16:
             put(getattr(r, name), [int(getattr(fb, name)) & 0xFFFF])
         for i, name in enumerate(r.extra_inputs):
@@ -192,7 +201,7 @@ class RegisterCodec:
         w = 2 if r.feedback_type in ("float32", "int32") else 1
         try:
             measured = {
-                n: decode_value([image[getattr(r, n) + i] for i in range(w)], r.feedback_type, r.word_order, r.feedback_scale)
+                n: decode_value([image[getattr(r, n) + i] for i in range(w)], r.feedback_type, r.word_order, r.scale_of(n))
                 for n in INPUT_MEASURED
             }
             words = {n: int(image[getattr(r, n)]) for n in INPUT_UINT16}

@@ -149,13 +149,23 @@ def test_wrong_unit_id_is_named(plc):
         open_link(plc.url.replace("unit=1", "unit=7"), RIG).open()
 
 
-def test_registers_the_plc_does_not_serve_give_exception_2_with_a_hint(plc):
-    served = list(RIG.registers.extra_inputs)
-    more = served + ["hoist_torque_Nm"]  # one more than the emulated PLC serves
-    rig = parse_rig(f"[registers]\nextra_inputs = {more!r}\n".replace("'", '"'), "bench.toml")
-    with pytest.raises(ModbusExceptionError, match="exception 2 .illegal data address.*extra_inputs") as info:
+def test_core_registers_the_plc_does_not_serve_give_exception_2_with_a_hint(plc):
+    rig = parse_rig("[registers]\ncycle_counter = 40\n", "bench.toml")  # not served by the PLC
+    with pytest.raises(ModbusExceptionError, match="exception 2 .illegal data address.*registers. map") as info:
         open_link(plc.url, rig).open()
     assert info.value.code == 2
+
+
+def test_extras_the_plc_does_not_serve_are_dropped_once_at_open_and_said(plc):
+    more = list(RIG.registers.extra_inputs) + ["hoist_torque_Nm"]  # one more than the emulated PLC serves
+    rig = parse_rig(f"[registers]\nextra_inputs = {more!r}\n".replace("'", '"'), "bench.toml")
+    with open_link(plc.url, rig) as link:
+        fb = link.read()
+        assert fb.extra == {} and fb.cycle_counter > 0
+        assert len(link.notices) == 1 and "input registers 12..25" in link.notices[0]
+        assert "exception 2" in link.notices[0] and "hoist_torque_Nm" in link.notices[0]
+    with open_link(plc.url, RIG) as link:  # the extras it serves are read
+        assert link.notices == [] and set(link.read().extra) == set(RIG.registers.extra_inputs)
 
 
 def test_out_of_range_setpoints_refused_by_the_link_and_by_the_plc(plc):

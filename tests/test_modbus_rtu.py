@@ -106,10 +106,44 @@ def test_rtu_wrong_unit_and_missing_port(rtu_plc, tmp_path):
     ("modbus-rtu:///dev/ttyX?parity=Q", "parity"),
     ("modbus-rtu:///dev/ttyX?baud=fast", "baud"),
     ("modbus-rtu:///dev/ttyX?speed=9600", "unknown option"),
-    ("modbus-tcp://127.0.0.1:502?unit=300", "unit 300"),
+    ("modbus-tcp://127.0.0.1:502?unit=300", "unit=300 is outside 0..255"),
     ("modbus-tcp://:502", "no host"),
     ("modbus-tcp://127.0.0.1:502?timeout=soon", "timeout='soon' is not a number"),
 ])
 def test_bad_link_urls_are_named(url, message):
     with pytest.raises(LinkError, match=message):
         open_link(url, RIG)
+
+
+# Options outside their bounds: each refused before anything opens, one line naming the option
+# (these used to hang, give tracebacks, or silently become port 502).
+@pytest.mark.parametrize("url, message", [
+    ("modbus-tcp://127.0.0.1:502?retries=1000000", r"retries=1000000 is outside 0\.\.10"),
+    ("modbus-tcp://127.0.0.1:502?retries=-1", r"retries=-1 is outside"),
+    ("modbus-tcp://127.0.0.1:502?timeout=nan", r"timeout=nan is outside 0\.001\.\.60 s"),
+    ("modbus-tcp://127.0.0.1:502?timeout=inf", r"timeout=inf is outside"),
+    ("modbus-tcp://127.0.0.1:502?timeout=1e308", r"timeout=1e308 is outside"),
+    ("modbus-tcp://127.0.0.1:502?timeout=0", r"timeout=0 is outside"),
+    ("modbus-tcp://[::1:502", r"not a valid URL .*IPv6"),
+    ("modbus-tcp://127.0.0.1:0", r"port 0 is outside 1\.\.65535"),
+    ("modbus-tcp://127.0.0.1:99999", r"not a valid URL"),
+    ("modbus-tcp://127.0.0.1:http", r"not a valid URL"),
+    ("modbus-rtu:///dev/null?baud=0", r"baud=0 is outside 50\.\.4e\+06 bit/s"),
+    ("modbus-rtu:///dev/null?baud=-9600", r"baud=-9600 is outside"),
+    ("modbus-rtu:///dev/null?stopbits=3", r"stopbits=3 is outside 1\.\.2"),
+    ("modbus-rtu:///dev/null?unit=1.5", r"unit='1\.5' is not an integer"),
+])
+def test_link_url_options_out_of_bounds_are_one_line_errors(url, message):
+    with pytest.raises(LinkError, match=message) as info:
+        open_link(url, RIG)
+    assert "\n" not in str(info.value)
+
+
+def test_cli_prints_the_bounded_option_without_a_traceback(capsys):
+    from hil.cli import main
+
+    t0 = time.monotonic()
+    assert main(["link", "check", "modbus-tcp://127.0.0.1:502?retries=1000000"]) == 2
+    err = capsys.readouterr().err
+    assert time.monotonic() - t0 < 5  # refused at once, not a million retries
+    assert err.count("\n") == 1 and "retries=1000000" in err and "Traceback" not in err

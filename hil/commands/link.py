@@ -82,6 +82,7 @@ def _check(args) -> int:
         "crowd_force_N": fb.crowd_force_N,
         "extra": fb.extra,
         "read_rtt_ms": rtt_s * 1e3,
+        "notices": list(link.notices),
     }
     if args.json:
         # A register that holds no number yet (0xFFFF 0xFFFF is a float32 NaN) is null in JSON.
@@ -90,6 +91,8 @@ def _check(args) -> int:
         print(json.dumps(report, indent=2, allow_nan=False, default=float))
     else:
         print(f"{args.url}: answered in {rtt_s * 1e3:.2f} ms")
+        for notice in link.notices:
+            print(f"  note: {notice}")
         print(f"  status word   0x{fb.status_word:04x}  ({', '.join(report['status']) or 'no bits set'})")
         print(f"  fault code    {fb.fault_code} ({report['fault']})")
         print(f"  heartbeat echo {fb.heartbeat_echo}   PLC cycle counter {fb.cycle_counter}")
