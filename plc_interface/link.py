@@ -12,7 +12,6 @@ import abc
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
-from urllib.parse import urlsplit
 
 from planner.errors import UserError
 
