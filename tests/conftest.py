@@ -11,3 +11,37 @@ def fmu_path(tmp_path_factory):
     from fmu.build import build_fmu
 
     return build_fmu(tmp_path_factory.mktemp("fmu"))
+
+
+@pytest.fixture(scope="session")
+def core_plc_exe(tmp_path_factory):
+    """tests/data/core_plc.c compiled: an independent PLC on libmodbus (C) that serves only the
+    core map, in a layout given on its command line (see the file's header)."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    exe = tmp_path_factory.mktemp("core_plc") / "core_plc"
+    cc = shutil.which("gcc") or shutil.which("cc")
+    assert cc, "a C compiler is needed (make sysdeps installs gcc and libmodbus-dev)"
+    src = Path(__file__).parent / "data" / "core_plc.c"
+    subprocess.run([cc, "-O1", "-o", str(exe), str(src), "-lmodbus", "-lm"], check=True, capture_output=True)
+    return exe
+
+
+@pytest.fixture
+def core_plc(core_plc_exe):
+    """Start the independent PLC: `core_plc(*options)` -> its port; stopped by its PID afterwards."""
+    import subprocess
+
+    procs = []
+
+    def start(*options: str) -> int:
+        proc = subprocess.Popen([str(core_plc_exe), "0", *options], stdout=subprocess.PIPE, text=True)
+        procs.append(proc)
+        return int(proc.stdout.readline().split()[1])
+
+    yield start
+    for proc in procs:
+        proc.kill()
+        proc.wait(5)

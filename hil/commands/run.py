@@ -37,7 +37,9 @@ def print_limited_metrics(comp, stream=None) -> None:
             print(f"  {m.status:4}  {m.name:28} {m.value_text():>12} {m.unit:7} limit {m.limit:g}{note}", file=stream)
 
 
-def print_session(result, stream=sys.stdout) -> None:
+def print_session(result, stream=None) -> None:
+    # stream None: the sys.stdout of the call, not the one at import (a captured or replaced stdout).
+    stream = stream if stream is not None else sys.stdout
     r = result.run
     t = r.timing_summary()
     print(f"run: {r.outcome} after {r.cycles} cycles: {r.message}", file=stream)
