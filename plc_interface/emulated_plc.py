@@ -45,6 +45,7 @@ quiet_pymodbus()
 FC_READ_HOLDING = 3
 FC_READ_INPUT = 4
 WRITE_FCS = (6, 16, 23)
+BIT_FCS = (1, 2, 5, 15)  # coils and discrete inputs: the map defines none
 
 
 class EmulatedPlcError(UserError, RuntimeError):
@@ -152,7 +153,7 @@ class EmulatedPLC:
     def _device(self) -> SimDevice:
         holding = [SimData(a, count=w, values=0, datatype=DataType.REGISTERS) for _n, a, w in self.codec.registers.holding_layout()]
         inputs = [SimData(a, count=w, values=0, datatype=DataType.REGISTERS) for _n, a, w in self.codec.registers.input_layout()]
-        coils = [SimData(0, values=0, datatype=DataType.BITS)]  # pymodbus needs one; unused
+        coils = [SimData(0, values=0, datatype=DataType.BITS)]  # pymodbus needs one; the hook refuses it
         return SimDevice(
             id=self.unit_id,
             simdata=(coils, list(coils), holding, inputs),
@@ -169,7 +170,11 @@ class EmulatedPLC:
         return SimDevice(id=0, simdata=[SimData(0, count=65535, values=0, datatype=DataType.REGISTERS)], action=refuse)
 
     async def _on_access(self, function_code, start_address, address, count, registers, set_values):
-        """Write hook: refuse setpoint values above plc.setpoint_max_mA (exception 3)."""
+        """Access hook: coils and discrete inputs are not in the map (exception 2, as
+        docs/registers.md says of every undefined address); refuse setpoint values above
+        plc.setpoint_max_mA (exception 3)."""
+        if function_code in BIT_FCS:
+            return ExcCodes.ILLEGAL_ADDRESS
         if function_code not in WRITE_FCS or not set_values:
             return None
         r = self.codec.registers

@@ -212,3 +212,27 @@ def test_a_heartbeat_without_a_write_goes_out_on_its_own(plc):
         assert link.read_holding()[1] == 0
         hb = link.heartbeat()  # no write since the last heartbeat: sent now
         assert link.read_holding() == (Setpoints(1.0, 2.0, 0), hb)
+
+
+def test_coils_discrete_inputs_and_undefined_registers_give_exception_2(plc):
+    # docs/registers.md: the map defines no coils or discrete inputs; every undefined address is
+    # exception 2. Coil 0 and discrete input 0 used to answer reads and accept writes.
+    raw = ModbusTcpClient("127.0.0.1", port=plc.address[1], timeout=1)
+    assert raw.connect()
+    try:
+        answers = {
+            "read coil 0": raw.read_coils(0, count=1, device_id=1),
+            "read discrete input 0": raw.read_discrete_inputs(0, count=1, device_id=1),
+            "write coil 0": raw.write_coil(0, True, device_id=1),
+            "write coils 0-1": raw.write_coils(0, [True, False], device_id=1),
+            "read holding 4": raw.read_holding_registers(4, count=1, device_id=1),
+            "write holding 4": raw.write_register(4, 1, device_id=1),
+            "read input 24": raw.read_input_registers(24, count=1, device_id=1),
+        }
+        for what, rr in answers.items():
+            assert rr.isError() and rr.exception_code == 2, what
+        assert raw.read_coils(0, count=1, device_id=1).isError()  # the write above changed nothing
+        ok = raw.read_holding_registers(0, count=4, device_id=1)
+        assert not ok.isError() and len(ok.registers) == 4  # the map itself still answers
+    finally:
+        raw.close()
