@@ -4,6 +4,10 @@
 rig file. A rig file may be partial: its tables are merged key by key over the default, so a
 bench only writes what differs. Unknown keys, wrong types and out-of-range values raise
 `RigError` naming the file and the key (for example `rig.toml: drives.hoist.gear_ratio: ...`).
+
+Presets are rig fragments shipped in `hil/presets/` for the PLCs people bench with (an S7
+MB_SERVER, CODESYS, scaled integers, ...): `load_rig("preset:s7-mb-server")`, listed by
+`hil rig presets`, documented in docs/presets.md. A preset merges over the default like any file.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from planner.params import (
 from plc_interface.registers import Plc, RegisterMap
 
 DEFAULT_NAME = "default_rig.toml"
+PRESET_PREFIX = "preset:"
 
 
 class RigError(UserError, ValueError):
@@ -121,10 +126,37 @@ def parse_rig(text: str, label: str = "<rig>", *, merge_default: bool = True) ->
     )
 
 
+def _presets_dir():
+    return resources.files("hil").joinpath("presets")
+
+
+def preset_names() -> list[str]:
+    """Names of the shipped presets (`preset:NAME`)."""
+    return sorted(p.name[:-5] for p in _presets_dir().iterdir() if p.name.endswith(".toml"))
+
+
+def preset_text(name: str) -> str:
+    """The TOML of one preset; RigError listing the known ones if there is no such preset."""
+    if name not in preset_names():
+        raise RigError(f"{PRESET_PREFIX}{name}: no such preset; known: {', '.join(preset_names())}")
+    return _presets_dir().joinpath(f"{name}.toml").read_text(encoding="utf-8")
+
+
+def preset_summary(name: str) -> str:
+    """The first comment line of a preset (what PLC it describes)."""
+    for line in preset_text(name).splitlines():
+        if line.startswith("#"):
+            return line.lstrip("# ").strip()
+    return ""
+
+
 def load_rig(path: str | Path | None = None, *, merge_default: bool = True) -> Rig:
-    """Load the rig file at `path`, or the embedded default when `path` is None."""
+    """Load the rig file at `path` (or `preset:NAME`), or the embedded default when `path` is None."""
     if path is None:
         return parse_rig(default_rig_text(), "<embedded default>", merge_default=False)
+    if str(path).startswith(PRESET_PREFIX):
+        name = str(path)[len(PRESET_PREFIX):]
+        return parse_rig(preset_text(name), f"{PRESET_PREFIX}{name}", merge_default=merge_default)
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")

@@ -93,7 +93,7 @@ def load_scenario(path: str | Path | None = None, *, link: str | None = None,
         q = Path(value)
         return q if q.is_absolute() else base / q
 
-    rig_file = Path(rig_path) if rig_path else resolve(body.rig)
+    rig_file = rig_path or (body.rig if body.rig.startswith("preset:") else resolve(body.rig))
     rig = load_rig(rig_file)
     try:
         limits = Comparison.model_validate({**rig.comparison.model_dump(), **sf.limits})

@@ -1,8 +1,8 @@
-"""`hil rig show [--rig FILE]` and `hil rig check FILE`."""
+"""`hil rig show [--rig FILE]`, `hil rig check FILE` and `hil rig presets [NAME]`."""
 
 from __future__ import annotations
 
-from hil.rig import load_rig
+from hil.rig import PRESET_PREFIX, load_rig, preset_names, preset_summary, preset_text
 
 
 def register(sub) -> None:
@@ -14,6 +14,9 @@ def register(sub) -> None:
     check = rs.add_parser("check", help="validate a rig file; exit 0 if it is usable")
     check.add_argument("file", metavar="FILE")
     check.set_defaults(func=_check)
+    pre = rs.add_parser("presets", help="list the shipped PLC presets (use as --rig preset:NAME), or print one")
+    pre.add_argument("name", nargs="?", metavar="NAME", help="print this preset's TOML (a fragment to copy)")
+    pre.set_defaults(func=_presets)
 
 
 def _show(args) -> int:
@@ -26,4 +29,16 @@ def _show(args) -> int:
 def _check(args) -> int:
     rig = load_rig(args.file)
     print(f"{rig.source}: OK (sha256 {rig.sha256[:12]})")
+    return 0
+
+
+def _presets(args) -> int:
+    if args.name:
+        text = preset_text(args.name)
+        load_rig(PRESET_PREFIX + args.name)  # a shipped preset must load; say so here if it does not
+        print(text, end="")
+        return 0
+    for name in preset_names():
+        print(f"{PRESET_PREFIX}{name:<22} {preset_summary(name)}")
+    print("use: --rig preset:NAME (or copy `hil rig presets NAME` into your rig file); docs/presets.md")
     return 0

@@ -12,9 +12,10 @@
  *   sp=N                 first holding register of the setpoints (hoist, crowd, control, heartbeat)
  *   fb=N                 first register of the feedback (4 measured values, then status, fault,
  *                        heartbeat echo, cycle counter)
- *   type=float32|int32|int16   measured values' type; scale=K counts per rpm / per N (integers)
+ *   type=float32|int32|int16   measured values' type; scale=K counts per rpm (integers),
+ *                        fscale=K counts per N of the forces (default: scale)
  *   order=big|little     32-bit word order
- *   unit=N               the unit id answered (others: exception 11); 255 = any
+ *   unit=N|any           the unit id answered (others: exception 11)
  *   spunit=uA|counts     setpoints in microamps or analog-output counts (27648 at 20 mA)
  *
  * usage: core_plc PORT [key=value ...]   (PORT 0 = a free port; prints "port N" when listening)
@@ -47,7 +48,7 @@ static const double FULL_RPM[2] = {1460.0, 1430.0};
 
 static int fb_holding = 0, sp0 = 0, fb0 = 0, width = 2, little = 0, unit = 1, counts = 0;
 static char type[16] = "float32";
-static double scale = 1.0;
+static double scale = 1.0, fscale = -1.0;
 
 static double now_s(void)
 {
@@ -63,7 +64,7 @@ static void put32(uint16_t *regs, uint32_t bits)
     regs[1] = little ? hi : lo;
 }
 
-static void put_value(uint16_t *regs, double v)
+static void put_value(uint16_t *regs, double v, double scale)
 {
     if (strcmp(type, "float32") == 0) {
         float f = (float)v;
@@ -99,7 +100,8 @@ int main(int argc, char **argv)
         else if (!strcmp(k, "type")) snprintf(type, sizeof type, "%s", v);
         else if (!strcmp(k, "scale")) scale = atof(v);
         else if (!strcmp(k, "order")) little = !strcmp(v, "little");
-        else if (!strcmp(k, "unit")) unit = atoi(v);
+        else if (!strcmp(k, "fscale")) fscale = atof(v);
+        else if (!strcmp(k, "unit")) unit = strcmp(v, "any") ? atoi(v) : -1;
         else if (!strcmp(k, "spunit")) counts = !strcmp(v, "counts");
         else {
             fprintf(stderr, "unknown option %s\n", k);
@@ -107,6 +109,8 @@ int main(int argc, char **argv)
         }
     }
     width = strcmp(type, "int16") == 0 ? 1 : 2;
+    if (fscale < 0)
+        fscale = scale;
     int nfb = 4 * width + 4;
     /* One range per table (libmodbus answers exception 2 outside it). With the feedback in holding
      * registers the setpoints and the feedback share one block (one S7 data block). */
@@ -135,10 +139,9 @@ int main(int argc, char **argv)
     struct sockaddr_in addr;
     socklen_t len = sizeof addr;
     getsockname(server, (struct sockaddr *)&addr, &len);
-    printf("port %d\n", ntohs(addr.sin_port));
-    fflush(stdout);
-
-    double speed[2] = {0, 0}, next = now_s() + CYCLE_S, hb_change = now_s();
+    /* The port is announced after the first scan, so the first read already sees a running PLC. */
+    int announced = 0;
+    double speed[2] = {0, 0}, next = now_s(), hb_change = now_s();
     int fault = 0, prev_cw = 0, state_running = 0, armed = 0;
     uint16_t counter = 0, last_hb = 0;
     fd_set clients;
@@ -168,7 +171,7 @@ int main(int argc, char **argv)
                 modbus_set_socket(ctx, fd);
                 int rc = modbus_receive(ctx, query);
                 if (rc > 0) {
-                    if (unit != 255 && query[6] != unit)
+                    if (unit >= 0 && query[6] != unit)
                         modbus_reply_exception(ctx, query, MODBUS_EXCEPTION_GATEWAY_TARGET);
                     else
                         modbus_reply(ctx, query, rc, map);
@@ -205,8 +208,8 @@ int main(int argc, char **argv)
         }
         double force[2] = {4000.0 + 3.0 * speed[0], 2.0 * speed[1]};
         for (int m = 0; m < 2; m++) {
-            put_value(fbtab + m * width, speed[m]);
-            put_value(fbtab + (2 + m) * width, force[m]);
+            put_value(fbtab + m * width, speed[m], scale);
+            put_value(fbtab + (2 + m) * width, force[m], fscale);
         }
         uint16_t status = fault ? ST_FAULT | (fault == 1 ? ST_WATCHDOG : 0) : ST_READY;
         status |= state_running ? ST_RUNNING : ST_STOPPED;
@@ -214,6 +217,11 @@ int main(int argc, char **argv)
         fbtab[4 * width + 1] = fault;
         fbtab[4 * width + 2] = hb;
         fbtab[4 * width + 3] = ++counter;
+        if (!announced) {
+            printf("port %d\n", ntohs(addr.sin_port));
+            fflush(stdout);
+            announced = 1;
+        }
     }
     modbus_mapping_free(map);
     modbus_free(ctx);
