@@ -138,7 +138,7 @@ class Runner:
             )
         if cycle_s <= 0:
             raise RunnerError(f"cycle time must be positive, got {cycle_s}")
-        plant_step = getattr(link, "cycle_s", None)
+        plant_step = link.plant_step_s
         if link.lockstep and plant_step and abs(plant_step - cycle_s) > 1e-12:
             # A lock-step plant advances one step per cycle: a mismatch would replay the dig too fast or slow.
             raise RunnerError(f"link {link.scheme}: its plant steps {plant_step:g} s a cycle but the runner "
@@ -178,9 +178,7 @@ class Runner:
         self.rec.event(self.wall_ns(), kind, message, level=level, t_s=t_s)
 
     def _cycle_io(self, sp: Setpoints) -> tuple[int, Feedback]:
-        self.link.write(sp)
-        hb = self.link.heartbeat()
-        return hb, self.link.read()
+        return self.link.cycle(sp)
 
     def _safe_stop(self, t_s: float, why: str) -> None:
         try:

@@ -8,7 +8,9 @@ URL options: `hoist_node` (1) and `crowd_node` (2), the drives' node ids; `maste
 the bench's own id in its heartbeat; `bitrate` (bit/s, passed to python-can); `timeout` (s, the
 rig's `plc.timeout_s`); `lockstep` (1 on the virtual bus, whose emulated drives step the plant
 per SYNC, else 0); `emulate=1` starts the emulated drives and their FMU plant in this process
-(the plan's `surface` and `start_yz_m`, and `fmu_path`, come as keyword arguments).
+(`cia402_drive.InProcessDrives`; the plan's `surface` and `start_yz_m`, and `fmu_path`, come
+from the LinkContext). The link itself is only the master: the emulation is a separate object it
+starts at open and stops at close.
 
 Connect (`open`, each step bounded by the timeout): enter pre-operational, read the device type
 (0x1000 must be a CiA 402 device), the supported modes (0x6502 must offer vl), set the mode of
@@ -51,21 +53,15 @@ from planner.signal import full_scale_rpm, mA_to_rpm
 from plc_interface import cia402
 from plc_interface.cia402 import DRIVES, State, eds_path
 from plc_interface.link import (
-    CTRL_ENABLE,
-    CTRL_FAULT_RESET,
-    CTRL_RUN,
-    CTRL_STOP,
-    STATUS_FAULT,
-    STATUS_READY,
-    STATUS_RUNNING,
-    STATUS_STOPPED,
-    STATUS_WATCHDOG,
+    Control,
     Feedback,
     Link,
+    LinkContext,
     LinkError,
     LinkLost,
     LinkTimeout,
     Setpoints,
+    Status,
     register_link,
 )
 
@@ -97,13 +93,14 @@ class CanopenLink(Link):
 
     def __init__(self, rig: Rig, *, interface: str, channel: str, hoist_node: int = 1, crowd_node: int = 2,
                  master_node: int = DEFAULT_MASTER_NODE, bitrate: int | None = None,
-                 timeout_s: float | None = None, lockstep: bool | None = None, emulate: bool = False,
-                 surface=None, start_yz_m=None, fmu_path=None, cycle_s: float | None = None):
-        super().__init__()
-        # With ?emulate=1 the plant is in this process and steps once per cycle: at the runner's
-        # cycle (the runner checks `cycle_s` of a lock-step link against its own).
-        self._plant_step_s = cycle_s or rig.plc.cycle_s
-        self.cycle_s = self._plant_step_s if emulate else None
+                 timeout_s: float | None = None, lockstep: bool | None = None, emulation=None):
+        """emulation: an object with start()/stop() and `step_s` (cia402_drive.InProcessDrives)
+        that brings up emulated drives when the link opens; None for real drives."""
+        super().__init__(rig)
+        # With an in-process emulation the plant steps once per cycle, by the emulation's step
+        # (the runner checks `plant_step_s` of a lock-step link against its own cycle).
+        self.emulation = emulation
+        self.cycle_s = emulation.step_s if emulation is not None else None
         ids = {"hoist_node": hoist_node, "crowd_node": crowd_node, "master_node": master_node}
         for key, value in ids.items():
             if not 1 <= value <= 127:
@@ -112,15 +109,12 @@ class CanopenLink(Link):
             raise LinkError(f"canopen link: hoist, crowd and master need three different node ids, got {ids}")
         if not interface or not channel:
             raise LinkError("canopen link: the URL needs an interface and a channel: canopen://virtual/hil0")
-        self.rig = rig
         self.interface, self.channel, self.bitrate = interface, channel, bitrate
         self.node_ids = {"hoist": hoist_node, "crowd": crowd_node}
         self.master_node = master_node
         self.timeout_s = float(timeout_s if timeout_s is not None else rig.plc.timeout_s)
         # On a virtual bus the drives are emulated and step once per SYNC: the plant is lock-step.
         self._lockstep = (interface == "virtual") if lockstep is None else lockstep
-        self.emulate = emulate
-        self._plant_args = (surface, start_yz_m, fmu_path)
         self.where = f"{interface}/{channel}"
         self.network: canopen.Network | None = None
         self.nodes: dict[str, canopen.RemoteNode] = {}
@@ -137,8 +131,6 @@ class CanopenLink(Link):
         self._rx_last_s = 0.0
         self._hb_period_s = max(rig.plc.watchdog_s / 4.0, 0.001)
         self._hb_sent_s = -math.inf
-        self._emulated = None
-        self._plant = None
         self._prev_sample: dict[str, tuple[float, int, float]] = {}
         self._sync_s = 0.0  # perf_counter time of the last SYNC sent
         self.basic: dict[str, bool] = {d: False for d in DRIVES}  # drive lacks 0x2100-0x2102
@@ -146,7 +138,8 @@ class CanopenLink(Link):
 
     # -- construction ----------------------------------------------------------------------------
     @classmethod
-    def from_url(cls, url: str, rig: Rig, **kw) -> CanopenLink:
+    def from_url(cls, url: str, ctx: LinkContext) -> CanopenLink:
+        rig = ctx.rig
         parts = urlsplit(url)
         interface = parts.netloc
         channel = parts.path[1:] if parts.path.startswith("/") else parts.path
@@ -168,13 +161,13 @@ class CanopenLink(Link):
                             "of seconds") from None
         if "lockstep" in q:
             args["lockstep"] = _bool(q["lockstep"], "lockstep")
-        if "emulate" in q:
-            args["emulate"] = _bool(q["emulate"], "emulate")
-        for key in ("surface", "start_yz_m", "fmu_path", "cycle_s"):
-            if key in kw:
-                args[key] = kw.pop(key)
-        if kw:
-            raise LinkError(f"canopen link: unexpected argument(s) {', '.join(sorted(kw))}")
+        if "emulate" in q and _bool(q["emulate"], "emulate"):
+            from plc_interface.cia402_drive import InProcessDrives
+
+            args["emulation"] = InProcessDrives(
+                rig, interface=interface, channel=channel, hoist_node=args.get("hoist_node", 1),
+                crowd_node=args.get("crowd_node", 2), bitrate=args.get("bitrate"), surface=ctx.surface,
+                start_yz_m=ctx.start_yz_m, fmu_path=ctx.fmu_path, step_s=ctx.cycle_s or rig.plc.cycle_s)
         return cls(rig, interface=interface, channel=channel, **args)
 
     @property
@@ -188,11 +181,11 @@ class CanopenLink(Link):
     def open(self) -> None:
         if self.network is not None:
             return
-        if self.emulate:
+        if self.emulation is not None:
             try:
-                self._start_emulation()
+                self.emulation.start()
             except BaseException:
-                self._stop_emulation()
+                self.emulation.stop()
                 raise
         kw: dict = {"interface": self.interface, "channel": self.channel}
         if self.interface == "virtual":
@@ -270,28 +263,9 @@ class CanopenLink(Link):
 
         return on_emcy
 
-    def _start_emulation(self) -> None:
-        # `?emulate=1` (virtual bus): the drives and their FMU plant in this process, for a bench
-        # rehearsal with `hil run` alone.
-        from fmu.plant import ShovelPlant, ensure_fmu
-        from plc_interface.cia402_drive import EmulatedDrives
-
-        surface, start_yz_m, fmu_path = self._plant_args
-        plant = ShovelPlant(fmu_path or ensure_fmu(), self.rig, surface=surface, start_yz_m=start_yz_m,
-                            step_s=self._plant_step_s)
-        self._plant = plant
-        self._emulated = EmulatedDrives(self.rig, plant, channel=self.channel, interface=self.interface,
-                                        hoist_node=self.node_ids["hoist"], crowd_node=self.node_ids["crowd"],
-                                        bitrate=self.bitrate)
-        self._emulated.start()
-
     def _stop_emulation(self) -> None:
-        emu, self._emulated = self._emulated, None
-        plant, self._plant = self._plant, None
-        if emu is not None:
-            emu.stop()
-        if plant is not None:
-            plant.close()
+        if self.emulation is not None:
+            self.emulation.stop()
 
     # -- configuration by SDO --------------------------------------------------------------------
     def _sdo_read(self, drive: str, index: int, subindex: int | None = None) -> int:
@@ -408,18 +382,18 @@ class CanopenLink(Link):
     def _controlword(self, drive: str, control_word: int) -> int:
         """The CiA 402 command that moves `drive` one transition towards `control_word`."""
         state = self.states[drive]
-        if control_word & CTRL_FAULT_RESET and state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+        if control_word & Control.FAULT_RESET and state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
             # Fault reset acts on the rising edge of bit 7: if it was high last cycle, drop it first.
             return 0 if self.sent_controlword[drive] & cia402.CW_FAULT_RESET else cia402.CMD_FAULT_RESET
-        if control_word & CTRL_STOP:
+        if control_word & Control.STOP:
             return cia402.CMD_QUICK_STOP
-        if control_word & CTRL_ENABLE and control_word & CTRL_RUN:
+        if control_word & Control.ENABLE and control_word & Control.RUN:
             walk = {
                 State.SWITCH_ON_DISABLED: cia402.CMD_SHUTDOWN,
                 State.READY_TO_SWITCH_ON: cia402.CMD_SWITCH_ON,
             }
             return walk.get(state, cia402.CMD_ENABLE_OPERATION_VL)
-        if control_word & CTRL_ENABLE:
+        if control_word & Control.ENABLE:
             return cia402.CMD_SHUTDOWN if state is State.SWITCH_ON_DISABLED else cia402.CMD_SWITCH_ON
         return cia402.CMD_SHUTDOWN
 
@@ -538,15 +512,15 @@ class CanopenLink(Link):
         faulted = any(s in (State.FAULT, State.FAULT_REACTION_ACTIVE) for s in states)
         status = 0
         if faulted:
-            status |= STATUS_FAULT
+            status |= Status.FAULT
         if cia402.ERR_HEARTBEAT in (h["err"], c["err"]):
-            status |= STATUS_WATCHDOG
+            status |= Status.WATCHDOG
         if all(s in (State.SWITCHED_ON, State.OPERATION_ENABLED) for s in states):
-            status |= STATUS_READY
+            status |= Status.READY
         if all(s is State.OPERATION_ENABLED for s in states):
-            status |= STATUS_RUNNING
+            status |= Status.RUNNING
         if not faulted and not any(s in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE) for s in states):
-            status |= STATUS_STOPPED
+            status |= Status.STOPPED
         extra = {}
         for drive, v in vals.items():
             extra[f"{drive}_torque_Nm"] = v["torque"]
@@ -572,10 +546,10 @@ class CanopenLink(Link):
         self._need_open()
         deadline = time.monotonic() + MAX_STOP_S
         while True:
-            self.write(Setpoints(0.0, 0.0, CTRL_STOP))
+            self.write(Setpoints(self.zero_mA, self.zero_mA, Control.STOP))
             self.heartbeat()
             fb = self.read()
-            if fb.status_word & (STATUS_STOPPED | STATUS_FAULT):
+            if fb.status_word & (Status.STOPPED | Status.FAULT):
                 return
             if time.monotonic() > deadline:
                 raise LinkError(f"canopen link: the drives on {self.where} did not come to rest within "

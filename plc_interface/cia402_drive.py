@@ -473,3 +473,38 @@ class EmulatedDrives:
             if envelope:
                 d.trip(cia402.ERR_ENVELOPE, "the plant reports a geometry fault (dipper outside its envelope)")
             d.after_step()
+
+
+class InProcessDrives:
+    """The emulated hoist and crowd drives and their FMU plant in this process: what
+    `canopen://virtual/hil0?emulate=1` brings up, so a CANopen bench can be rehearsed with `hil run`
+    alone. The link starts it at open and stops it at close; it is not part of the link."""
+
+    def __init__(self, rig: Rig, *, interface: str, channel: str, hoist_node: int = 1, crowd_node: int = 2,
+                 bitrate: int | None = None, surface=None, start_yz_m=None, fmu_path=None,
+                 step_s: float | None = None):
+        self.rig = rig
+        self.step_s = step_s or rig.plc.cycle_s  # one plant step per SYNC
+        self._bus = dict(interface=interface, channel=channel, hoist_node=hoist_node, crowd_node=crowd_node,
+                         bitrate=bitrate)
+        self._plant_args = (surface, start_yz_m, fmu_path)
+        self.plant = None
+        self.drives: EmulatedDrives | None = None
+
+    def start(self) -> None:
+        from fmu.plant import ShovelPlant, ensure_fmu
+
+        surface, start_yz_m, fmu_path = self._plant_args
+        self.plant = ShovelPlant(fmu_path or ensure_fmu(), self.rig, surface=surface, start_yz_m=start_yz_m,
+                                 step_s=self.step_s)
+        self.drives = EmulatedDrives(self.rig, self.plant, **self._bus)
+        self.drives.start()
+
+    def stop(self) -> None:
+        """Stop the drives and close the plant. Safe to call twice, or after a failed start."""
+        drives, self.drives = self.drives, None
+        plant, self.plant = self.plant, None
+        if drives is not None:
+            drives.stop()
+        if plant is not None:
+            plant.close()

@@ -7,10 +7,10 @@ exactly as over Modbus; the feedback comes back as float64 with every plant outp
 `Feedback.extra` (teeth pose, volume, fill factor, torques, energies).
 
 URLs: `fmu:` (the project's FMU, built on first use) or `fmu:PATH/TO/ShovelDrive.fmu`.
-open_link() passes the plan's `surface=` (planner.surface.Surface) and `start_yz_m=(y, z)`;
+From the LinkContext: the plan's `surface` (planner.surface.Surface) and `start_yz_m=(y, z)`;
 without a surface the plant has no pile (free motion, no resistance), without a start pose it
-starts at the rig's dig.start_y_m/start_z_m. `cycle_s=` sets the scan (= plant step) length
-when the runner's cycle differs from plc.cycle_s.
+starts at the rig's dig.start_y_m/start_z_m. `cycle_s` sets the scan (= plant step) length
+when the runner's cycle differs from plc.cycle_s; `plant_factory` replaces the FMU.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from planner.errors import UserError
-from plc_interface.link import CTRL_STOP, Feedback, Link, LinkError, Setpoints, register_link
+from plc_interface.link import Control, Feedback, Link, LinkContext, LinkError, Setpoints, register_link
 from plc_interface.plc_logic import PlcLogic
 from plc_interface.regmap import RegisterCodec
 
@@ -55,8 +55,7 @@ class FmuLink(Link):
 
     def __init__(self, rig: Rig, plant_factory: Callable[[], Any], *, url: str = "fmu:",
                  plant_fault_mask: int | None = None, cycle_s: float | None = None):
-        super().__init__()
-        self.rig = rig
+        super().__init__(rig)
         self.url = url
         self.codec = RegisterCodec.from_rig(rig)
         self.cycle_s = cycle_s or rig.plc.cycle_s
@@ -66,21 +65,20 @@ class FmuLink(Link):
         self.plant = None
         self.logic: PlcLogic | None = None
         z = rig.signal.zero_mA
-        self._command = Setpoints(z, z, CTRL_STOP)
+        self._command = Setpoints(z, z, Control.STOP)
         self.scans = 0
 
     @classmethod
-    def from_url(cls, url: str, rig: Rig, *, surface=None, start_yz_m=None, cycle_s: float | None = None,
-                 plant_factory=None, **_other) -> FmuLink:
-        """`cycle_s`: the runner's cycle when it differs from plc.cycle_s (one scan = one plant
-        step of this length)."""
+    def from_url(cls, url: str, ctx: LinkContext) -> FmuLink:
+        """`ctx.cycle_s`: the runner's cycle when it differs from plc.cycle_s (one scan = one
+        plant step of this length). The URL's path, else ctx.fmu_path, names the FMU."""
         rest = url.split(":", 1)[1] if ":" in url else ""
         if rest.startswith("//"):
             rest = rest[2:]
-        fmu_path = rest or None
-        if plant_factory is None:
-            plant_factory = fmu_plant_factory(rig, fmu_path, surface, start_yz_m, step_s=cycle_s)
-        return cls(rig, plant_factory, url=url, cycle_s=cycle_s)
+        fmu_path = rest or ctx.fmu_path
+        factory = ctx.plant_factory or fmu_plant_factory(ctx.rig, fmu_path, ctx.surface, ctx.start_yz_m,
+                                                        step_s=ctx.cycle_s)
+        return cls(ctx.rig, factory, url=url, cycle_s=ctx.cycle_s)
 
     # -- lifecycle ------------------------------------------------------------------------------
     def open(self) -> None:
@@ -130,8 +128,7 @@ class FmuLink(Link):
         return result.feedback
 
     def stop(self) -> None:
-        z = self.rig.signal.zero_mA
-        self.write(Setpoints(z, z, CTRL_STOP))
+        super().stop()
         if self.logic is not None:
             self.read()  # the stop takes effect in a scan, as it would on a PLC
 

@@ -36,9 +36,9 @@ from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOEx
 from pymodbus.framer import FramerType
 
 from plc_interface.link import (
-    CTRL_STOP,
     Feedback,
     Link,
+    LinkContext,
     LinkError,
     LinkLost,
     LinkTimeout,
@@ -136,9 +136,8 @@ class ModbusLink(Link):
     """Shared part of the TCP and RTU links (the client differs, the requests do not)."""
 
     def __init__(self, url: str, rig: Rig, *, unit_id: int, timeout_s: float, retries: int):
-        super().__init__()
+        super().__init__(rig)
         self.url = url
-        self.rig = rig
         self.codec = RegisterCodec.from_rig(rig)
         self.unit_id = unit_id
         self.timeout_s = timeout_s
@@ -295,11 +294,6 @@ class ModbusLink(Link):
         blocks = self._read_blocks("holding", self.codec.holding_runs, self.client.read_holding_registers)
         return self.codec.decode_setpoints(self.codec.blocks_to_image(blocks))
 
-    def stop(self) -> None:
-        """Zero the setpoints (the range's zero: 4 mA with 4-20 mA) and set the stop bit."""
-        z = self.rig.signal.zero_mA
-        self.write(Setpoints(z, z, CTRL_STOP))
-
     # -- URL ------------------------------------------------------------------------------------
     @staticmethod
     def _common_query(url: str, rig: Rig) -> tuple[dict, int, float, int]:
@@ -325,8 +319,9 @@ class ModbusTcpLink(ModbusLink):
         self.port = port
 
     @classmethod
-    def from_url(cls, url: str, rig: Rig, **_plan) -> ModbusTcpLink:
-        # Plan keywords (surface=, start_yz_m=) are for in-process plants; a PLC does not take them.
+    def from_url(cls, url: str, ctx: LinkContext) -> ModbusTcpLink:
+        # The context's plant fields (surface, start pose) are for in-process plants; a PLC has its own.
+        rig = ctx.rig
         parts = split_url(url)
         q, unit, timeout, retries = cls._common_query(url, rig)
         cls._reject_extra(url, q)
@@ -363,7 +358,8 @@ class ModbusRtuLink(ModbusLink):
         self.stopbits = stopbits
 
     @classmethod
-    def from_url(cls, url: str, rig: Rig, **_plan) -> ModbusRtuLink:
+    def from_url(cls, url: str, ctx: LinkContext) -> ModbusRtuLink:
+        rig = ctx.rig
         parts = split_url(url)
         q, unit, timeout, retries = cls._common_query(url, rig)
         port = parts.path

@@ -29,18 +29,10 @@ from typing import TYPE_CHECKING, Protocol
 
 from planner import signal as sig
 from plc_interface.link import (
-    CTRL_ENABLE,
-    CTRL_FAULT_RESET,
-    CTRL_RUN,
-    CTRL_STOP,
-    STATUS_FAULT,
-    STATUS_READY,
-    STATUS_RUNNING,
-    STATUS_STOPPED,
-    STATUS_WATCHDOG,
-    STATUS_WIRE_BREAK,
+    Control,
     Feedback,
     Setpoints,
+    Status,
 )
 
 if TYPE_CHECKING:
@@ -141,28 +133,28 @@ class PlcLogic:
     def status_word(self) -> int:
         word = 0
         if self.fault == FaultCode.NONE:
-            word |= STATUS_READY
+            word |= Status.READY
         else:
-            word |= STATUS_FAULT
+            word |= Status.FAULT
             if self.fault == FaultCode.WATCHDOG:
-                word |= STATUS_WATCHDOG
+                word |= Status.WATCHDOG
             if self.fault in WIRE_FAULTS:
-                word |= STATUS_WIRE_BREAK
+                word |= Status.WIRE_BREAK
         if self.state == PlcState.RUNNING:
-            word |= STATUS_RUNNING
+            word |= Status.RUNNING
         else:
-            word |= STATUS_STOPPED
+            word |= Status.STOPPED
         return word
 
     # -- the scan -------------------------------------------------------------------------------
     def scan(self, command: Setpoints, heartbeat: int, now_s: float) -> ScanResult:
         """One PLC cycle at time now_s (s, monotonic): state machine, watchdog, plant step."""
         cw = int(command.control_word)
-        reset_edge = bool(cw & CTRL_FAULT_RESET) and not (self._prev_control & CTRL_FAULT_RESET)
+        reset_edge = bool(cw & Control.FAULT_RESET) and not (self._prev_control & Control.FAULT_RESET)
         self._prev_control = cw
-        stop = bool(cw & CTRL_STOP)
-        enable = bool(cw & CTRL_ENABLE) and not stop
-        run = enable and bool(cw & CTRL_RUN)
+        stop = bool(cw & Control.STOP)
+        enable = bool(cw & Control.ENABLE) and not stop
+        run = enable and bool(cw & Control.RUN)
 
         if reset_edge and self.fault != FaultCode.NONE:
             log.info("PLC fault %s reset", self.fault.name)

@@ -11,24 +11,7 @@ import json
 import math
 
 from hil.rig import load_rig
-from plc_interface.link import (
-    STATUS_FAULT,
-    STATUS_READY,
-    STATUS_RUNNING,
-    STATUS_STOPPED,
-    STATUS_WATCHDOG,
-    STATUS_WIRE_BREAK,
-    open_link,
-)
-
-STATUS_BITS = [
-    (STATUS_READY, "ready"),
-    (STATUS_RUNNING, "running"),
-    (STATUS_FAULT, "fault"),
-    (STATUS_WATCHDOG, "watchdog tripped"),
-    (STATUS_WIRE_BREAK, "wire break"),
-    (STATUS_STOPPED, "stopped"),
-]
+from plc_interface.link import Status, open_link
 
 
 def register(sub) -> None:
@@ -42,7 +25,7 @@ def register(sub) -> None:
 
 
 def status_names(word: int) -> list[str]:
-    return [name for bit, name in STATUS_BITS if word & bit]
+    return Status.names(word)
 
 
 def fault_name(code: int) -> str:
@@ -100,4 +83,4 @@ def _check(args) -> int:
         print(f"  crowd  {fb.crowd_speed_rpm:10.2f} rpm  {fb.crowd_force_N:12.1f} N")
         for k, v in sorted(fb.extra.items()):
             print(f"  {k:<16} {v:.6g}")
-    return 1 if fb.status_word & STATUS_FAULT else 0
+    return 1 if fb.status_word & Status.FAULT else 0
