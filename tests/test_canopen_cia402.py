@@ -151,3 +151,24 @@ def test_the_eds_object_lists_match_its_object_sections():
     assert {0x1000, 0x1001, 0x1018} <= defined
     assert all(0x2000 <= int(eds.get("ManufacturerObjects", str(i)), 16) < 0x6000
                for i in range(1, int(eds.get("ManufacturerObjects", "SupportedObjects")) + 1))
+
+
+def test_the_eds_has_the_cia306_file_info_and_only_cia306_object_keys():
+    import configparser
+    import re
+
+    eds = configparser.RawConfigParser(inline_comment_prefixes=(";",))
+    eds.optionxform = str
+    eds.read(eds_path())
+    info = eds["FileInfo"]
+    # CiA 306: times as hh:mm(AM|PM), dates as mm-dd-yyyy.
+    for key in ("CreationTime", "ModificationTime"):
+        assert re.fullmatch(r"(0\d|1[0-2]):[0-5]\d(AM|PM)", info[key]), key
+    for key in ("CreationDate", "ModificationDate"):
+        assert re.fullmatch(r"(0[1-9]|1[0-2])-(0[1-9]|[12]\d|3[01])-\d{4}", info[key]), key
+    object_keys = {"ParameterName", "ObjectType", "DataType", "AccessType", "DefaultValue", "PDOMapping",
+                   "SubNumber", "LowLimit", "HighLimit", "ObjFlags", "CompactSubObj", "Denotation"}
+    for section in eds.sections():
+        if re.fullmatch(r"[0-9A-F]{4}(sub[0-9A-F]+)?", section):
+            extra = set(eds[section]) - object_keys
+            assert not extra, f"[{section}]: {extra} is not a CiA 306 object key"
