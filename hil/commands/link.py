@@ -46,6 +46,12 @@ def register(sub) -> None:
     w.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="reads per second asked for (default 10)")
     w.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     w.set_defaults(func=_watch)
+    cc = ls.add_parser("canopen-check", help="check a CAN interface and the two CiA 402 drives on it (read-only)")
+    cc.add_argument("url", metavar="URL", help="canopen://socketcan/can0?bitrate=500000&hoist_node=1&crowd_node=2")
+    cc.add_argument("--rig", metavar="FILE", help="rig file (timeout)")
+    cc.add_argument("--listen", type=float, default=1.5, metavar="S", help="listen this long for the drives' "
+                    "heartbeats (default 1.5)")
+    cc.set_defaults(func=_canopen_check)
 
 
 def status_names(word: int) -> list[str]:
@@ -217,3 +223,16 @@ def _watch(args) -> int:
         print(f"{n} reads in {elapsed:.2f} s: {n / elapsed:.1f} Hz achieved ({args.rate:g} Hz asked); read round trip "
               f"median {rtts[len(rtts) // 2] * 1e3:.2f} ms, max {rtts[-1] * 1e3:.2f} ms", file=sys.stdout)
     return 0
+
+
+def _canopen_check(args) -> int:
+    from plc_interface.canopen_check import check_canopen
+
+    if not 0 <= args.listen <= 60:
+        raise LinkError(f"--listen {args.listen}: use 0..60 s")
+    checks = check_canopen(args.url, load_rig(args.rig), listen_s=args.listen)
+    for c in checks:
+        print(f"  {c.status:4}  {c.name:<36} {c.detail}")
+    failed = sum(c.status == "FAIL" for c in checks)
+    print(f"{args.url}: {'OK' if not failed else f'{failed} check(s) failed'}")
+    return 1 if failed else 0
