@@ -151,8 +151,15 @@ class EmulatedPLC:
 
     # -- register image ---------------------------------------------------------------------------
     def _device(self) -> SimDevice:
-        holding = [SimData(a, count=w, values=0, datatype=DataType.REGISTERS) for _n, a, w in self.codec.registers.holding_layout()]
-        inputs = [SimData(a, count=w, values=0, datatype=DataType.REGISTERS) for _n, a, w in self.codec.registers.input_layout()]
+        r = self.codec.registers
+        feedback = [SimData(a, count=w, values=0, datatype=DataType.REGISTERS) for _n, a, w in r.input_layout()]
+        holding = [SimData(a, count=w, values=0, datatype=DataType.REGISTERS) for _n, a, w in r.holding_layout()]
+        if r.feedback_table == "holding":  # one block both ways, as an S7 MB_SERVER data block
+            # pymodbus needs an input block: a placeholder the access hook refuses (exception 2).
+            holding = sorted(holding + feedback, key=lambda d: d.address)
+            inputs = [SimData(0, values=0, datatype=DataType.REGISTERS)]
+        else:
+            inputs = feedback
         coils = [SimData(0, values=0, datatype=DataType.BITS)]  # pymodbus needs one; the hook refuses it
         return SimDevice(
             id=self.unit_id,
@@ -173,7 +180,7 @@ class EmulatedPLC:
         """Access hook: coils and discrete inputs are not in the map (exception 2, as
         docs/registers.md says of every undefined address); refuse setpoint values above
         plc.setpoint_max_mA (exception 3)."""
-        if function_code in BIT_FCS:
+        if function_code in BIT_FCS or (function_code == FC_READ_INPUT and self._feedback_fc != FC_READ_INPUT):
             return ExcCodes.ILLEGAL_ADDRESS
         if function_code not in WRITE_FCS or not set_values:
             return None
@@ -235,6 +242,10 @@ class EmulatedPLC:
             if entered:
                 plant_obj.__exit__(None, None, None)
 
+    @property
+    def _feedback_fc(self) -> int:
+        return FC_READ_HOLDING if self.codec.registers.feedback_table == "holding" else FC_READ_INPUT
+
     async def _read_holding(self) -> dict[int, int]:
         image: dict[int, int] = {}
         for start, count in self.codec.holding_runs:
@@ -252,7 +263,7 @@ class EmulatedPLC:
         self.last_scan = result
         image = self.codec.encode_feedback(result.feedback)
         for start, values in self.codec.image_to_blocks(image, self.codec.input_runs):
-            await self._server.async_setValues(self.unit_id, FC_READ_INPUT, start, values)
+            await self._server.async_setValues(self.unit_id, self._feedback_fc, start, values)
 
     async def _scan_loop(self) -> None:
         """Fixed-rate scans on an absolute schedule; a late scan is counted, not made up for."""

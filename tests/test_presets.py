@@ -91,3 +91,27 @@ def test_link_check_with_a_preset_rig(core_plc, capsys):
     # The default rig reads input registers, which this PLC does not serve at all.
     assert main(["link", "check", f"modbus-tcp://127.0.0.1:{port}?unit=255"]) == 2
     assert "exception 2" in capsys.readouterr().err
+
+
+def test_the_emulated_plc_serves_a_preset_layout_too(fmu_path):
+    """`hil emulate-plc --rig preset:s7-mb-server`: feedback in the holding block, no input registers."""
+    from pymodbus.client import ModbusTcpClient
+
+    from plc_interface.emulated_plc import EmulatedPLC
+    from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
+
+    rig = load_rig("preset:s7-mb-server")
+    plc = EmulatedPLC(rig, fmu_plant_factory(rig, str(fmu_path), None, None), plant_fault_mask=fmu_fault_mask()).start()
+    try:
+        with open_link(plc.url, rig) as link:
+            fb = drive(link, 10.0, 0.3)
+        assert fb.status_word & 0x2 and fb.hoist_force_N > 100 and link.notices == []
+        raw = ModbusTcpClient("127.0.0.1", port=plc.address[1], timeout=1)
+        assert raw.connect()
+        try:
+            assert raw.read_input_registers(0, count=1, device_id=255).exception_code == 2
+            assert len(raw.read_holding_registers(0, count=16, device_id=255).registers) == 16
+        finally:
+            raw.close()
+    finally:
+        plc.stop()
