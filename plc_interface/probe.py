@@ -228,17 +228,7 @@ def _inferred(found: dict[str, dict[int, int]], counters: dict[str, list[int]], 
                 if width == 1:
                     regs["feedback_type"] = "int16"
                 else:
-                    votes = {"float32/big": 0, "float32/little": 0}
-                    for a in addrs:
-                        for key in votes:
-                            if key in decoded[table].get(a, {}) and decoded[table][a][key] != 0.0:
-                                votes[key] += 1
-                    if votes["float32/big"] == votes["float32/little"] == 0:
-                        regs["feedback_type"] = "float32"  # all zero: float32 by default, order unknown
-                        regs["word_order"] = "big"
-                    else:
-                        regs["feedback_type"] = "float32"
-                        regs["word_order"] = max(votes, key=votes.get).split("/")[1]
+                    regs.update(_type_of_pairs(decoded[table], addrs))
                 regs.update(dict(zip(INPUT_MEASURED, addrs, strict=True)))
                 regs.update(dict(zip(INPUT_UINT16, (c - 3, c - 2, c - 1, c), strict=True)))
                 fb = set(range(first, c + 1)) if table == "holding" else set()
@@ -247,6 +237,49 @@ def _inferred(found: dict[str, dict[int, int]], counters: dict[str, list[int]], 
                     regs.update(dict(zip(HOLDING, holding, strict=True)))
                 out.append(regs)
     return out
+
+
+def _type_of_pairs(decoded: dict[int, dict[str, float]], addrs: list[int]) -> dict:
+    """float32 or int32, and the word order, from the non-zero pairs: a value that decodes as a
+    clean float in one order votes for it; one that is no float in either order votes for int32
+    in the order that gives the smaller magnitude (a small integer's high word is 0 or 0xFFFF)."""
+    votes = {("float32", "big"): 0, ("float32", "little"): 0, ("int32", "big"): 0, ("int32", "little"): 0}
+    for a in addrs:
+        d = decoded.get(a, {})
+        if d.get("int32/big", 0.0) == 0.0:
+            continue  # zero: says nothing
+        floats = [o for o in ("big", "little") if d.get(f"float32/{o}", 0.0) != 0.0]
+        if len(floats) == 1:
+            votes[("float32", floats[0])] += 1
+        elif not floats:
+            order = min(("big", "little"), key=lambda o: abs(d[f"int32/{o}"]))
+            votes[("int32", order)] += 1
+    kind, order = max(votes, key=votes.get) if any(votes.values()) else ("float32", "big")
+    return {"feedback_type": kind, "word_order": order}
+
+
+def _scale_from_move(cand: Candidate, samples, moved_speed: dict[str, float]) -> None:
+    """Integer feedback: counts per rpm from the hoist speed reached during the move (the
+    nearest power of ten), unless the candidate already says it. Forces keep that scale."""
+    r = cand.registers
+    if r.get("feedback_type") == "float32" or not cand.name.startswith("inferred"):
+        return
+    table = samples[r["feedback_table"]]
+    a = r["hoist_speed_rpm"]
+    words = [table.get(a + i, []) for i in range(TYPE_WIDTH[r["feedback_type"]])]
+    if not all(words) or not moved_speed.get("hoist"):
+        return
+    # The largest hoist reading while it moved, decoded at scale 1.
+    from plc_interface.regmap import decode_value
+
+    peak = max(abs(decode_value(list(w), r["feedback_type"], r["word_order"])) for w in zip(*words, strict=False))
+    if peak <= 0:
+        return
+    ratio = peak / moved_speed["hoist"]
+    scale = 10.0 ** round(math.log10(ratio))
+    r["feedback_scale"] = scale
+    cand.reasons.append(f"integer feedback: {scale:g} counts per rpm from the move (hoist peak {peak:g} counts "
+                        f"for {moved_speed['hoist']:.0f} rpm); the forces' scale is not known: check force_scale")
 
 
 def _score(cand: Candidate, rig: Rig, found, samples, counters, moved_speed: dict[str, float] | None) -> None:
@@ -299,21 +332,31 @@ def _score(cand: Candidate, rig: Rig, found, samples, counters, moved_speed: dic
             cand.score -= 1
             cand.reasons.append(f"{name} decodes to {v:g}: wrong type or word order?")
     if moved_speed is not None:
+        series = _decoded_series(codec, samples[ftable])
         for drive in ("hoist", "crowd"):
             want = moved_speed.get(drive)
-            got = getattr(fb, f"{drive}_speed_rpm")
-            if want and _moved(codec, samples[ftable], f"{drive}_speed_rpm"):
+            speeds = [getattr(f, f"{drive}_speed_rpm") for f in series]
+            peak = max(speeds, key=abs) if speeds else 0.0
+            if want and abs(peak - want) <= 0.3 * want:
                 cand.score += 3
-                cand.reasons.append(f"{drive} speed moved with the setpoint (to {got:.1f} rpm for {want:.0f} rpm commanded)")
+                cand.reasons.append(f"{drive} speed followed the setpoint: {peak:.1f} rpm for {want:.0f} rpm commanded")
+            elif want and len(set(speeds)) > 1:
+                cand.score += 0.5
+                cand.reasons.append(f"{drive} speed moved, but to {peak:.4g} rpm for {want:.0f} rpm commanded: scale?")
     cand.reasons.append(f"hoist {fb.hoist_speed_rpm:.2f} rpm {fb.hoist_force_N:.1f} N, crowd {fb.crowd_speed_rpm:.2f} rpm "
                         f"{fb.crowd_force_N:.1f} N, status 0x{sw:04x}, counter {fb.cycle_counter}")
 
 
-def _moved(codec: RegisterCodec, table_samples: dict[int, list[int]], name: str) -> bool:
-    a = getattr(codec.registers, name)
-    w = TYPE_WIDTH[codec.registers.feedback_type]
-    series = list(zip(*(table_samples.get(a + i, []) for i in range(w)), strict=False))
-    return len({tuple(s) for s in series}) > 1
+def _decoded_series(codec: RegisterCodec, table_samples: dict[int, list[int]]) -> list:
+    """The feedback decoded sample by sample (the samples of all registers are taken together)."""
+    n = min((len(v) for v in table_samples.values()), default=0)
+    out = []
+    for k in range(n):
+        try:
+            out.append(codec.decode_feedback({a: v[k] for a, v in table_samples.items()}))
+        except LinkError:
+            return out
+    return out
 
 
 def _rig_with(cand: Candidate) -> Rig:
@@ -367,6 +410,8 @@ def probe(url: str, rig: Rig, *, max_address: int = 200, move: bool = False, mov
                 for c in cands:
                     c.score, c.reasons, c.fits = 0.0, [], False
         for c in cands:
+            if moved_speed is not None:
+                _scale_from_move(c, rest, moved_speed)
             _score(c, rig, found, rest, counters, moved_speed)
         result = ProbeResult(p.link.device, answering, bits, rest, decoded, counters, moved, cands,
                              p.requests, time.monotonic() - t0)

@@ -62,17 +62,17 @@ def test_probe_move_sees_the_speeds_follow_and_stops(emulated, capsys):
     report = json.loads(capsys.readouterr().out)
     assert 0 in report["moved"]["input"] and 2 in report["moved"]["input"]  # hoist and crowd speed
     best = next(c for c in report["candidates"] if c["name"] == report["best"])
-    assert any("hoist speed moved with the setpoint" in r for r in best["reasons"])
+    assert any("hoist speed followed the setpoint" in r for r in best["reasons"])
     with open_link(emulated.url, RIG) as link:  # the probe left the drives stopped
         sp, _hb = link.read_holding()
         assert sp.control_word == 8 and sp.hoist_setpoint_mA == 0.0
 
 
 def test_probe_move_needs_a_confirmation_and_writes_nothing_without(emulated, capsys):
-    with open_link(emulated.url, RIG) as link:
-        before = link.read_holding()
-    link.open()
+    link = open_link(emulated.url, RIG)
+    link.open()  # no context manager: its exit would write a stop
     try:
+        before = link.read_holding()
         assert main(["link", "probe", emulated.url, "--move"]) == 2  # stdin is not a terminal: no
         assert "not confirmed" in capsys.readouterr().out
         assert link.read_holding() == before
@@ -100,3 +100,24 @@ def test_watch_shows_live_values_and_the_achieved_rate(core_plc, capsys):
     assert len(lines) >= 2 and "ready,stopped" in lines[-1]
     assert "Hz achieved (50 Hz asked)" in out
     assert main(["link", "watch", f"modbus-tcp://127.0.0.1:{port}", "--rate", "0"]) == 2
+
+
+def test_probe_move_infers_a_layout_no_preset_has(core_plc):
+    # int32, high word first, 10 counts per rpm and per N: no preset is laid out like this.
+    port = core_plc("type=int32", "order=big", "scale=10")
+    result = probe(f"modbus-tcp://127.0.0.1:{port}", RIG, move=True)
+    best = result.best
+    assert best.name.startswith("inferred"), [(c.name, c.score) for c in result.candidates]
+    r = best.registers
+    assert (r["feedback_type"], r["word_order"], r["feedback_scale"]) == ("int32", "big", 10.0)
+    assert (r["hoist_speed_rpm"], r["crowd_force_N"], r["status_word"], r["cycle_counter"]) == (0, 6, 8, 11)
+    assert any("hoist speed followed the setpoint" in x for x in best.reasons)
+    with open_link(f"modbus-tcp://127.0.0.1:{port}", load_rig_text(result.fragment())) as link:
+        fb = link.read()  # the fragment reads it right: this PLC's force is 4000 N + 3 N/rpm x hoist speed
+        assert fb.hoist_force_N == pytest.approx(4000.0 + 3 * fb.hoist_speed_rpm, abs=0.5)
+
+
+def load_rig_text(text: str):
+    from hil.rig import parse_rig
+
+    return parse_rig(text, "<probe fragment>")
