@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.rig import load_rig
-from plc_interface.link import CTRL_ENABLE, Setpoints, open_link
+from plc_interface.link import Control, Setpoints, open_link
 
 ROOT = Path(__file__).resolve().parents[1]
 PLC_CYCLE_S = 0.010
@@ -50,7 +50,7 @@ def _stop(proc) -> str:
 def _cycles(link, n: int) -> np.ndarray:
     """n back-to-back cycles (write + heartbeat + read); seconds per cycle."""
     t = np.empty(n)
-    sp = Setpoints(0.0, 0.0, CTRL_ENABLE)
+    sp = Setpoints(0.0, 0.0, Control.ENABLE)
     for k in range(n):
         t0 = time.perf_counter()
         link.write(sp)
@@ -65,7 +65,7 @@ def _paced(link, period_s: float, duration_s: float) -> tuple[int, int, float]:
     n = int(round(duration_s / period_s))
     late = np.empty(n)
     overruns = 0
-    sp = Setpoints(0.0, 0.0, CTRL_ENABLE)
+    sp = Setpoints(0.0, 0.0, Control.ENABLE)
     t0 = time.perf_counter()
     for k in range(n):
         due = t0 + k * period_s
@@ -111,7 +111,7 @@ def _measure(link, n: int):
     _cycles(link, 50)  # warm up
     t = _cycles(link, n)
     w, r = np.empty(n), np.empty(n)
-    sp = Setpoints(0.0, 0.0, CTRL_ENABLE)
+    sp = Setpoints(0.0, 0.0, Control.ENABLE)
     for k in range(n):
         link.write(sp)
         w[k] = link.last_write_rtt_s
