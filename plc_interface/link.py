@@ -151,7 +151,8 @@ class Link(abc.ABC):
     scheme: str = ""
 
     def __init__(self, rig: Rig | None = None) -> None:
-        self.rig = rig
+        # A subclass that set self.rig before calling this (written before the base took the rig) keeps it.
+        self.rig = rig if rig is not None else getattr(self, "rig", None)
         self.last_write_rtt_s: float = 0.0
         self.last_read_rtt_s: float = 0.0
         self._heartbeat: int = 0
