@@ -63,6 +63,7 @@ from plc_interface.link import (
     Setpoints,
     Status,
     register_link,
+    url_option,
 )
 
 if TYPE_CHECKING:
@@ -148,17 +149,13 @@ class CanopenLink(Link):
         if unknown:
             raise LinkError(f"{url}: unknown option(s) {', '.join(unknown)}; known: {', '.join(QUERY_KEYS)}")
         args: dict = {}
-        try:
-            for key in ("hoist_node", "crowd_node", "master_node", "bitrate"):
-                if key in q:
-                    args[key] = int(q[key], 0)
-            if "timeout" in q:
-                args["timeout_s"] = float(q["timeout"])
-                if not args["timeout_s"] > 0:
-                    raise ValueError
-        except ValueError:
-            raise LinkError(f"{url}: node ids and bitrate must be integers and timeout a positive number "
-                            "of seconds") from None
+        for key in ("hoist_node", "crowd_node", "master_node"):
+            if key in q:
+                args[key] = url_option(q, key, None, int, 1, 127, url, ": not a CANopen node id")
+        if "bitrate" in q:
+            args["bitrate"] = url_option(q, "bitrate", None, int, 10_000, 1_000_000, url, " bit/s")
+        if "timeout" in q:
+            args["timeout_s"] = url_option(q, "timeout", None, float, 0.001, 60.0, url, " s")
         if "lockstep" in q:
             args["lockstep"] = _bool(q["lockstep"], "lockstep")
         if "emulate" in q and _bool(q["emulate"], "emulate"):

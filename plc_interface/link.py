@@ -25,6 +25,7 @@ import enum
 import importlib
 import inspect
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from importlib import metadata as importlib_metadata
@@ -234,6 +235,29 @@ class Link(abc.ABC):
         """Simulated time a lock-step plant advances per cycle (s): its `cycle_s`; None for a
         link whose plant runs on its own clock (real hardware)."""
         return getattr(self, "cycle_s", None) if self.lockstep else None
+
+
+def url_option(q: dict, key: str, default, kind: type, lo, hi, url: str, unit: str = ""):
+    """Pop `key` from a parsed URL query, parse it as `kind` and check lo <= value <= hi (and
+    finite): one-line LinkError naming the option otherwise. Every link bounds its options so."""
+    text = q.pop(key, None)
+    if text is None:
+        return default
+    try:
+        value = kind(text)
+    except ValueError:
+        value = None
+    if value is None and kind is int:  # 0x10, 0o17 as well (CANopen node ids are often written in hex)
+        try:
+            value = int(text, 0)
+        except ValueError:
+            pass
+    if value is None:
+        what = "an integer" if kind is int else "a number"
+        raise LinkError(f"link {url!r}: {key}={text!r} is not {what}") from None
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise LinkError(f"link {url!r}: {key}={text} is outside {lo:g}..{hi:g}{unit}")
+    return value
 
 
 # Built-in links: scheme -> module that defines it (imported only when its scheme is opened).

@@ -24,7 +24,6 @@ stops the drives if the heartbeat stops.
 from __future__ import annotations
 
 import logging
-import math
 import os
 import socket
 import time
@@ -44,6 +43,7 @@ from plc_interface.link import (
     LinkTimeout,
     Setpoints,
     register_link,
+    url_option,
 )
 from plc_interface.regmap import RegisterCodec
 
@@ -105,21 +105,6 @@ class WrongUnitId(ModbusExceptionError):
 TIMEOUT_RANGE_S = (0.001, 60.0)
 RETRIES_RANGE = (0, 10)
 BAUD_RANGE = (50, 4_000_000)
-
-
-def _option(q: dict, key: str, default, kind: type, lo, hi, url: str, unit: str = ""):
-    """Pop `key` from the query, parse it as `kind` and check lo <= value <= hi (finite)."""
-    text = q.pop(key, None)
-    if text is None:
-        return default
-    try:
-        value = kind(text)
-    except ValueError:
-        what = "an integer" if kind is int else "a number"
-        raise LinkError(f"link {url!r}: {key}={text!r} is not {what}") from None
-    if not (math.isfinite(value) and lo <= value <= hi):
-        raise LinkError(f"link {url!r}: {key}={text} is outside {lo:g}..{hi:g}{unit}")
-    return value
 
 
 def split_url(url: str):
@@ -298,9 +283,9 @@ class ModbusLink(Link):
     @staticmethod
     def _common_query(url: str, rig: Rig) -> tuple[dict, int, float, int]:
         q = dict(parse_qsl(split_url(url).query, keep_blank_values=True))
-        unit = _option(q, "unit", rig.plc.unit_id, int, 0, 255, url)
-        retries = _option(q, "retries", rig.plc.retries, int, *RETRIES_RANGE, url)
-        timeout = _option(q, "timeout", rig.plc.timeout_s, float, *TIMEOUT_RANGE_S, url, " s")
+        unit = url_option(q, "unit", rig.plc.unit_id, int, 0, 255, url)
+        retries = url_option(q, "retries", rig.plc.retries, int, *RETRIES_RANGE, url)
+        timeout = url_option(q, "timeout", rig.plc.timeout_s, float, *TIMEOUT_RANGE_S, url, " s")
         return q, unit, timeout, retries
 
     @staticmethod
@@ -365,8 +350,8 @@ class ModbusRtuLink(ModbusLink):
         port = parts.path
         if not port:
             raise LinkError(f"link {url!r}: no serial port (modbus-rtu:///dev/ttyX?baud=...)")
-        baud = _option(q, "baud", 19200, int, *BAUD_RANGE, url, " bit/s")
-        stopbits = _option(q, "stopbits", 1, int, 1, 2, url)
+        baud = url_option(q, "baud", 19200, int, *BAUD_RANGE, url, " bit/s")
+        stopbits = url_option(q, "stopbits", 1, int, 1, 2, url)
         parity_in = q.pop("parity", "N")
         parity = PARITY.get(parity_in.lower())
         if parity is None:

@@ -48,8 +48,10 @@ def test_scheme_is_registered_and_url_options_parse(rig):
     ("canopen://virtual/hil0?hoist_node=0", "not a CANopen node id"),
     ("canopen://virtual/hil0?crowd_node=128", "not a CANopen node id"),
     ("canopen://virtual/hil0?hoist_node=2", "three different node ids"),
-    ("canopen://virtual/hil0?hoist_node=one", "must be integers"),
-    ("canopen://virtual/hil0?timeout=-1", "positive"),
+    ("canopen://virtual/hil0?hoist_node=one", "hoist_node='one' is not an integer"),
+    ("canopen://virtual/hil0?timeout=-1", r"timeout=-1 is outside 0\.001\.\.60 s"),
+    ("canopen://virtual/hil0?timeout=inf", "timeout=inf is outside"),
+    ("canopen://virtual/hil0?bitrate=0", r"bitrate=0 is outside 10000\.\.1e\+06 bit/s"),
     ("canopen://virtual/hil0?lockstep=maybe", "yes/no"),
     ("canopen://virtual", "interface and a channel"),
 ])

@@ -14,8 +14,8 @@ import pytest
 from hil.rig import load_rig, parse_rig
 from plc_interface.link import (
     CTRL_STOP,
-    STATUS_WATCHDOG,
     LINKS,
+    STATUS_WATCHDOG,
     Control,
     Feedback,
     Link,
