@@ -430,7 +430,9 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
 
     e_p, e_a = energies_J(rec)
     metrics.append(_check("energy.planned_J", e_p, "J", None))
-    metrics.append(_check("energy.actual_J", e_a, "J", None))
+    derived = e_a is not None and _actual_at_end(rec, "hoist_energy_J") is None and "extra.hoist_power_W" not in fb
+    metrics.append(_check("energy.actual_J", e_a, "J", None,
+                          "from the measured speeds and forces (the link reports no energies)" if derived else ""))
     e_err = 100.0 * abs(e_a - e_p) / abs(e_p) if e_a is not None and e_p else None  # a regenerating plan has E < 0
     metrics.append(_check("energy.error_pct", e_err, "%", limits.energy_error_pct_max, "" if e_err is not None else
                           "hoist/crowd energy missing from plan or feedback"))

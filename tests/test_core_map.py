@@ -62,5 +62,5 @@ def test_a_whole_dig_runs_against_an_independent_core_map_plc(core_plc, tmp_path
     metrics = {m["name"]: m for m in json.loads((out / "metrics.json").read_text())["metrics"]}
     assert metrics["hoist_speed.rmse_pct"]["passed"] is True  # the feedback moved with the setpoints
     assert metrics["fill_factor.error"]["value"] is None  # N/A: no volume from this PLC
-    assert metrics["energy.actual_J"]["value"] > 0  # from speeds and forces
+    assert metrics["energy.actual_J"]["value"] > 0 and "speeds and forces" in metrics["energy.actual_J"]["note"]
     assert (out / "report.html").exists() and (out / "junit.xml").exists()
