@@ -325,12 +325,33 @@ def _planned_energy_J(rec: Recording, t_end: float) -> float | None:
     return float(np.interp(t_end, tc, e)) if len(tc) >= 2 else None
 
 
+def _drive_power_W(rec: Recording) -> np.ndarray | None:
+    """Hoist + crowd power from the measured motor speeds and forces, for a PLC that publishes
+    no energies: P = F · ω r / i per drive (ω the motor speed, r the drum or pinion radius, i the
+    gear ratio, from the recording's rig). For the crowd this is the power at the pinion, which
+    includes the swing-coupling term that Eq. 16's F_c ṙ leaves out (drives.crowd.theta_coupling)."""
+    fb = rec.feedback
+    names = ("hoist_speed_rpm", "hoist_force_N", "crowd_speed_rpm", "crowd_force_N")
+    drives = _attached_rig(rec).get("drives", {})
+    if not all(k in fb for k in names) or not all(d in drives for d in ("hoist", "crowd")):
+        return None
+    total = np.zeros(len(fb["t_s"]))
+    try:
+        for d in ("hoist", "crowd"):
+            rope_m_s = fb[f"{d}_speed_rpm"] * (2 * math.pi / 60) * float(drives[d]["radius_m"]) / float(drives[d]["gear_ratio"])
+            total = total + fb[f"{d}_force_N"] * rope_m_s
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        return None
+    return total
+
+
 def _actual_energy_J(rec: Recording) -> tuple[float, float] | None:
     """(t_end, actual E_h + E_c) on the load side, the actual of Eq. 15-16: the plant's
     cumulative load-side energies (extra.hoist_energy_J, extra.crowd_energy_J), else ∫F·v dt from
     the recorded forces and the rope and handle speeds (extra.rope_speed_m_s,
-    extra.handle_speed_m_s). Motor-shaft and electrical energies are never used here: they
-    include the gears' and motors' losses the plan does not hold (`other_energies_J`)."""
+    extra.handle_speed_m_s), else ∫F·v dt with v from the measured motor speeds (a PLC that
+    publishes neither: `_drive_power_W`). Motor-shaft and electrical energies are never used
+    here: they include the gears' and motors' losses the plan does not hold (`other_energies_J`)."""
     h = _actual_at_end(rec, "hoist_energy_J")
     c = _actual_at_end(rec, "crowd_energy_J")
     if h is not None and c is not None:
@@ -339,6 +360,11 @@ def _actual_energy_J(rec: Recording) -> tuple[float, float] | None:
     need = ("t_s", "hoist_force_N", "crowd_force_N", "extra.rope_speed_m_s", "extra.handle_speed_m_s")
     if all(k in fb for k in need):
         power_W = fb["hoist_force_N"] * fb["extra.rope_speed_m_s"] + fb["crowd_force_N"] * fb["extra.handle_speed_m_s"]
+        tc, e = _cumulative(fb["t_s"], power_W)
+        if len(tc) >= 2:
+            return float(tc[-1]), float(e[-1])
+    power_W = _drive_power_W(rec) if "t_s" in fb else None
+    if power_W is not None:
         tc, e = _cumulative(fb["t_s"], power_W)
         if len(tc) >= 2:
             return float(tc[-1]), float(e[-1])
@@ -437,7 +463,11 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
 
     e_p, e_a = energies_J(rec)
     metrics.append(_check("energy.planned_J", e_p, "J", None, "load side, Eq. 15-16"))
-    metrics.append(_check("energy.actual_J", e_a, "J", None, "load side ∫F·v dt, Eq. 15-16"))
+    derived = (e_a is not None and _actual_at_end(rec, "hoist_energy_J") is None
+               and "extra.rope_speed_m_s" not in fb)
+    metrics.append(_check("energy.actual_J", e_a, "J", None,
+                          "load side from the measured motor speeds and forces (the link reports no energies)"
+                          if derived else "load side ∫F·v dt, Eq. 15-16"))
     e_err = 100.0 * abs(e_a - e_p) / abs(e_p) if e_a is not None and e_p else None  # a regenerating plan has E < 0
     metrics.append(_check("energy.error_pct", e_err, "%", limits.energy_error_pct_max, "load side against load side" if e_err is not None else
                           "hoist/crowd energy missing from plan or feedback"))
