@@ -15,6 +15,7 @@ instance in `close()` (a context manager; `close()` runs in a `finally`).
 from __future__ import annotations
 
 import ctypes
+import enum
 import logging
 import os
 import shutil
@@ -26,35 +27,19 @@ import numpy as np
 
 from fmu.build import BuildError, build_fmu, ensure_fmu
 from fmu.variables import REAL_OUTPUTS, parameter_values
+from fmu.variables import STATUS_BITS as _STATUS_TABLE
 from planner.errors import UserError
 
 __all__ = ["ShovelPlant", "PlantError", "PlantOutputs", "build_fmu", "ensure_fmu", "BuildError",
-           "OUTPUT_NAMES", "STATUS_BITS"]
+           "OUTPUT_NAMES", "STATUS_BITS", "StatusBit"]
 
 log = logging.getLogger(__name__)
 
-# status_word bits (the C model's ST_* in fmu/c/model.h; docs/fmu.md)
-ENABLED = 1 << 0             # drives enabled and running (brakes open)
-BRAKED = 1 << 1              # brakes applied: disabled, faulted, or before the first step
-HOIST_TORQUE_LIMIT = 1 << 2  # the hoist speed loop hit its torque limit during the step
-CROWD_TORQUE_LIMIT = 1 << 3
-HOIST_POWER_LIMIT = 1 << 4   # ... its power limit
-CROWD_POWER_LIMIT = 1 << 5
-SLACK_ROPE = 1 << 6          # rope tension below zero during the step
-HOIST_WIRE_BREAK = 1 << 7    # NAMUR NE43 fault on the hoist reference (4-20 mA only)
-CROWD_WIRE_BREAK = 1 << 8
-CUTTING = 1 << 9             # teeth below the pile surface
-GEOMETRY_FAULT = 1 << 10     # the motion left the modelled envelope; brakes applied
-HOIST_DEADBAND = 1 << 11     # a non-zero hoist command below the deadband was suppressed
-CROWD_DEADBAND = 1 << 12
-
-STATUS_BITS = {
-    "enabled": ENABLED, "braked": BRAKED, "hoist_torque_limit": HOIST_TORQUE_LIMIT,
-    "crowd_torque_limit": CROWD_TORQUE_LIMIT, "hoist_power_limit": HOIST_POWER_LIMIT,
-    "crowd_power_limit": CROWD_POWER_LIMIT, "slack_rope": SLACK_ROPE,
-    "hoist_wire_break": HOIST_WIRE_BREAK, "crowd_wire_break": CROWD_WIRE_BREAK, "cutting": CUTTING,
-    "geometry_fault": GEOMETRY_FAULT, "hoist_deadband": HOIST_DEADBAND, "crowd_deadband": CROWD_DEADBAND,
-}
+# status_word bits: one IntFlag, generated (like the C header's ST_*) from fmu.variables.STATUS_BITS
+StatusBit = enum.IntFlag("StatusBit", {name.upper(): 1 << bit for bit, (name, _d) in enumerate(_STATUS_TABLE)})
+StatusBit.__doc__ = "The bits of the FMU's status_word (docs/fmu.md)."
+STATUS_BITS = {name: int(StatusBit[name.upper()]) for name, _d in _STATUS_TABLE}
+globals().update({b.name: int(b) for b in StatusBit})  # ENABLED, BRAKED, ... as plain ints
 
 # Real outputs in FMU order; the plant contract is the first 18 plus status_word.
 REAL_OUTPUT_NAMES: tuple[str, ...] = tuple(n for n, _u, _d in REAL_OUTPUTS)
@@ -125,12 +110,15 @@ class ShovelPlant:
     `surface` is a `planner.surface.Surface` (None: no pile, no resistance); `start_yz_m` the
     teeth position at t = 0 (None: the rig's `dig.start_y_m`, `dig.start_z_m`). `step_s` must be
     a multiple of the rig's `fmu.internal_step_s`. `parameters` overrides FMU parameters by name
-    after the rig's (for studies outside the rig's validated ranges). Raises PlantError if the FMU
+    after the rig's (for studies outside the rig's validated ranges). `boulders_yz`: boulder
+    centres (y, z) in the dig plane, as `fmu.boulders.boulders_from_scan` finds them in the
+    scan (the machine set adds them to its seeded ones). Raises PlantError if the FMU
     rejects a parameter; the message carries the FMU's own log lines.
     """
 
     def __init__(self, fmu_path, rig, surface=None, start_yz_m=None, step_s: float = 0.01,
-                 instance_name: str = "plant", logging_on: bool = False, parameters: dict | None = None):
+                 instance_name: str = "plant", logging_on: bool = False, parameters: dict | None = None,
+                 boulders_yz=None):
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import (
             FMU2Slave,
@@ -194,7 +182,7 @@ class ShovelPlant:
                 # fails; that directory is removed by close().
                 os.chdir(cwd)
                 raise PlantError(self._failure(f"the FMU could not be loaded and instantiated ({exc})")) from None
-            values = parameter_values(rig, surface, start_yz_m)
+            values = parameter_values(rig, surface, start_yz_m, boulders_yz)
             values.update(parameters or {})
             self._set_parameters(values)
             self._set_inputs_now(0.0, 0.0, True)
@@ -222,8 +210,11 @@ class ShovelPlant:
             "_setBoolean": ("fmi2SetBoolean", [vp, _c_uint_p, n, _c_int_p]),
             "_exitInit": ("fmi2ExitInitializationMode", [vp]),
         }
+        # run()'s variants take the value array as a plain address (a row of its result array)
+        signatures["_getReal_at"] = ("fmi2GetReal", [vp, _c_uint_p, n, vp])
+        signatures["_getInteger_at"] = ("fmi2GetInteger", [vp, _c_uint_p, n, vp])
         for attr, (name, argtypes) in signatures.items():
-            fn = getattr(dll, name)
+            fn = dll[name]  # a function object of its own: its argtypes do not touch another's
             fn.argtypes, fn.restype = argtypes, ctypes.c_int
             setattr(self, attr, fn)
 
@@ -323,34 +314,43 @@ class ShovelPlant:
             self._setBoolean(self._c, self._en_vr, 1, self._en_val)
             self._enable_dirty = False
         n = len(h)
-        real = np.empty((n, len(REAL_OUTPUT_NAMES)))
-        status = np.empty(n, dtype=np.int64)
-        cf, inv, inval, doStep, getReal = self._c, self._in_vr, self._in_val, self._doStep, self._getReal
-        outvr, nout, outp, buf = self._out_vr, len(self._out), self._out_ptr, self._out
-        st_vr, st_val, getInt = self._st_vr, self._st_val, self._getInteger
+        unknown = [nm for nm in names if nm != "status_word" and nm not in _INDEX]
+        if unknown:
+            raise PlantError(f"run: no plant output {unknown[0]!r}")
+        # Only the outputs asked for, written by fmi2GetReal straight into their row of `real`
+        # (an address per step, no copy): per step the Python side is the pace, not the model.
+        real_names = [nm for nm in dict.fromkeys(names) if nm != "status_word"]
+        m = len(real_names)
+        rowvr = (ctypes.c_uint * max(m, 1))(*(self._vars[nm].valueReference for nm in real_names))
+        real = np.empty((n, max(m, 1)))
+        status = np.empty(n, dtype=np.int32)
+        row0, stride, st0 = real.ctypes.data, real.strides[0], status.ctypes.data
+        cf, inv, inval, doStep = self._c, self._in_vr, self._in_val, self._doStep
+        getReal, getInt, st_vr = self._getReal_at, self._getInteger_at, self._st_vr
         setReal, hstep = self._setReal, self.step_s
         k0 = self._k
+        enable = self._enable
         # plain Python floats and bools: indexing numpy scalars per step costs more than the model
         for i, (hm, cm, e) in enumerate(zip(h.tolist(), c_mA.tolist(), en.tolist())):
             inval[0] = hm
             inval[1] = cm
             setReal(cf, inv, 2, inval)
-            if e != self._enable:
-                self._enable = e
+            if e != enable:
+                enable = self._enable = e
                 self._en_val[0] = int(e)
                 self._setBoolean(cf, self._en_vr, 1, self._en_val)
             if doStep(cf, (k0 + i) * hstep, hstep, 1) > 1:
                 self._k = k0 + i
                 raise PlantError(self._failure(f"fmi2DoStep failed at t = {(k0 + i) * hstep:.3f} s"))
-            getReal(cf, outvr, nout, outp)
-            real[i] = buf
-            getInt(cf, st_vr, 1, st_val)
-            status[i] = st_val[0]
+            if m:
+                getReal(cf, rowvr, m, row0 + i * stride)
+            getInt(cf, st_vr, 1, st0 + 4 * i)
         self._k = k0 + n
-        self._outputs = PlantOutputs(self._out.copy(), int(status[-1]) if n else self._outputs.status_word, self.time_s)
+        self._read()  # the latest outputs, all of them, for `outputs`
         out = {"time_s": (k0 + 1 + np.arange(n)) * hstep}
+        col = {nm: j for j, nm in enumerate(real_names)}
         for name in names:
-            out[name] = status if name == "status_word" else real[:, _INDEX[name]]
+            out[name] = status.astype(np.int64) if name == "status_word" else real[:, col[name]]
         return out
 
     @property

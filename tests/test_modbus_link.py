@@ -84,13 +84,13 @@ def test_write_read_round_trip_against_the_emulated_plc(plc):
         assert fb.status_word & STATUS_READY and fb.fault_code == 0
         c0 = fb.cycle_counter
         run_until(link, Setpoints(0.0, 0.0, CTRL_ENABLE), lambda fb: fb.status_word & STATUS_READY)
-        target = 8.0 / 20.0 * 1460.0
+        target = 8.0 / 20.0 * RIG.signal.hoist_full_scale_rpm
         fb = run_until(link, Setpoints(8.0, 4.0, RUN), lambda fb: abs(fb.hoist_speed_rpm - target) < 0.02 * target
-                       and fb.crowd_speed_rpm > 0.9 * 4.0 / 20.0 * 1430.0)
+                       and fb.crowd_speed_rpm > 0.9 * 4.0 / 20.0 * RIG.signal.crowd_full_scale_rpm)
         fb = run_cycles(link, Setpoints(8.0, 4.0, RUN), 0.3)  # and it stays there
         assert fb.status_word == STATUS_READY | STATUS_RUNNING
-        assert fb.hoist_speed_rpm == pytest.approx(8.0 / 20.0 * 1460.0, rel=0.05)
-        assert fb.crowd_speed_rpm == pytest.approx(4.0 / 20.0 * 1430.0, rel=0.05)
+        assert fb.hoist_speed_rpm == pytest.approx(8.0 / 20.0 * RIG.signal.hoist_full_scale_rpm, rel=0.05)
+        assert fb.crowd_speed_rpm == pytest.approx(4.0 / 20.0 * RIG.signal.crowd_full_scale_rpm, rel=0.05)
         # The heartbeat rides in the next write, and the PLC echoes it at its next scan.
         assert link._heartbeat - fb.heartbeat_echo in (1, 2)
         assert (fb.cycle_counter - c0) % 65536 >= 30  # the PLC scans on its own clock (0.3 s alone)
@@ -149,13 +149,23 @@ def test_wrong_unit_id_is_named(plc):
         open_link(plc.url.replace("unit=1", "unit=7"), RIG).open()
 
 
-def test_registers_the_plc_does_not_serve_give_exception_2_with_a_hint(plc):
-    served = list(RIG.registers.extra_inputs)
-    more = served + ["hoist_torque_Nm"]  # one more than the emulated PLC serves
-    rig = parse_rig(f"[registers]\nextra_inputs = {more!r}\n".replace("'", '"'), "bench.toml")
-    with pytest.raises(ModbusExceptionError, match="exception 2 .illegal data address.*extra_inputs") as info:
+def test_core_registers_the_plc_does_not_serve_give_exception_2_with_a_hint(plc):
+    rig = parse_rig("[registers]\ncycle_counter = 40\n", "bench.toml")  # not served by the PLC
+    with pytest.raises(ModbusExceptionError, match="exception 2 .illegal data address.*registers. map") as info:
         open_link(plc.url, rig).open()
     assert info.value.code == 2
+
+
+def test_extras_the_plc_does_not_serve_are_dropped_once_at_open_and_said(plc):
+    more = list(RIG.registers.extra_inputs) + ["hoist_torque_Nm"]  # one more than the emulated PLC serves
+    rig = parse_rig(f"[registers]\nextra_inputs = {more!r}\n".replace("'", '"'), "bench.toml")
+    with open_link(plc.url, rig) as link:
+        fb = link.read()
+        assert fb.extra == {} and fb.cycle_counter > 0
+        assert len(link.notices) == 1 and "input registers 12..25" in link.notices[0]
+        assert "exception 2" in link.notices[0] and "hoist_torque_Nm" in link.notices[0]
+    with open_link(plc.url, RIG) as link:  # the extras it serves are read
+        assert link.notices == [] and set(link.read().extra) == set(RIG.registers.extra_inputs)
 
 
 def test_out_of_range_setpoints_refused_by_the_link_and_by_the_plc(plc):
@@ -202,3 +212,27 @@ def test_a_heartbeat_without_a_write_goes_out_on_its_own(plc):
         assert link.read_holding()[1] == 0
         hb = link.heartbeat()  # no write since the last heartbeat: sent now
         assert link.read_holding() == (Setpoints(1.0, 2.0, 0), hb)
+
+
+def test_coils_discrete_inputs_and_undefined_registers_give_exception_2(plc):
+    # docs/registers.md: the map defines no coils or discrete inputs; every undefined address is
+    # exception 2. Coil 0 and discrete input 0 used to answer reads and accept writes.
+    raw = ModbusTcpClient("127.0.0.1", port=plc.address[1], timeout=1)
+    assert raw.connect()
+    try:
+        answers = {
+            "read coil 0": raw.read_coils(0, count=1, device_id=1),
+            "read discrete input 0": raw.read_discrete_inputs(0, count=1, device_id=1),
+            "write coil 0": raw.write_coil(0, True, device_id=1),
+            "write coils 0-1": raw.write_coils(0, [True, False], device_id=1),
+            "read holding 4": raw.read_holding_registers(4, count=1, device_id=1),
+            "write holding 4": raw.write_register(4, 1, device_id=1),
+            "read input 24": raw.read_input_registers(24, count=1, device_id=1),
+        }
+        for what, rr in answers.items():
+            assert rr.isError() and rr.exception_code == 2, what
+        assert raw.read_coils(0, count=1, device_id=1).isError()  # the write above changed nothing
+        ok = raw.read_holding_registers(0, count=4, device_id=1)
+        assert not ok.isError() and len(ok.registers) == 4  # the map itself still answers
+    finally:
+        raw.close()
