@@ -162,6 +162,7 @@ class Runner:
         self.crowd_mA[np.isnan(self.crowd_mA)] = zero_mA
         self.zero_mA = zero_mA
         self.on_run_start = on_run_start  # called with the wall time (ns) of cycle 0
+        self._last_log_ns: int | None = None  # log time of the last cycle run
         self.progress = Progress(total) if progress else None
 
     # -- helpers ---------------------------------------------------------------------------------
@@ -175,7 +176,16 @@ class Runner:
 
     def _event(self, kind: str, message: str, level: str = "info", t_s: float = 0.0) -> None:
         getattr(log, "error" if level == "error" else "warning" if level == "warning" else "info")(message)
-        self.rec.event(self.wall_ns(), kind, message, level=level, t_s=t_s)
+        self.rec.event(self._event_ns(), kind, message, level=level, t_s=t_s)
+
+    def _event_ns(self) -> int:
+        """An event's log time on the run's clock: the wall clock before cycle 0 and in real
+        time; as fast as possible, the last cycle's log time (the run's clock runs ahead of
+        the wall clock there), so events sit among the cycles they belong to."""
+        last = self._last_log_ns
+        if last is None:
+            return self.wall_ns()
+        return max(self.wall_ns(), last) if self.realtime else last
 
     def _cycle_io(self, sp: Setpoints) -> tuple[int, Feedback]:
         self.link.write(sp)
@@ -250,6 +260,7 @@ class Runner:
                 late = (start - sched) / 1e9 if self.realtime else 0.0
                 t_s = k * self.cycle_s
                 log_ns = wall0 + (start - t0 if self.realtime else k * period)
+                self._last_log_ns = log_ns
                 sp = Setpoints(float(self.hoist_mA[k]), float(self.crowd_mA[k]), CTRL_ENABLE | CTRL_RUN)
                 try:
                     hb, fb = self._cycle_io(sp)

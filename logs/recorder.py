@@ -67,6 +67,13 @@ class Recorder:
             raise
         self._finished = False
         self._interrupted_logged = False
+        # The plan's samples lie in the run's future when it is handed over; they wait here and
+        # are written as the run's clock passes them, so the file's log times never go back
+        # (streaming readers and live viewers play it in order).
+        self._plan_pending: list[tuple[int, bytes]] = []
+        self._plan_next = 0
+        self._plan_next_ns: int | None = None
+        self._last_ns = 0
         self._flushed_at = 0
         self.messages_written = 0
         self.flushes = 0
@@ -109,25 +116,45 @@ class Recorder:
             self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
 
     def plan(self, profile, start_ns: int, attach: bool = True) -> None:
-        """Write the planned reference: one `/plan` message per sample of `profile`
-        (a `planner.profile.SetpointProfile`) at log time `start_ns` + t_s; its meta as the
-        metadata `plan`; with `attach`, the profile itself as the attachment `setpoints.csv`."""
+        """The planned reference: one `/plan` message per sample of `profile` (a
+        `planner.profile.SetpointProfile`) at log time `start_ns` + t_s, each written when the
+        recording's clock reaches it (the rest at `finish()`), so messages stay in time order;
+        its meta as the metadata `plan` at once; with `attach`, the profile itself as the
+        attachment `setpoints.csv` at once (a run cut off early still holds its whole plan)."""
         cols = {name: profile.columns[name] for name in profile.columns}
         t = cols.pop("time_s")
         names = list(cols)
         rows = zip(*(cols[n].tolist() for n in names))
-        channel = self._channels["/plan"]
         start_ns = int(start_ns)
+        pending = []
         for t_s, row in zip(t.tolist(), rows):
             ns = start_ns + round(t_s * 1e9)
             msg = {"timestamp": timestamp(ns), "t_s": t_s}
             msg.update(zip(names, row))
-            self._add(channel, "/plan", ns, msg)
+            pending.append((ns, encode(msg)))
+        pending.sort(key=lambda item: item[0])
+        self._plan_pending, self._plan_next = pending, 0
+        self._plan_next_ns = pending[0][0] if pending else None
         meta = {"cycle_s": profile.cycle_s, "samples": len(profile), **sanitise(dict(profile.meta))}
         self.add_metadata("plan", {k: json.dumps(v) if isinstance(v, (dict, list)) else v for k, v in meta.items()})
         if attach:
             self.attach("setpoints.csv", profile_csv(profile), "text/csv")
+        self._write_plan_until(max(start_ns, self._last_ns))
         self.flush()
+
+    def _write_plan_until(self, ns: int) -> None:
+        """Write the waiting plan samples whose log time is at most `ns`."""
+        pending, i, n = self._plan_pending, self._plan_next, len(self._plan_pending)
+        channel, seq = self._channels["/plan"], self._sequence["/plan"]
+        while i < n and pending[i][0] <= ns:
+            t_ns, data = pending[i]
+            seq += 1
+            self._writer.add_message(channel, max(t_ns, self._last_ns), data, seq)
+            self._last_ns = max(t_ns, self._last_ns)
+            self.messages_written += 1
+            i += 1
+        self._sequence["/plan"], self._plan_next = seq, i
+        self._plan_next_ns = pending[i][0] if i < n else None
 
     def setpoint(self, log_time_ns: int, **fields) -> None:
         """One `/setpoint` message: cycle, t_s, hoist/crowd_setpoint_mA, control_word, heartbeat."""
@@ -161,8 +188,14 @@ class Recorder:
     def _add(self, channel: int, topic: str, log_time_ns: int, msg: dict) -> None:
         if self._finished:
             raise RecorderError(f"{self.path}: recording already finished")
-        seq = self._sequence[topic] = self._sequence[topic] + 1
         ns = int(log_time_ns)
+        if self._plan_next_ns is not None and self._plan_next_ns <= ns:
+            self._write_plan_until(ns)
+        # Log times never go back: a message stamped before the last one written (an event
+        # from another clock) keeps its own time in its `timestamp` field.
+        ns = max(ns, self._last_ns)
+        self._last_ns = ns
+        seq = self._sequence[topic] = self._sequence[topic] + 1
         self._writer.add_message(channel, ns, encode(msg), seq)
         self.messages_written += 1
         if (self.messages_written - self._flushed_at >= self.flush_max_messages
@@ -191,6 +224,8 @@ class Recorder:
         self._finished = True
         with self._writing():
             try:
+                if self._plan_next_ns is not None:  # the plan beyond the last cycle
+                    self._write_plan_until(self._plan_pending[-1][0])
                 self._writer.finish()
             finally:
                 self._file.close()  # its own flush may fail too on a full disk

@@ -151,9 +151,9 @@ def test_sigkilled_run_keeps_everything_flushed_and_report_says_cut_off(tmp_path
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
             lines = progress.read_text().splitlines() if progress.exists() else []
-            # Kill once cycles (not only the 6001 plan rows written first) have reached the disk.
+            # Kill once 300 cycles (with the plan rows written as the run reaches them) are on disk.
             done = [int(x.split()[0]) for x in lines if len(x.split()) == 2]  # a line being written is skipped
-            if done and done[-1] > 6001 + 300:
+            if done and done[-1] > 5 * 300:
                 break
             assert proc.poll() is None, proc.stderr.read().decode()
             time.sleep(0.05)
@@ -171,8 +171,11 @@ def test_sigkilled_run_keeps_everything_flushed_and_report_says_cut_off(tmp_path
     rec = read_recording(out)
     assert rec.truncated
     assert rec.messages_read >= int(on_disk)  # everything that had reached the disk
-    assert rec.count("/plan") == 6001  # written and flushed before the first cycle
     assert 0 < rec.count("/feedback") < 6001
+    # The plan is written as the run's clock reaches it: it covers the recorded cycles; the
+    # whole table is in the attachment written before the first cycle.
+    assert rec.plan["t_s"][-1] >= rec.feedback["t_s"][-1]
+    assert rec.attachments["setpoints.csv"].decode().count("\n") == 6001 + 1
     capsys.readouterr()
     rc = hil_main(["report", str(out), "--out", str(tmp_path / "report")])
     printed = capsys.readouterr().out
