@@ -36,9 +36,10 @@ class Metric:
     name: str
     value: float | None
     unit: str
-    limit: float | None = None  # upper bound (every limit here bounds from above)
+    limit: float | None = None  # upper bound, or the required value when `bound` is "equal"
     passed: bool | None = None  # None: no limit, or the recording lacks the data
     note: str = ""
+    bound: str = "max"  # "max": value <= limit; "equal": value must be the limit (a yes/no check)
 
     @property
     def checked(self) -> bool:
@@ -49,6 +50,11 @@ class Metric:
         if self.limit is None:
             return "-"
         return {True: "PASS", False: "FAIL", None: "N/A"}[self.passed]
+
+    def limit_text(self) -> str:
+        if self.limit is None:
+            return ""
+        return f"{'=' if self.bound == 'equal' else '≤'} {self.limit:g}"
 
     def value_text(self) -> str:
         if self.value is None or (isinstance(self.value, float) and not math.isfinite(self.value)):
@@ -88,8 +94,8 @@ class RunComparison:
             "truncated": self.truncated,
             "notes": list(self.notes),
             "metrics": [
-                {"name": m.name, "value": _finite(m.value), "unit": m.unit, "limit": m.limit, "status": m.status,
-                 "passed": m.passed, "note": m.note}
+                {"name": m.name, "value": _finite(m.value), "unit": m.unit, "limit": m.limit, "bound": m.bound,
+                 "status": m.status, "passed": m.passed, "note": m.note}
                 for m in self.metrics
             ],
         }
@@ -437,7 +443,8 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
     metrics.append(_check("events.errors", float(n_err), "events", limits.error_events_max, ", ".join(kinds)))
     # A run cut off by a crash did not do what it was asked, whatever its partial metrics say.
     metrics.append(Metric("recording.complete", 0.0 if rec.truncated else 1.0, "", 1.0, not rec.truncated,
-                          rec.cut_reason if rec.truncated else ""))
+                          rec.cut_reason if rec.truncated else "1 = the recording ends with its summary and footer",
+                          bound="equal"))
     if rec.truncated:
         notes.append(rec.status_line())
     if not fb:

@@ -15,6 +15,8 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from logs import plots
 from logs.compare import SIGNALS, RunComparison, RunSummary, cycle_s, summarise_runs
 from logs.junit import write_junit
@@ -45,7 +47,7 @@ def _table(head: list[str], rows: list[list[str]], classes: list[str] | None = N
 
 
 def metric_rows(comp: RunComparison) -> list[list[str]]:
-    return [[m.name, m.value_text(), m.unit, "" if m.limit is None else f"≤ {m.limit:g}", m.status, m.note]
+    return [[m.name, m.value_text(), m.unit, m.limit_text(), m.status, m.note]
             for m in comp.metrics]
 
 
@@ -66,7 +68,7 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path)
         "fig15": plots.fig15_forces(rec, out / "fig15_forces.png"),
         "timing": plots.timing_histogram(rec, out / "timing_hist.png", cycle_s(rec)),
     }
-    paths["junit"] = write_junit([comparison], out / "junit.xml")
+    paths["junit"] = write_junit([comparison], out / "junit.xml", [run_span_s(rec)], [run_start_iso(rec)])
     doc = {"recording": str(rec.path), "status": rec.status_line(), "metadata": rec.metadata,
            "plan_meta": rec.plan_meta, **comparison.to_dict()}
     paths["metrics"] = out / "metrics.json"
@@ -98,6 +100,23 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path)
     paths["html"] = out / "report.html"
     paths["html"].write_text(_page(f"Run report: {rec.label}", body), encoding="utf-8")
     return paths
+
+
+def run_span_s(rec: Recording) -> float:
+    """The span of the run's recorded cycles (s): last minus first /feedback t_s."""
+    t = rec.feedback.get("t_s")
+    if t is None or not len(t):
+        return 0.0
+    t = t[np.isfinite(t)]
+    return float(t[-1] - t[0]) if len(t) else 0.0
+
+
+def run_start_iso(rec: Recording) -> str | None:
+    """The wall time of the run's first cycle, ISO 8601 in UTC (JUnit's timestamp)."""
+    ns = rec.feedback.get("log_time_ns")
+    if ns is None or not len(ns):
+        return None
+    return datetime.datetime.fromtimestamp(int(ns[0]) / 1e9, datetime.UTC).strftime("%Y-%m-%dT%H:%M:%S")
 
 
 def _fmt(v, digits: int = 4) -> str:
@@ -137,7 +156,8 @@ def write_compare_report(recs: list[Recording], out_dir: str | Path, labels: lis
     doc = {"runs": [{"recording": str(r.path), **_clean(s.__dict__)} for r, s in zip(recs, summaries)]}
     if comparisons:
         doc["comparisons"] = [c.to_dict() for c in comparisons]
-        paths["junit"] = write_junit(comparisons, out / "junit.xml")
+        paths["junit"] = write_junit(comparisons, out / "junit.xml", [run_span_s(r) for r in recs],
+                                     [run_start_iso(r) for r in recs])
     paths["json"] = out / "compare.json"
     paths["json"].write_text(json.dumps(doc, indent=2, allow_nan=False))
     body = [

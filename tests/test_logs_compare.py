@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import math
 import xml.etree.ElementTree as ET
 
@@ -13,6 +15,7 @@ from logs.compare import align, compare_run, lag_s, r_squared, rmse, signal_stat
 from logs.junit import write_junit
 from logs.limits import Comparison
 from logs.reader import read_recording
+from logs.report import run_span_s
 from logs.synthetic import Response, record_synthetic_run, synthetic_profile
 
 LIMITS = Comparison(speed_rmse_pct_max=5.0, force_rmse_pct_max=8.0, speed_lag_s_max=0.3, fill_factor_error_max=0.05,
@@ -128,7 +131,8 @@ def test_missing_data_is_not_evaluated_rather_than_passed(tmp_path, good):
 
 def test_junit_xml_names_the_failures(tmp_path, good):
     bad = _run(tmp_path, "bad", speed_gain=0.8, late_cycles=(10, 50, 90))
-    path = write_junit([compare_run(good, LIMITS), compare_run(bad, LIMITS)], tmp_path / "junit.xml")
+    path = write_junit([compare_run(good, LIMITS), compare_run(bad, LIMITS)], tmp_path / "junit.xml",
+                       [run_span_s(good), run_span_s(bad)])
     root = ET.parse(path).getroot()
     assert root.tag == "testsuites" and root.get("failures") == "3" and root.get("tests") == "24"
     suites = root.findall("testsuite")
@@ -136,9 +140,66 @@ def test_junit_xml_names_the_failures(tmp_path, good):
     failed = {c.get("name") for c in suites[1].findall("testcase") if c.find("failure") is not None}
     assert failed == {"hoist_speed.rmse_pct", "crowd_speed.rmse_pct", "timing.overruns_pct"}
     msg = suites[1].find("testcase[@name='timing.overruns_pct']/failure").get("message")
-    assert "limit 0.5" in msg
-    props = {p.get("name") for p in suites[0].find("properties")}
-    assert "hoist_speed.rmse" in props  # unlimited metrics travel as properties
+    assert "limit ≤ 0.5" in msg
+    props = {p.get("name"): p.get("value") for p in suites[0].find("properties")}
+    assert "hoist_speed.rmse.value" in props  # unlimited metrics travel as properties
+    assert props["timing.overruns_pct.limit"] == "≤ 0.5" and props["timing.overruns_pct.status"] == "PASS"
+    # A passing case says what it measured, not only "passed".
+    ok = suites[0].find("testcase[@name='timing.overruns_pct']")
+    assert ok.find("failure") is None and "timing.overruns_pct = " in ok.find("system-out").text
+    assert "limit ≤ 0.5: PASS" in ok.find("system-out").text
+    assert float(ok.get("time")) > 0  # the recorded span the case judged
+    assert junit10_problems(ET.parse(path)) == []
+
+
+# The Jenkins junit-10 schema (xunit-plugin), as rules: allowed attributes (required ones first
+# in each tuple's first set), allowed children. Written from the schema's text.
+_JUNIT10 = {
+    "testsuites": ({"name", "time", "tests", "failures", "errors"}, set(), {"testsuite"}),
+    "testsuite": ({"name", "tests", "failures", "errors", "group", "time", "skipped", "timestamp", "hostname", "id",
+                   "package", "file", "log", "url"}, {"name", "tests", "failures", "errors"},
+                  {"testsuite", "properties", "testcase", "system-out", "system-err"}),
+    "properties": (set(), set(), {"property"}),
+    "property": ({"name", "value"}, {"name", "value"}, set()),
+    "testcase": ({"name", "time", "classname", "group"}, {"name"},
+                 {"skipped", "error", "failure", "system-out", "system-err", "rerunFailure", "rerunError",
+                  "flakyFailure", "flakyError"}),
+    "failure": ({"type", "message"}, set(), set()),
+    "error": ({"type", "message"}, set(), set()),
+    "skipped": ({"type", "message"}, set(), set()),
+    "system-out": (set(), set(), set()),
+    "system-err": (set(), set(), set()),
+}
+_SUREFIRE_TIME = re.compile(r"^(([0-9]{0,3},)*[0-9]{3}|[0-9]{0,3})*(\.[0-9]*)?$")
+
+
+def junit10_problems(tree: ET.ElementTree) -> list[str]:
+    problems = []
+
+    def walk(el, parent_children):
+        if el.tag not in _JUNIT10 or (parent_children is not None and el.tag not in parent_children):
+            problems.append(f"<{el.tag}> not allowed here")
+            return
+        allowed, required, children = _JUNIT10[el.tag]
+        problems.extend(f"<{el.tag}> has no attribute {a!r}" for a in sorted(set(el.attrib) - allowed))
+        problems.extend(f"<{el.tag}> lacks {a!r}" for a in sorted(required - set(el.attrib)))
+        if el.tag in ("testsuites", "testsuite") and "time" in el.attrib and not _SUREFIRE_TIME.match(el.get("time")):
+            problems.append(f"<{el.tag}> time {el.get('time')!r}")
+        for child in el:
+            walk(child, children)
+
+    root = tree.getroot()
+    if root.tag != "testsuites":
+        problems.append(f"root is <{root.tag}>")
+    walk(root, None)
+    return problems
+
+
+def test_the_junit10_check_finds_what_the_schema_forbids():
+    root = ET.fromstring('<testsuites skipped="1"><testsuite name="a" tests="1" failures="0">'
+                         '<testcase name="x"><properties/></testcase></testsuite></testsuites>')
+    assert junit10_problems(ET.ElementTree(root)) == [
+        "<testsuites> has no attribute 'skipped'", "<testsuite> lacks 'errors'", "<properties> not allowed here"]
 
 
 def test_summary_of_several_runs_against_the_first(tmp_path, good):

@@ -34,7 +34,7 @@ def print_limited_metrics(comp, stream=None) -> None:
     for m in comp.metrics:
         if m.checked:
             note = f"  ({m.note})" if m.note else ""
-            print(f"  {m.status:4}  {m.name:28} {m.value_text():>12} {m.unit:7} limit {m.limit:g}{note}", file=stream)
+            print(f"  {m.status:4}  {m.name:28} {m.value_text():>12} {m.unit:7} limit {m.limit_text()}{note}", file=stream)
 
 
 def print_session(result, stream=sys.stdout) -> None:
