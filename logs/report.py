@@ -150,7 +150,9 @@ def write_compare_report(recs: list[Recording], out_dir: str | Path, labels: lis
     per-run comparisons, their JUnit XML."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    labels = _unique(labels or [r.label for r in recs])
+    labels = _unique(labels or run_labels(recs))
+    if comparisons:
+        comparisons = [dataclasses.replace(c, label=lab) for c, lab in zip(comparisons, labels)]
     summaries = [dataclasses.replace(s, label=lab) for s, lab in zip(summarise_runs(recs), labels)]
     paths = {"fig16": plots.fig16_overlay(recs, out / "fig16_overlay.png", labels)}
     doc = {"runs": [{"recording": str(r.path), **_clean(s.__dict__)} for r, s in zip(recs, summaries)]}
@@ -174,6 +176,22 @@ def write_compare_report(recs: list[Recording], out_dir: str | Path, labels: lis
     paths["html"] = out / "compare.html"
     paths["html"].write_text(_page("Run comparison: " + ", ".join(labels), body), encoding="utf-8")
     return paths
+
+
+def run_labels(recs: list[Recording]) -> list[str]:
+    """A label per run that tells the runs apart: each run's own `label` metadata where it has
+    one; otherwise the planner when the planners differ (PTP against TVP and LS), else the
+    run's folder (out/bench-2/run.mcap -> bench-2), else its file name."""
+    def own(rec):
+        return rec.metadata.get("label")
+
+    picks = (lambda r: r.metadata.get("planner") or r.path.stem, lambda r: r.path.parent.name or r.path.stem,
+             lambda r: r.path.stem)
+    for pick in picks:
+        labels = [own(r) or pick(r) for r in recs]
+        if len(set(labels)) == len(labels):
+            return labels
+    return _unique([own(r) or picks[0](r) for r in recs])  # the same file twice
 
 
 def _unique(labels: list[str]) -> list[str]:

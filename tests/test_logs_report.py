@@ -143,3 +143,20 @@ def test_foxglove_layout_plots_figs_14_and_15_from_fields_that_exist():
     tree = json.dumps(layout["configById"]["Tab!main"]["tabs"]) + json.dumps(layout["layout"])
     for panel_id in re.findall(r'"([A-Za-z]+![A-Za-z0-9]+)"', tree):
         assert panel_id in layout["configById"], panel_id
+
+
+def test_compare_of_runs_from_one_planner_labels_them_by_their_folders(tmp_path, capsys):
+    """Two bench runs of the same PTP plan are told apart everywhere: table, JSON, JUnit, plot."""
+    paths = []
+    for name, gain in (("bench-1", 1.0), ("bench-2", 0.5)):
+        paths.append(record_synthetic_run(tmp_path / name / "run.mcap", PROFILE, Response(speed_gain=gain),
+                                          metadata={"planner": "ptp"}))
+    out_dir = tmp_path / "cmp"
+    assert hil_main(["compare", *map(str, paths), "--out", str(out_dir)]) == 1
+    out = capsys.readouterr().out
+    assert "bench-1: PASS" in out and "bench-2: FAIL" in out
+    assert [r["label"] for r in json.loads((out_dir / "compare.json").read_text())["runs"]] == ["bench-1", "bench-2"]
+    suites = [s.get("name") for s in ET.parse(out_dir / "junit.xml").getroot().findall("testsuite")]
+    assert suites == ["bench-1", "bench-2"]
+    html = (out_dir / "compare.html").read_text()
+    assert "bench-2: planned against actual (FAIL)" in html and ">ptp<" not in html

@@ -10,19 +10,20 @@ cannot be read.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from hil.commands.report import limits_for
 from logs.compare import compare_run, summarise_runs
 from logs.reader import read_recording
-from logs.report import SUMMARY_HEAD, summary_rows, write_compare_report
+from logs.report import SUMMARY_HEAD, run_labels, summary_rows, write_compare_report
 from planner.errors import UserError
 
 
 def register(sub) -> None:
     p = sub.add_parser("compare", help="overlay several recorded runs (Fig. 16) and tabulate them (Table 5)")
     p.add_argument("recordings", nargs="+", metavar="RUN.mcap")
-    p.add_argument("--label", action="append", metavar="NAME", help="a label per run, in order (default: planner or file name)")
+    p.add_argument("--label", action="append", metavar="NAME", help="a label per run, in order (default: the planner when they differ, else the run's folder or file name)")
     p.add_argument("--rig", metavar="FILE", help="rig file whose [comparison] limits apply to every run")
     p.add_argument("--out", metavar="DIR", default="compare_report", help="output folder (default: %(default)s)")
     p.set_defaults(func=_run)
@@ -32,15 +33,15 @@ def _run(args) -> int:
     recs = [read_recording(p) for p in args.recordings]
     if args.label and len(args.label) != len(recs):
         raise UserError(f"{len(args.label)} --label given for {len(recs)} recordings")
-    labels = args.label or [r.label for r in recs]
+    labels = args.label or run_labels(recs)
     comps = []
-    for rec in recs:
+    for rec, lab in zip(recs, labels):
         limits, _ = limits_for(rec, args.rig)
-        comps.append(compare_run(rec, limits))
+        comps.append(dataclasses.replace(compare_run(rec, limits), label=lab))
     paths = write_compare_report(recs, Path(args.out), labels, comps)
     for rec in recs:
         print(rec.status_line())
-    rows = summary_rows(summarise_runs(recs))
+    rows = summary_rows(summarise_runs(recs))  # the report below computed these too; they are cheap
     for row, lab in zip(rows, labels):
         row[0] = lab + (" (cut off)" if row[0].endswith("(cut off)") else "")
     widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(SUMMARY_HEAD)]
