@@ -148,6 +148,11 @@ def r_squared(planned: np.ndarray, actual: np.ndarray) -> float:
     return 1.0 - float(np.sum((actual - planned) ** 2)) / ss_tot
 
 
+# Share of the actual's variance the best shifted plan must explain for its shift to count as
+# a lag (a correlation of 0.71); below it the lag is not measured (N/A), not guessed.
+MIN_LAG_FIT_R2 = 0.5
+
+
 def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: float = 2.0) -> float:
     """Delay of `actual` behind `planned` (s, positive = actual later) by cross-correlation,
     searched within ±max_lag_s (at most a quarter of the run)
@@ -157,7 +162,9 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     the largest lag at both ends and slid over the actual one (zero padding would bias the peak
     towards zero lag for signals that do not start and end at zero, such as forces); the
     correlation at each lag gives the residual of the best fit actual ≈ gain·planned + offset,
-    and the lag with the smallest residual wins (robust to a gain error of the drive)."""
+    and the lag with the smallest residual wins (robust to a gain error of the drive).
+    NaN (not measured) when the best lag lies on the window's edge or the shifted plan explains
+    less than MIN_LAG_FIT_R2 of the actual's variance."""
     if len(t) < 8:
         return math.nan
     dt = float(np.median(np.diff(t)))
@@ -186,7 +193,14 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     resid = (s2 - s1 * s1 / m) - num * num / (norm_p * norm_p)
     score = np.where(num > 0, -resid, -np.inf)
     i = int(np.argmax(score))
-    if not np.isfinite(score[i]):
+    if not np.isfinite(score[i]) or i in (0, len(score) - 1):
+        # Best at the edge of the search window: no peak was found inside it (a signal that
+        # barely moves, or a delay beyond the window). That is no measurement, not a lag.
+        return math.nan
+    ss_tot = s2[i] - s1[i] * s1[i] / m
+    if not ss_tot > 0 or num[i] * num[i] / (norm_p * norm_p * ss_tot) < MIN_LAG_FIT_R2:
+        # The shifted plan explains too little of the actual (noise around a still signal):
+        # the peak is the noise's, not a delay.
         return math.nan
     frac = 0.0
     if 0 < i < len(score) - 1 and np.isfinite(score[i - 1]) and np.isfinite(score[i + 1]):
@@ -397,7 +411,11 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
         metrics.append(_check(f"{sig}.rmse_pct", st.rmse_pct, "%", limits.speed_rmse_pct_max if speed else limits.force_rmse_pct_max,
                               "RMSE in % of the planned peak"))
         metrics.append(_check(f"{sig}.max_error", st.max_error, unit, None))
-        lag_note = f"{st.lag_s / cyc:.2f} cycles of {cyc * 1e3:g} ms" if cyc and math.isfinite(st.lag_s) else ""
+        if math.isfinite(st.lag_s):
+            lag_note = f"{st.lag_s / cyc:.2f} cycles of {cyc * 1e3:g} ms" if cyc else ""
+        else:
+            lag_note = (f"no correlation peak within ±{min(max_lag_s, st.samples * (cyc or 0) / 4):.3g} s "
+                        "(the signal barely moves, or the delay is beyond the window)") if st.samples else ""
         metrics.append(_check(f"{sig}.lag_s", st.lag_s, "s", limits.speed_lag_s_max if speed else None, lag_note, absolute=True))
         metrics.append(_check(f"{sig}.r2", st.r2, "", None))
 

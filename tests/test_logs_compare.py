@@ -42,6 +42,25 @@ def test_lag_finds_a_known_delay_with_gain_offset_and_noise():
     assert math.isnan(lag_s(t, np.full_like(t, 3.0), planned))  # a flat plan has no lag
 
 
+def test_a_lag_at_the_edge_of_the_search_window_is_no_measurement():
+    t = np.arange(0.0, 12.0, 0.01)
+    planned = 1200 * np.sin(np.pi * t / 12) ** 2
+    # A delay beyond the ±1 s window: the best score sits on the window's edge.
+    late = np.interp(t - 1.6, t, planned, left=0.0)
+    assert math.isnan(lag_s(t, planned, late, max_lag_s=1.0))
+    assert lag_s(t, planned, late, max_lag_s=2.0) == pytest.approx(1.6, abs=0.01)  # inside a wider one
+
+
+def test_a_signal_that_barely_moves_reports_lag_not_evaluated_not_failed(tmp_path):
+    """A run whose crowd hardly moved (cut off early, say): its lag is N/A, not a FAIL at the
+    window's edge."""
+    rec = _run(tmp_path, "still", speed_gain=0.0, speed_noise_rpm=2.0)
+    for sig in ("hoist_speed", "crowd_speed"):
+        lag = compare_run(rec, LIMITS)[f"{sig}.lag_s"]
+        assert lag.passed is None and lag.status == "N/A", lag
+        assert "no correlation peak" in lag.note
+
+
 def test_rmse_r2_and_alignment_on_the_run_clock():
     t_plan = np.array([0.0, 1.0, 2.0])
     y_plan = np.array([0.0, 10.0, 20.0])
