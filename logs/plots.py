@@ -90,26 +90,26 @@ def timing_histogram(rec: Recording, path: str | Path, cycle_s: float | None = N
               (axes[1], "Work per cycle and link round trips",
                (("work_s", "work", "tab:gray"), ("write_rtt_s", "write RTT", "tab:blue"),
                 ("read_rtt_s", "read RTT", "tab:red"))))
-    for ax, title, series in panels:
-        drawn = False
-        for name, label, colour in series:
-            x = tm.get(name)
-            if x is None or not np.any(np.isfinite(x)):
-                continue
-            ms = x[np.isfinite(x)] * 1e3
-            p50, p99 = np.percentile(ms, [50, 99])
-            ax.hist(ms, bins=60, color=colour, alpha=0.6, log=True,
-                    label=f"{label}: p50 {p50:.3f}, p99 {p99:.3f} ms")
-            ax.axvline(p99, color=colour, ls="--", lw=1)
-            drawn = True
-        if drawn:
+    xlabels = ("lateness of the cycle's start / ms", "time per cycle / ms")
+    for (ax, title, series), xlabel in zip(panels, xlabels):
+        data = [(label, colour, x[np.isfinite(x)] * 1e3) for name, label, colour in series
+                if (x := tm.get(name)) is not None and np.any(np.isfinite(x))]
+        if data:
+            # One set of bins per panel, so the histograms overlaid on it compare bar for bar.
+            lo = min(float(ms.min()) for _, _, ms in data)
+            hi = max(float(ms.max()) for _, _, ms in data)
+            bins = np.linspace(lo, hi if hi > lo else lo + 1e-3, 61)
+            for label, colour, ms in data:
+                p50, p99 = np.percentile(ms, [50, 99])
+                ax.hist(ms, bins=bins, color=colour, alpha=0.5, log=True, label=f"{label}: p50 {p50:.3f} ms")
+                ax.axvline(p99, color=colour, ls="--", lw=1, label=f"{label} p99 {p99:.3f} ms")
             if cycle_s:
                 ax.axvline(cycle_s * 1e3, color="black", lw=1, label=f"cycle {cycle_s * 1e3:g} ms")
             ax.legend(fontsize=8)
         else:
             ax.text(0.5, 0.5, "no /timing messages", ha="center", va="center", transform=ax.transAxes)
-        ax.set_xlabel("ms")
-        ax.set_ylabel("cycles")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("cycles (log scale)")
         ax.set_title(title, loc="left", fontsize=10)
     fig.tight_layout()
     fig.savefig(Path(path), dpi=110)

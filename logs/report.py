@@ -25,7 +25,8 @@ from logs.reader import Recording
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;color:#222}
 table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:3px 8px;font-size:0.9em}
-th{background:#f3f3f3;text-align:left}td.num{text-align:right;font-variant-numeric:tabular-nums}
+th{background:#f3f3f3;text-align:left}.num{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
+.scroll{overflow-x:auto;max-width:100%}td{overflow-wrap:anywhere}
 .PASS{background:#dff5df}.FAIL{background:#f9d6d6;font-weight:bold}.NA{background:#f6f0d0}
 .banner{padding:0.6em 1em;margin:1em 0;border-radius:4px}.cut{background:#f9d6d6}.ok{background:#dff5df}
 .bad{background:#f9d6d6}img{max-width:100%}code{font-size:0.9em}
@@ -37,13 +38,24 @@ def _img(path: Path) -> str:
     return f'<p><img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}"></p>'
 
 
-def _table(head: list[str], rows: list[list[str]], classes: list[str] | None = None) -> str:
-    out = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>"]
-    for i, row in enumerate(rows):
-        cls = f' class="{classes[i]}"' if classes and classes[i] else ""
-        out.append(f"<tr{cls}>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>")
-    out.append("</table>")
+def _table(head: list[str], rows: list[list[str]], classes: list[str] | None = None,
+           num_cols: tuple[int, ...] = ()) -> str:
+    """A table in a horizontally scrolling box (a narrow window scrolls it instead of cutting
+    it off); the columns in `num_cols` right-aligned with tabular figures."""
+    def cell(tag, i, text):
+        cls = ' class="num"' if i in num_cols else ""
+        return f"<{tag}{cls}>{html.escape(text)}</{tag}>"
+
+    out = ['<div class="scroll"><table><tr>' + "".join(cell("th", i, h) for i, h in enumerate(head)) + "</tr>"]
+    for r, row in enumerate(rows):
+        cls = f' class="{classes[r]}"' if classes and classes[r] else ""
+        out.append(f"<tr{cls}>" + "".join(cell("td", i, c) for i, c in enumerate(row)) + "</tr>")
+    out.append("</table></div>")
     return "\n".join(out)
+
+
+METRIC_HEAD = ["metric", "value", "unit", "limit", "status", "note"]
+METRIC_NUM = (1, 3)  # value and limit columns
 
 
 def metric_rows(comp: RunComparison) -> list[list[str]]:
@@ -81,21 +93,21 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path)
         f"{sum(m.passed is True for m in comparison.metrics)} limits met, {len(comparison.failures)} exceeded, "
         f"{sum(m.checked and m.passed is None for m in comparison.metrics)} not evaluated</div>",
         "<h2>Metrics</h2>",
-        _table(["metric", "value", "unit", "limit", "status", "note"], metric_rows(comparison),
-               [m.status.replace("N/A", "NA") if m.checked else "" for m in comparison.metrics]),
+        _table(METRIC_HEAD, metric_rows(comparison),
+               [m.status.replace("N/A", "NA") if m.checked else "" for m in comparison.metrics], METRIC_NUM),
         "<h2>Motor speeds, planned and actual (Fig. 14)</h2>", _img(paths["fig14"]),
         "<h2>Forces, planned and actual (Fig. 15)</h2>", _img(paths["fig15"]),
         "<h2>Cycle timing</h2>", _img(paths["timing"]),
         "<h2>Events</h2>",
         _table(["t / s", "level", "kind", "message"],
                [[_fmt(e.get("t_s")), str(e.get("level", "")), str(e.get("kind", "")), str(e.get("message", ""))]
-                for e in rec.events]),
+                for e in rec.events], num_cols=(0,)),
         "<h2>Run metadata</h2>",
         _table(["key", "value"], [[k, v] for k, v in sorted(rec.metadata.items())]),
         "<h2>Plan metadata</h2>",
         _table(["key", "value"], [[k, v] for k, v in sorted(rec.plan_meta.items())]),
         "<h2>Attachments</h2>",
-        _table(["name", "bytes"], [[k, str(len(v))] for k, v in sorted(rec.attachments.items())]),
+        _table(["name", "bytes"], [[k, str(len(v))] for k, v in sorted(rec.attachments.items())], num_cols=(1,)),
     ]
     paths["html"] = out / "report.html"
     paths["html"].write_text(_page(f"Run report: {rec.label}", body), encoding="utf-8")
@@ -164,7 +176,7 @@ def write_compare_report(recs: list[Recording], out_dir: str | Path, labels: lis
     paths["json"].write_text(json.dumps(doc, indent=2, allow_nan=False))
     body = [
         "<h2>Runs (Table 5 columns; RMSE of each run's actual against the first run's actual)</h2>",
-        _table(SUMMARY_HEAD, summary_rows(summaries)),
+        _table(SUMMARY_HEAD, summary_rows(summaries), num_cols=tuple(range(1, len(SUMMARY_HEAD)))),
         "<h2>Actual motor speeds and forces overlaid (Fig. 16)</h2>", _img(paths["fig16"]),
         "<h2>Recordings</h2>",
         _table(["run", "status"], [[lab, r.status_line()] for lab, r in zip(labels, recs)]),
@@ -172,7 +184,8 @@ def write_compare_report(recs: list[Recording], out_dir: str | Path, labels: lis
     if comparisons:
         for lab, c in zip(labels, comparisons):
             body += [f"<h3>{html.escape(lab)}: planned against actual ({'PASS' if c.passed else 'FAIL'})</h3>",
-                     _table(["metric", "value", "unit", "limit", "status", "note"], metric_rows(c))]
+                     _table(METRIC_HEAD, metric_rows(c), [m.status.replace("N/A", "NA") if m.checked else ""
+                                                          for m in c.metrics], METRIC_NUM)]
     paths["html"] = out / "compare.html"
     paths["html"].write_text(_page("Run comparison: " + ", ".join(labels), body), encoding="utf-8")
     return paths
