@@ -159,8 +159,11 @@ def run_metadata(scenario: Scenario, link_url: str, planned: Planned, fmu_path: 
 
 
 def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | None = None,
-                progress: bool = True, planned: Planned | None = None) -> SessionResult:
-    """Run `scenario` and write everything to `out_dir`; `planned` skips planning."""
+                progress: bool = True, planned: Planned | None = None,
+                plant_fmu: Path | None = None) -> SessionResult:
+    """Run `scenario` and write everything to `out_dir`; `planned` skips planning. `plant_fmu`:
+    the FMU behind the link when the caller knows it (the demo's emulated PLC runs it), recorded
+    as `fmu_sha256`; an `fmu:` link records the FMU it loads."""
     from logs.compare import compare_run
     from logs.reader import read_recording
     from logs.recorder import Recorder, profile_csv
@@ -178,7 +181,7 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
     if planned.start_yz_m is not None:
         kwargs.setdefault("start_yz_m", planned.start_yz_m)
     kwargs.setdefault("cycle_s", scenario.cycle_s)  # an in-process plant steps at the runner's cycle
-    fmu_path = None
+    fmu_path = plant_fmu
     if scenario.link.startswith("fmu"):
         from fmu.plant import ensure_fmu
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -185,6 +186,13 @@ def test_demo_runs_the_whole_loop(tmp_path):
         assert (out / name).exists(), name
     rec = read_recording(out / "run.mcap")
     assert rec.metadata["link"].startswith("modbus-tcp://127.0.0.1:") and not rec.truncated
+    # The plant behind the emulated PLC is named by its hash, and the run announced is the run made.
+    from fmu.build import ensure_fmu
+    from hil.session import sha256_file
+
+    assert rec.metadata["fmu_sha256"] == sha256_file(ensure_fmu())
+    announced = float(re.search(r"running ([0-9.]+) s in real time", p.stdout).group(1))
+    assert announced == pytest.approx(rec.feedback["t_s"][-1], abs=0.02)
     # Tracking, fill, energy, events and completeness must pass. The timing limits (lateness,
     # overruns) depend on what else the shared machine is doing: measured in benchmarks, so a
     # timing FAIL alone (exit 1) is accepted here, as long as it is reported as such.

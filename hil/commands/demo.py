@@ -32,7 +32,9 @@ def register(sub) -> None:
     p.add_argument("--fast", action="store_true", help="as fast as possible through the in-process fmu: link")
     p.add_argument("--rig", metavar="FILE", help="rig file (default: the embedded rig)")
     p.add_argument("--cloud", metavar="FILE", help="point cloud (default: the bundled sample pile)")
-    p.add_argument("--method", choices=["ptp", "tvp", "ls"], default="ptp")
+    p.add_argument("--method", choices=["ptp", "tvp", "ls"], default="ptp",
+                   help="planner: ptp (the optimal six-degree point-to-point dig), tvp (trapezoidal velocity "
+                        "profile) or ls (log spiral) baseline (default: %(default)s)")
     p.set_defaults(func=_demo)
 
 
@@ -42,14 +44,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_emulated_plc(out: Path, rig_path, surface, start_yz_m, port: int, timeout_s: float = 20.0):
-    """Start `hil emulate-plc` as its own process; return the Popen once the port accepts."""
+def start_emulated_plc(out: Path, rig_path, surface, start_yz_m, port: int, timeout_s: float = 20.0,
+                       fmu_path: Path | None = None):
+    """Start `hil emulate-plc` as its own process (with `fmu_path` as its plant, if given);
+    return the Popen once the port accepts."""
     surface_json = out / "surface.json"
     surface_json.write_text(json.dumps(surface.to_dict()) + "\n")
     cmd = [sys.executable, "-m", "hil", "emulate-plc", "--port", str(port), "--surface", str(surface_json),
            "--start-y", repr(float(start_yz_m[0])), "--start-z", repr(float(start_yz_m[1]))]
     if rig_path:
         cmd += ["--rig", str(rig_path)]
+    if fmu_path:
+        cmd += ["--fmu", str(fmu_path)]
     log_path = out / "emulated_plc.log"
     log_file = log_path.open("w")
     try:
@@ -106,16 +112,23 @@ def _demo(args) -> int:
           f"in {plan.solve_time_s:.3f} s", flush=True)
     old = signal.signal(signal.SIGTERM, _on_sigterm)
     proc = log_file = None
+    plant_fmu = None
     try:
         if args.fast:
             scenario = _with(scenario, link="fmu:", realtime=False)
         else:
+            from fmu.build import ensure_fmu
+
+            plant_fmu = ensure_fmu()  # the PLC's plant: recorded as the run's fmu_sha256
             port = free_port()
-            proc, log_file = start_emulated_plc(out, args.rig, plan.surface, plan.start_yz_m, port)
+            proc, log_file = start_emulated_plc(out, args.rig, plan.surface, plan.start_yz_m, port,
+                                                fmu_path=plant_fmu)
             scenario = _with(scenario, link=f"modbus-tcp://127.0.0.1:{port}", realtime=True)
-            print(f"emulated PLC (pid {proc.pid}) serving Modbus TCP on 127.0.0.1:{port}; "
-                  f"running {profile.duration_s:.1f} s in real time ...", flush=True)
-        result = run_session(scenario, out, planned=planned)
+            run_s = scenario.duration_s if scenario.duration_s > 0 else profile.duration_s + scenario.settle_s
+            print(f"emulated PLC (pid {proc.pid}) serving Modbus TCP on 127.0.0.1:{port}; running "
+                  f"{run_s:.2f} s in real time ({profile.duration_s:.2f} s dig + {run_s - profile.duration_s:.2f} s "
+                  "settle) ...", flush=True)
+        result = run_session(scenario, out, planned=planned, plant_fmu=plant_fmu)
     finally:
         if proc is not None:
             stop_process(proc)
