@@ -139,6 +139,13 @@ def test_foxglove_layout_plots_figs_14_and_15_from_fields_that_exist():
         assert t in SCHEMAS
     for sig in ("hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N"):
         assert f"/plan.{sig}" in paths and f"/feedback.{sig}" in paths
+    # Panel titles under the key current Foxglove reads (Plot's `title` is deprecated), and the
+    # units in every series' legend label, where they stay visible whatever the title shows.
+    for panel_id, cfg in layout["configById"].items():
+        if not panel_id.startswith("Tab!"):
+            assert "title" not in cfg and cfg["foxglovePanelTitle"], panel_id
+        for p in cfg.get("paths", []):
+            assert re.search(r" / \S+$", p["label"]), (panel_id, p["label"])
     # Every panel the layout tree names is configured.
     tree = json.dumps(layout["configById"]["Tab!main"]["tabs"]) + json.dumps(layout["layout"])
     for panel_id in re.findall(r'"([A-Za-z]+![A-Za-z0-9]+)"', tree):
