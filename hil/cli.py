@@ -21,6 +21,7 @@ COMMANDS = [
     "demo",
     "report",
     "compare",
+    "export",
     "emulate_plc",
     "emulate_drives",
     "link",
