@@ -160,10 +160,11 @@ def run_metadata(scenario: Scenario, link_url: str, planned: Planned, fmu_path: 
 
 def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | None = None,
                 progress: bool = True, planned: Planned | None = None,
-                plant_fmu: Path | None = None) -> SessionResult:
+                plant_fmu: Path | None = None, live=None) -> SessionResult:
     """Run `scenario` and write everything to `out_dir`; `planned` skips planning. `plant_fmu`:
     the FMU behind the link when the caller knows it (the demo's emulated PLC runs it), recorded
-    as `fmu_sha256`; an `fmu:` link records the FMU it loads."""
+    as `fmu_sha256`; an `fmu:` link records the FMU it loads. `live`: a `logs.live.LiveView`
+    that streams every recorded message to Foxglove as the run goes."""
     from logs.compare import compare_run
     from logs.reader import read_recording
     from logs.recorder import Recorder, profile_csv
@@ -189,7 +190,7 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
     link = open_link(scenario.link, rig, **kwargs)
     recording = out / "run.mcap"
     meta = run_metadata(scenario, scenario.link, planned, fmu_path)
-    with Recorder(recording, meta) as rec:
+    with Recorder(recording, meta, live=live) as rec:
         rec.attach("rig.toml", rig.to_toml().encode(), "application/toml")
         rec.attach("scenario.toml", scenario.text.encode(), "application/toml")
         if plan_json is not None:

@@ -41,8 +41,11 @@ class Recorder:
     """Writes one run to `path`. `metadata` (str -> str) is stored as the MCAP metadata `run`."""
 
     def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, flush_interval_s: float = 1.0,
-                 flush_max_messages: int = 1000):
+                 flush_max_messages: int = 1000, live=None):
         self.path = Path(path)
+        # A `logs.live.LiveView` (or anything with log(topic, data, log_time_ns)) that gets every
+        # message as written, for a viewer watching the run as it happens.
+        self._live = live
         self.flush_interval_s = float(flush_interval_s)
         # Bounds the chunk (and the data a crash can lose) at fast cycles: at 1 ms, 3000
         # messages a second, a chunk is closed every third of a second.
@@ -149,8 +152,11 @@ class Recorder:
         while i < n and pending[i][0] <= ns:
             t_ns, data = pending[i]
             seq += 1
-            self._writer.add_message(channel, max(t_ns, self._last_ns), data, seq)
-            self._last_ns = max(t_ns, self._last_ns)
+            ns = max(t_ns, self._last_ns)
+            self._writer.add_message(channel, ns, data, seq)
+            if self._live is not None:
+                self._live.log("/plan", data, ns)
+            self._last_ns = ns
             self.messages_written += 1
             i += 1
         self._sequence["/plan"], self._plan_next = seq, i
@@ -196,7 +202,10 @@ class Recorder:
         ns = max(ns, self._last_ns)
         self._last_ns = ns
         seq = self._sequence[topic] = self._sequence[topic] + 1
-        self._writer.add_message(channel, ns, encode(msg), seq)
+        data = encode(msg)
+        self._writer.add_message(channel, ns, data, seq)
+        if self._live is not None:
+            self._live.log(topic, data, ns)
         self.messages_written += 1
         if (self.messages_written - self._flushed_at >= self.flush_max_messages
                 or time.monotonic() - self._last_flush >= self.flush_interval_s):

@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from hil.commands.run import _on_sigterm, print_session
+from hil.commands.run import _on_sigterm, add_live_option, live_view, print_session
 from hil.scenario import load_scenario
 from planner.errors import UserError
 
@@ -35,6 +35,7 @@ def register(sub) -> None:
     p.add_argument("--method", choices=["ptp", "tvp", "ls"], default="ptp",
                    help="planner: ptp (the optimal six-degree point-to-point dig), tvp (trapezoidal velocity "
                         "profile) or ls (log spiral) baseline (default: %(default)s)")
+    add_live_option(p)
     p.set_defaults(func=_demo)
 
 
@@ -128,7 +129,8 @@ def _demo(args) -> int:
             print(f"emulated PLC (pid {proc.pid}) serving Modbus TCP on 127.0.0.1:{port}; running "
                   f"{run_s:.2f} s in real time ({profile.duration_s:.2f} s dig + {run_s - profile.duration_s:.2f} s "
                   "settle) ...", flush=True)
-        result = run_session(scenario, out, planned=planned, plant_fmu=plant_fmu)
+        with live_view(args.live) as live:
+            result = run_session(scenario, out, planned=planned, plant_fmu=plant_fmu, live=live)
     finally:
         if proc is not None:
             stop_process(proc)

@@ -1,7 +1,8 @@
-"""`hil run [SCENARIO] [--link URL] [--out DIR] [--fast]`: one recorded, compared run."""
+"""`hil run [SCENARIO] [--link URL] [--out DIR] [--fast] [--live [PORT]]`: one recorded, compared run."""
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
 from pathlib import Path
@@ -17,7 +18,28 @@ def register(sub) -> None:
     p.add_argument("--rig", metavar="FILE", help="override the scenario's rig file")
     p.add_argument("--out", metavar="DIR", default="out/run", help="output folder (default: out/run)")
     p.add_argument("--fast", action="store_true", help="as fast as possible (simulated plant only)")
+    add_live_option(p)
     p.set_defaults(func=_run)
+
+
+def add_live_option(p) -> None:
+    p.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="stream the run to Foxglove as it happens: a WebSocket server on 127.0.0.1:PORT "
+                        "(default port 8765; 0 picks a free one)")
+
+
+@contextlib.contextmanager
+def live_view(port: int | None):
+    """A `logs.live.LiveView` on 127.0.0.1:port for the block (None: no live view)."""
+    if port is None:
+        yield None
+        return
+    from logs.live import LiveView
+
+    with LiveView(port) as view:
+        print(f"live view: {view.url} (Foxglove: Open connection -> Foxglove WebSocket; layout "
+              "docs/foxglove-layout.json)", flush=True)
+        yield view
 
 
 class _Terminate(KeyboardInterrupt):
@@ -62,7 +84,8 @@ def _run(args) -> int:
                              rig_path=args.rig)
     old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        result = run_session(scenario, Path(args.out))
+        with live_view(args.live) as live:
+            result = run_session(scenario, Path(args.out), live=live)
     finally:
         signal.signal(signal.SIGTERM, old)
     print_session(result)
