@@ -145,11 +145,11 @@ class Recorder:
         self._write_plan_until(max(start_ns, self._last_ns))
         self.flush()
 
-    def _write_plan_until(self, ns: int) -> None:
-        """Write the waiting plan samples whose log time is at most `ns`."""
+    def _write_plan_until(self, until_ns: int) -> None:
+        """Write the waiting plan samples whose log time is at most `until_ns`."""
         pending, i, n = self._plan_pending, self._plan_next, len(self._plan_pending)
         channel, seq = self._channels["/plan"], self._sequence["/plan"]
-        while i < n and pending[i][0] <= ns:
+        while i < n and pending[i][0] <= until_ns:
             t_ns, data = pending[i]
             seq += 1
             ns = max(t_ns, self._last_ns)
