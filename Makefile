@@ -11,11 +11,13 @@ $(STAMP): pyproject.toml
 
 deps: $(STAMP)
 
-# Debian packages the interop tests use (mbpoll, socat, libmodbus). Needs root or sudo.
+# Debian packages the tests use: mbpoll, socat, libmodbus (interop), chromium (the reports
+# rendered in a real browser). Needs root or sudo.
 sysdeps:
-	@if ! command -v mbpoll >/dev/null || ! command -v socat >/dev/null || [ ! -e /usr/include/modbus/modbus.h ]; then \
+	@if ! command -v mbpoll >/dev/null || ! command -v socat >/dev/null || [ ! -e /usr/include/modbus/modbus.h ] \
+	    || ! command -v chromium >/dev/null; then \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
-	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq mbpoll socat libmodbus-dev gcc >/dev/null; \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq mbpoll socat libmodbus-dev gcc chromium >/dev/null; \
 	fi
 
 fmu: deps

@@ -19,6 +19,7 @@ import numpy as np
 
 from logs import plots
 from logs.compare import SIGNALS, RunComparison, RunSummary, cycle_s, summarise_runs
+from logs.interactive import write_interactive
 from logs.junit import write_junit
 from logs.reader import Recording
 
@@ -80,6 +81,7 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path)
         "fig15": plots.fig15_forces(rec, out / "fig15_forces.png"),
         "timing": plots.timing_histogram(rec, out / "timing_hist.png", cycle_s(rec)),
     }
+    paths["interactive"] = write_interactive(rec, out / "report_interactive.html")
     paths["junit"] = write_junit([comparison], out / "junit.xml", [run_span_s(rec)], [run_start_iso(rec)])
     doc = {"recording": str(rec.path), "status": rec.status_line(), "metadata": rec.metadata,
            "plan_meta": rec.plan_meta, **comparison.to_dict()}
@@ -92,6 +94,8 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path)
         f'<div class="banner {"ok" if comparison.passed else "bad"}"><b>{verdict}</b>: '
         f"{sum(m.passed is True for m in comparison.metrics)} limits met, {len(comparison.failures)} exceeded, "
         f"{sum(m.checked and m.passed is None for m in comparison.metrics)} not evaluated</div>",
+        '<p><a href="report_interactive.html">Interactive plots</a> (zoom and pan on one time axis; '
+        "open it from this folder, beside plotly.min.js)</p>",
         "<h2>Metrics</h2>",
         _table(METRIC_HEAD, metric_rows(comparison),
                [m.status.replace("N/A", "NA") if m.checked else "" for m in comparison.metrics], METRIC_NUM),
