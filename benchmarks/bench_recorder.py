@@ -18,7 +18,7 @@ from logs.synthetic import synthetic_profile
 TARGET_FRACTION = 0.05
 
 
-def _record(path: Path, cycles: int, flush_every: int) -> tuple[np.ndarray, np.ndarray]:
+def _record(path: Path, cycles: int, flush_every: int, live=None) -> tuple[np.ndarray, np.ndarray]:
     """Per-cycle cost in seconds for `cycles` cycles, flushing every `flush_every` cycles (the
     once-a-second flush at that cycle time) and whenever the recorder's own message cap says so.
     A flush is timed as part of its cycle. Returns (cost_s, flushed) per cycle."""
@@ -30,7 +30,7 @@ def _record(path: Path, cycles: int, flush_every: int) -> tuple[np.ndarray, np.n
     clock = time.perf_counter_ns
     # The wall-clock flush is set out of reach: this loop runs faster than real time, so the
     # once-a-second flush is made at the simulated second instead.
-    with Recorder(path, {"bench": "recorder"}, flush_interval_s=1e9) as rec:
+    with Recorder(path, {"bench": "recorder"}, flush_interval_s=1e9, live=live) as rec:
         rec.plan(synthetic_profile(13.2), start_ns)
         for k in range(cycles):
             ns = start_ns + k * 10_000_000
