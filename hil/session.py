@@ -186,7 +186,8 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
     if scenario.link.startswith("fmu"):
         from fmu.plant import ensure_fmu
 
-        fmu_path = ensure_fmu()
+        named = scenario.link.split(":", 1)[1].removeprefix("//")  # fmu:PATH runs that FMU
+        fmu_path = Path(named) if named else ensure_fmu()
     link = open_link(scenario.link, rig, **kwargs)
     recording = out / "run.mcap"
     meta = run_metadata(scenario, scenario.link, planned, fmu_path)
