@@ -22,6 +22,7 @@ COMMANDS = [
     "report",
     "compare",
     "export",
+    "campaign",
     "emulate_plc",
     "emulate_drives",
     "link",
