@@ -266,10 +266,14 @@ def load_campaign(path: str | Path, out_dir: str | Path | None = None) -> Campai
     common = {"rig": rig_text, "link": body.link, "settle_s": body.settle_s, "limits": cf.limits, "version": stamp}
     sha_cache: dict[str, str] = {}
 
+    base_values = rig.toml_dict()
+
     def case(cloud: str, cloud_label: str, method: str, seed: int, params: dict) -> Case:
         sha = _sha256_file(Path(cloud), sha_cache) if cloud else "sample"
         overrides = {**{k: seed for k in seed_keys}, **params}
-        ident = {**common, "cloud": sha, "method": method, "overrides": overrides}
+        # The key follows the effective rig: a value equal to the base rig's changes nothing.
+        changed = {k: v for k, v in overrides.items() if _lookup(base_values, k) != v}
+        ident = {**common, "cloud": sha, "method": method, "overrides": changed}
         key = hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()[:16]
         return Case(key, cloud, cloud_label, sha, method, seed, dict(params), overrides)
 
@@ -294,6 +298,14 @@ def load_campaign(path: str | Path, out_dir: str | Path | None = None) -> Campai
     unique = list({c.key: c for c in cases}.values())
     return Campaign(body.name, label, base, rig, unique, body.link, body.settle_s, body.timeout_s, body.infeasible,
                     dict(cf.limits), vary_keys)
+
+
+def _lookup(data: dict, dotted: str):
+    for part in dotted.split("."):
+        if not isinstance(data, dict) or part not in data:
+            return None
+        data = data[part]
+    return data
 
 
 def _has_key(rig: Rig, dotted: str) -> bool:
@@ -361,6 +373,21 @@ def execute_case(case: dict, case_dir: str, fmu_path: str | None = None) -> dict
     return row
 
 
+DEFAULT_TARGET = "hil.campaign:execute_case"
+
+
+def resolve_target(target: str):
+    """The case function named "module:function" (a team's own case function has
+    execute_case's signature and returns a row)."""
+    import importlib
+
+    module, _, name = target.partition(":")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise CampaignError(f"case function {target!r} not found: {exc}") from None
+
+
 def _child_main(conn) -> None:
     """The loop of a worker's case process: one case at a time, until the pipe closes."""
     logging.basicConfig(level=logging.WARNING)
@@ -369,9 +396,9 @@ def _child_main(conn) -> None:
             job = conn.recv()
         except (EOFError, OSError):
             return
-        case, case_dir, fmu_path = job
+        case, case_dir, fmu_path, target = job
         try:
-            reply = ("ok", execute_case(case, case_dir, fmu_path))
+            reply = ("ok", resolve_target(target)(case, case_dir, fmu_path))
         except UserError as exc:
             reply = ("error", str(exc))
         except Exception as exc:  # noqa: BLE001 - a case's failure is data, the loop goes on
@@ -403,18 +430,22 @@ class CaseProcess:
             self._conn.close()
         self._proc = self._conn = None
 
-    def run(self, case: dict, case_dir: str, fmu_path: str | None, timeout_s: float) -> dict:
+    def run(self, case: dict, case_dir: str, fmu_path: str | None, timeout_s: float,
+            target: str = DEFAULT_TARGET) -> dict:
         if self._proc is None or not self._proc.is_alive():
             self._kill()
             self._start()
-        self._conn.send((case, case_dir, fmu_path))
+        self._conn.send((case, case_dir, fmu_path, target))
         if not self._conn.poll(timeout_s):
             self._kill()
             return {"verdict": "ERROR", "error": f"timed out after {timeout_s:g} s (the case's process was killed)"}
         try:
             status, payload = self._conn.recv()
         except (EOFError, OSError):
-            code = self._proc.exitcode if self._proc is not None else None
+            code = None
+            if self._proc is not None:
+                self._proc.join(10)  # reap it: the exit code says how it died
+                code = self._proc.exitcode
             self._kill()
             if code is None:
                 code = "?"
@@ -431,7 +462,7 @@ class CaseProcess:
 _PROCESS: CaseProcess | None = None
 
 
-def _worker_case(case: dict, case_dir: str, timeout_s: float) -> dict:
+def _worker_case(case: dict, case_dir: str, timeout_s: float, target: str = DEFAULT_TARGET) -> dict:
     """The Dask task: run `case` in this worker's case process (or in the worker itself when the
     worker may not have children: a daemonic worker, see docs/campaigns.md)."""
     global _PROCESS
@@ -445,14 +476,14 @@ def _worker_case(case: dict, case_dir: str, timeout_s: float) -> dict:
         pass
     if multiprocessing.current_process().daemon:
         try:
-            row = execute_case(case, case_dir, fmu_path)
+            row = resolve_target(target)(case, case_dir, fmu_path)
         except Exception as exc:  # noqa: BLE001
             row = {"verdict": "ERROR", "error": f"{type(exc).__name__}: {exc}"}
         row["isolated"] = False
     else:
         if _PROCESS is None:
             _PROCESS = CaseProcess()
-        row = _PROCESS.run(case, case_dir, fmu_path, timeout_s)
+        row = _PROCESS.run(case, case_dir, fmu_path, timeout_s, target)
         row["isolated"] = True
     row["wall_s"] = time.perf_counter() - t0
     try:
@@ -558,8 +589,9 @@ class _Progress:
 
 
 def run_campaign(campaign: Campaign, out_dir: str | Path, *, scheduler: str | None = None,
-                 workers: int | None = None, progress: bool = True) -> CampaignResult:
-    """Run every case of `campaign` not yet finished in `out_dir`, then write the results."""
+                 workers: int | None = None, progress: bool = True, target: str = DEFAULT_TARGET) -> CampaignResult:
+    """Run every case of `campaign` not yet finished in `out_dir`, then write the results.
+    `target`: the case function ("module:function", importable on the workers)."""
     t0 = time.perf_counter()
     out = Path(out_dir)
     (out / "cases").mkdir(parents=True, exist_ok=True)
@@ -574,7 +606,8 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *, scheduler: str | No
     skipped = len(rows)
     interrupted = False
     if pending:
-        interrupted = _run_pending(campaign, pending, out, rows, scheduler, workers, progress)
+        resolve_target(target)  # a wrong name fails here, not in every case
+        interrupted = _run_pending(campaign, pending, out, rows, scheduler, workers, progress, target)
     ordered = [rows[c.key] for c in campaign.cases if c.key in rows]
     from hil.campaign_report import write_campaign_outputs
 
@@ -583,7 +616,7 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *, scheduler: str | No
 
 
 def _run_pending(campaign: Campaign, pending: list[Case], out: Path, rows: dict, scheduler: str | None,
-                 workers: int | None, progress: bool) -> bool:
+                 workers: int | None, progress: bool, target: str) -> bool:
     """Submit the pending cases to Dask and collect their rows as they finish; True if
     interrupted."""
     import dask
@@ -620,7 +653,8 @@ def _run_pending(campaign: Campaign, pending: list[Case], out: Path, rows: dict,
             case_dir = out / "cases" / case.key
             case_dir.mkdir(parents=True, exist_ok=True)
             _write_json_atomic(case_dir / "case.json", spec)
-            fut = client.submit(_worker_case, spec, str(case_dir), campaign.timeout_s, pure=False, key=f"case-{case.key}")
+            fut = client.submit(_worker_case, spec, str(case_dir), campaign.timeout_s, target, pure=False,
+                                key=f"case-{case.key}")
             futures[fut] = case
         n_workers = len(client.scheduler_info().get("workers", {})) or 1
         remaining = len(futures)

@@ -1,0 +1,160 @@
+"""`hil campaign`: a small campaign on a Dask LocalCluster, resumed, with a crashing and a hanging
+case that fail alone; results a person (summary.html) and a program (results.parquet, junit.xml)
+can read."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from hil.campaign import CampaignError, CaseProcess, load_campaign, run_campaign
+from hil.cli import main as hil_main
+from planner.cloud import load_sample_pile
+
+
+def write_campaign(tmp_path: Path, body: str) -> Path:
+    p = tmp_path / "campaign.toml"
+    p.write_text(body)
+    return p
+
+
+@pytest.fixture(scope="module")
+def shifted_pile(tmp_path_factory) -> Path:
+    """The sample pile 5 cm further away and 3 cm lower: a second pile with its own content hash."""
+    d = tmp_path_factory.mktemp("piles")
+    pts = load_sample_pile() + np.array([0.0, 0.05, -0.03])
+    path = d / "shifted.npy"
+    np.save(path, pts)
+    return path
+
+
+@pytest.fixture(scope="module")
+def campaign_run(tmp_path_factory, shifted_pile):
+    """2 piles x 3 planners x 2 seeds = 12 cases on a 2-worker LocalCluster."""
+    d = tmp_path_factory.mktemp("campaign")
+    shutil.copy(shifted_pile, d / "shifted.npy")
+    path = write_campaign(d, """
+[campaign]
+name = "ci smoke"
+clouds = ["sample", "*.npy"]
+methods = ["ptp", "tvp", "ls"]
+seeds = [1, 2]
+settle_s = 0.3
+""")
+    camp = load_campaign(path)
+    result = run_campaign(camp, d / "out", workers=2, progress=False)
+    return camp, result, d
+
+
+def test_every_case_runs_and_the_results_are_readable(campaign_run):
+    camp, result, d = campaign_run
+    assert len(camp.cases) == 12 and result.ran == 12 and not result.interrupted
+    verdicts = [r["verdict"] for r in result.rows]
+    assert verdicts == ["PASS"] * 12, [(r["label"], r.get("error"), r.get("failed_metrics")) for r in result.rows]
+    t = pq.read_table(d / "out" / "results.parquet")
+    assert t.num_rows == 12
+    cols = t.column_names
+    for c in ("cloud", "method", "seed", "plan_feasible", "J", "fill_planned", "fill_actual", "hoist_speed_rmse_pct",
+              "energy_error_pct", "verdict", "error", "wall_s", "case_dir", "report"):
+        assert c in cols, c
+    assert sorted(set(t.column("cloud").to_pylist())) == ["sample", "shifted"]
+    assert t.schema.field("J").type == "double" and t.schema.field("seed").type == "int64"
+    # Each case is a full run: its own folder with the recording and the report.
+    for r in result.rows:
+        case_dir = Path(r["case_dir"])
+        assert (case_dir / "run.mcap").exists() and (case_dir / "report.html").exists()
+        assert (case_dir / "scenario.toml").exists() and (case_dir / "rig.toml").exists()
+        assert r["isolated"] is True and r["worker"].startswith("tcp://127.0.0.1:")
+    # Two workers did the work.
+    assert len({r["worker"] for r in result.rows}) == 2
+    root = ET.parse(d / "out" / "junit.xml").getroot()
+    cases = root.findall("testsuite/testcase")
+    assert len(cases) == 12 and root.get("failures") == "0" and root.get("errors") == "0"
+    html = (d / "out" / "summary.html").read_text()
+    assert "By planner" in html and "Table 5 over all piles" in html and "Worst cases" in html
+    assert html.count('href="cases/') == 10  # the ten worst cases linked to their reports
+
+
+def test_a_rerun_resumes_and_a_missing_case_is_run_again(campaign_run):
+    camp, result, d = campaign_run
+    again = run_campaign(load_campaign(d / "campaign.toml"), d / "out", workers=1, progress=False)
+    assert again.ran == 0 and again.skipped == 12
+    assert [r["case"] for r in again.rows] == [r["case"] for r in result.rows]
+    gone = Path(result.rows[4]["case_dir"]) / "result.json"
+    gone.unlink()
+    third = run_campaign(load_campaign(d / "campaign.toml"), d / "out", workers=1, progress=False)
+    assert third.ran == 1 and third.skipped == 11 and gone.exists()
+
+
+def test_case_keys_follow_the_inputs(tmp_path, shifted_pile):
+    shutil.copy(shifted_pile, tmp_path / "a.npy")
+    shutil.copy(shifted_pile, tmp_path / "b.npy")
+    base = '[campaign]\nclouds = ["a.npy", "b.npy"]\nmethods = ["ptp"]\nseeds = [1]\n'
+    c = load_campaign(write_campaign(tmp_path, base))
+    assert len(c.cases) == 1  # same content, same case (keyed by the cloud's content, not its name)
+    c2 = load_campaign(write_campaign(tmp_path, base + '[[vary]]\nkey = "material.psi"\nvalues = [0.3, 0.4]\n'))
+    assert len({k.key for k in c2.cases}) == 2 and c.cases[0].key in {k.key for k in c2.cases}
+    assert c2.cases[0].rig_overrides["material.psi"] == 0.3
+
+
+@pytest.mark.parametrize("body, message", [
+    ('[campaign]\nclouds = ["nope/*.ply"]\n', "matches no file"),
+    ('[campaign]\nmethods = ["zig"]\n', "campaign.methods.0"),
+    ('[campaign]\n[[vary]]\nkey = "material.K1_Pax"\nvalues = [1.0]\n', "material.K1_Pax: no such rig key"),
+    ('[campaign]\n[[vary]]\nkey = "material.psi"\nvalues = [-1.0]\n', "material.psi"),
+    ('[campaign]\nseeds = []\n', "campaign.seeds"),
+    ('[campaign]\nbogus = 1\n', "campaign.bogus: unknown key"),
+])
+def test_bad_campaign_files_name_the_key(tmp_path, body, message):
+    with pytest.raises(CampaignError, match=message):
+        load_campaign(write_campaign(tmp_path, body))
+
+
+def test_hil_campaign_cli_errors_are_one_line(tmp_path, capsys):
+    assert hil_main(["campaign", str(write_campaign(tmp_path, '[campaign]\nmethods = ["zig"]\n')),
+                     "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "campaign.methods" in err and "Traceback" not in err
+
+
+def test_a_crashing_and_a_hanging_case_fail_alone_and_the_campaign_goes_on(tmp_path):
+    path = write_campaign(tmp_path, """
+[campaign]
+name = "faulty plant"
+methods = ["ls"]
+seeds = [13, 1, 14]
+settle_s = 0.2
+timeout_s = 20
+""")
+    result = run_campaign(load_campaign(path), tmp_path / "out", workers=1, progress=False,
+                          target="campaign_cases:crash_or_hang")
+    by_seed = {r["seed"]: r for r in result.rows}
+    assert by_seed[13]["verdict"] == "ERROR" and "signal 11" in by_seed[13]["error"]
+    assert by_seed[14]["verdict"] == "ERROR" and "timed out after 20 s" in by_seed[14]["error"]
+    assert by_seed[1]["verdict"] == "PASS"  # on the same worker, after the crash
+    assert result.exit_code == 1
+    root = ET.parse(tmp_path / "out" / "junit.xml").getroot()
+    assert root.get("errors") == "2"
+    # Errored cases are not finished: a rerun runs them again, and only them (the campaign
+    # without the hanging seed: the other cases keep their keys).
+    path.write_text(path.read_text().replace("seeds = [13, 1, 14]", "seeds = [13, 1]"))
+    again = run_campaign(load_campaign(path), tmp_path / "out", workers=1, progress=False,
+                         target="campaign_cases:crash_or_hang")
+    assert again.skipped == 1 and again.ran == 1 and again.rows[0]["verdict"] == "ERROR"
+
+
+def test_the_case_process_restarts_after_a_crash():
+    proc = CaseProcess()
+    try:
+        dead = proc.run({"seed": 13}, "/nonexistent", None, 30, "campaign_cases:crash_or_hang")
+        assert dead["verdict"] == "ERROR" and "signal 11" in dead["error"]
+        err = proc.run({"seed": 2, "bad": True}, "/nonexistent", None, 30, "campaign_cases:crash_or_hang")
+        assert err["verdict"] == "ERROR" and "KeyError" in err["error"]  # a new process, and a Python error is data
+    finally:
+        proc.close()
