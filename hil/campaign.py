@@ -39,7 +39,6 @@ from __future__ import annotations
 import dataclasses
 import glob
 import hashlib
-import html
 import itertools
 import json
 import logging
@@ -74,7 +73,7 @@ class CampaignError(UserError, ValueError):
 # -- the campaign file ---------------------------------------------------------------------------
 class GenerateBody(Section):
     seeds: list[int] = Field(min_length=1)
-    overrides: dict[str, float] = {}
+    overrides: dict[str, float | int | bool] = {}
     suffix: Literal["ply", "npy", "xyz", "las", "pcd"] = "ply"
 
 
@@ -101,6 +100,7 @@ class CaseBody(Section):
     method: Literal["ptp", "tvp", "ls"] = "ptp"
     seed: int = 1
     set: dict[str, float | int | bool | str] = {}
+    timeout_s: float | None = Field(default=None, gt=0.0, le=86400.0)  # this case's own (default: the campaign's)
 
 
 class CampaignFile(Section):
@@ -122,6 +122,7 @@ class Case:
     seed: int
     params: dict[str, Any]  # the varied rig keys of this case
     rig_overrides: dict[str, Any]  # params + seed keys, applied over the base rig
+    timeout_s: float | None = None  # None: the campaign's
 
     @property
     def label(self) -> str:
@@ -168,6 +169,22 @@ def apply_overrides(rig: Rig, overrides: dict[str, Any], label: str) -> Rig:
         raise CampaignError(str(exc)) from None
 
 
+def check_override(rig: Rig, dotted: str, value, label: str) -> None:
+    """Validate one dotted key's value against the rig section that holds it."""
+    parts = dotted.split(".")
+    obj: Any = rig
+    for part in parts[:-1]:
+        obj = getattr(obj, part, None)
+        if not hasattr(obj, "model_dump"):
+            raise CampaignError(f"{label}: {dotted}: no such rig key")
+    if parts[-1] not in type(obj).model_fields:
+        raise CampaignError(f"{label}: {dotted}: no such rig key")
+    try:
+        type(obj).model_validate({**obj.model_dump(), parts[-1]: value})
+    except ValidationError as exc:
+        raise CampaignError(_format_errors(f"{label}: {'.'.join(parts[:-1])}", exc)) from None
+
+
 def _sha256_file(path: Path, cache: dict[str, str]) -> str:
     key = str(path)
     if key not in cache:
@@ -199,10 +216,9 @@ def _generated_clouds(body: GenerateBody, out_dir: Path) -> list[Path]:
     for seed in body.seeds:
         p = piles / f"pile-{seed}.{body.suffix}"
         if not p.exists():
-            tmp = p.with_name(f".{p.name}.part")
-            pile_gen.write_scan(pile_gen.generate_scan(pile_gen.pile_spec(seed, **body.overrides)),
-                                tmp.with_suffix(p.suffix))
-            tmp.with_suffix(p.suffix).replace(p)
+            tmp = p.with_name(f".{p.stem}.partial{p.suffix}")  # the writer picks the format by suffix
+            pile_gen.write_scan(pile_gen.generate_scan(pile_gen.pile_spec(seed, **body.overrides)), tmp)
+            tmp.replace(p)
         paths.append(p)
     return paths
 
@@ -256,10 +272,13 @@ def load_campaign(path: str | Path, out_dir: str | Path | None = None) -> Campai
     if not clouds and not cf.case:
         clouds = [("", SAMPLE)]
 
-    # Each varied value checked once against the rig (errors name the key and the value).
+    # Each varied value checked against the rig (errors name the key and the value): the first
+    # of each key against the whole rig, the others against their own section (fast for long
+    # value lists; a case whose combination the whole rig refuses errs alone).
     for v in cf.vary:
-        for value in v.values:
-            apply_overrides(rig, {v.key: value}, f"{label}: vary {v.key} = {value!r}")
+        apply_overrides(rig, {v.key: v.values[0]}, f"{label}: vary {v.key} = {v.values[0]!r}")
+        for value in v.values[1:]:
+            check_override(rig, v.key, value, f"{label}: vary {v.key} = {value!r}")
     seed_keys = [k for k in SEED_KEYS if _has_key(rig, k)]
     stamp = _version_stamp()
     rig_text = rig.to_toml()
@@ -268,14 +287,15 @@ def load_campaign(path: str | Path, out_dir: str | Path | None = None) -> Campai
 
     base_values = rig.toml_dict()
 
-    def case(cloud: str, cloud_label: str, method: str, seed: int, params: dict) -> Case:
+    def case(cloud: str, cloud_label: str, method: str, seed: int, params: dict,
+             timeout_s: float | None = None) -> Case:
         sha = _sha256_file(Path(cloud), sha_cache) if cloud else "sample"
         overrides = {**{k: seed for k in seed_keys}, **params}
         # The key follows the effective rig: a value equal to the base rig's changes nothing.
         changed = {k: v for k, v in overrides.items() if _lookup(base_values, k) != v}
         ident = {**common, "cloud": sha, "method": method, "overrides": changed}
         key = hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()[:16]
-        return Case(key, cloud, cloud_label, sha, method, seed, dict(params), overrides)
+        return Case(key, cloud, cloud_label, sha, method, seed, dict(params), overrides, timeout_s)
 
     cases = []
     vary_keys = [v.key for v in cf.vary]
@@ -294,7 +314,7 @@ def load_campaign(path: str | Path, out_dir: str | Path | None = None) -> Campai
             cloud, clabel = str(q.resolve()), q.stem
         apply_overrides(rig, dict(c.set), f"{where}.set")
         vary_keys += [k for k in c.set if k not in vary_keys]
-        cases.append(case(cloud, clabel, c.method, c.seed, dict(c.set)))
+        cases.append(case(cloud, clabel, c.method, c.seed, dict(c.set), c.timeout_s))
     unique = list({c.key: c for c in cases}.values())
     return Campaign(body.name, label, base, rig, unique, body.link, body.settle_s, body.timeout_s, body.infeasible,
                     dict(cf.limits), vary_keys)
@@ -351,7 +371,10 @@ def execute_case(case: dict, case_dir: str, fmu_path: str | None = None) -> dict
     plan = planned.plan
     row.update(plan_feasible=True, J=plan.J, fill_planned=plan.fill_factor, t_f_s=plan.t_f_s,
                E_per_planned_kWh_m3=plan.E_per_kWh_m3)
-    result = run_session(scenario, d, planned=planned, progress=False, plant_fmu=Path(fmu_path) if fmu_path else None)
+    shared_js = d.parent.parent / "plotly.min.js"  # one copy for the whole campaign (written by it)
+    plotly_js = os.path.relpath(shared_js, d) if shared_js.exists() else "directory"
+    result = run_session(scenario, d, planned=planned, progress=False,
+                         plant_fmu=Path(fmu_path) if fmu_path else None, plotly_js=plotly_js)
     comp = result.report.get("comparison")
     if comp is not None:
         def val(name):
@@ -623,7 +646,9 @@ def _run_pending(campaign: Campaign, pending: list[Case], out: Path, rows: dict,
     from distributed import Client, LocalCluster, as_completed
 
     from fmu.build import ensure_fmu
+    from logs.interactive import write_plotly_js
 
+    write_plotly_js(out / "plotly.min.js")  # the cases' interactive reports share it
     fmu = ensure_fmu()  # built here, once; each worker gets the file once
     fmu_bytes = fmu.read_bytes()
     if not campaign.link.startswith("fmu") and (workers or 0) != 1:
@@ -649,11 +674,17 @@ def _run_pending(campaign: Campaign, pending: list[Case], out: Path, rows: dict,
     try:
         client.register_plugin(_fmu_plugin(fmu_bytes, hashlib.sha256(fmu_bytes).hexdigest()))
         for case in pending:
-            spec = case_spec(campaign, case)
             case_dir = out / "cases" / case.key
             case_dir.mkdir(parents=True, exist_ok=True)
+            try:
+                spec = case_spec(campaign, case)
+            except CampaignError as exc:  # a combination of values the whole rig refuses
+                row = {**_row_base(campaign, case, out), "verdict": "ERROR", "error": str(exc)}
+                _write_json_atomic(case_dir / "result.json", row)
+                rows[case.key] = row
+                continue
             _write_json_atomic(case_dir / "case.json", spec)
-            fut = client.submit(_worker_case, spec, str(case_dir), campaign.timeout_s, target, pure=False,
+            fut = client.submit(_worker_case, spec, str(case_dir), case.timeout_s or campaign.timeout_s, target, pure=False,
                                 key=f"case-{case.key}")
             futures[fut] = case
         n_workers = len(client.scheduler_info().get("workers", {})) or 1

@@ -193,15 +193,22 @@ def _plots(rows: list[dict], param_keys: list[str], out: Path) -> dict[str, Path
         plt.close(fig)
     for key in param_keys:
         col = f"param.{key}"
-        xs = sorted({r.get(col) for r in rows if isinstance(r.get(col), (int, float))})
+        groups: dict[tuple, list[dict]] = {}
+        for r in rows:
+            if isinstance(r.get(col), (int, float)) and not isinstance(r.get(col), bool):
+                groups.setdefault((r.get("method"), r[col]), []).append(r)
+        xs = sorted({x for _, x in groups})
         if len(xs) < 2:
             continue
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.2))
         for ax, (ycol, title) in zip(axes, (("J", "J (planned)"), ("fill_actual", "fill factor (actual)"))):
-            for m in methods or [None]:
-                ys = [np.nanmedian([_num(r.get(ycol)) for r in rows if r.get(col) == x
-                                    and (m is None or r.get("method") == m)] or [math.nan]) for x in xs]
-                ax.plot(xs, ys, "o-", label=(m or "all").upper())
+            for m in methods:
+                ys = []
+                for x in xs:
+                    vals = [_num(r.get(ycol)) for r in groups.get((m, x), [])]
+                    vals = [v for v in vals if math.isfinite(v)]
+                    ys.append(float(np.median(vals)) if vals else math.nan)
+                ax.plot(xs, ys, "o-" if len(xs) <= 30 else "-", label=m.upper())
             ax.set_xlabel(key)
             ax.set_title(f"median {title}", fontsize=10)
             ax.legend(fontsize=8)

@@ -160,11 +160,12 @@ def run_metadata(scenario: Scenario, link_url: str, planned: Planned, fmu_path: 
 
 def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | None = None,
                 progress: bool = True, planned: Planned | None = None,
-                plant_fmu: Path | None = None, live=None) -> SessionResult:
+                plant_fmu: Path | None = None, live=None, plotly_js: str = "directory") -> SessionResult:
     """Run `scenario` and write everything to `out_dir`; `planned` skips planning. `plant_fmu`:
     the FMU behind the link when the caller knows it (the demo's emulated PLC runs it), recorded
     as `fmu_sha256`; an `fmu:` link records the FMU it loads. `live`: a `logs.live.LiveView`
-    that streams every recorded message to Foxglove as the run goes."""
+    that streams every recorded message to Foxglove as the run goes. `plotly_js`: where the
+    interactive report finds plotly (a campaign shares one copy among its cases)."""
     from logs.compare import compare_run
     from logs.reader import read_recording
     from logs.recorder import Recorder, profile_csv
@@ -216,7 +217,7 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
             link.close()
     recorded = read_recording(recording)
     comparison = compare_run(recorded, scenario.limits)
-    report: dict = dict(write_report(recorded, comparison, out))
+    report: dict = dict(write_report(recorded, comparison, out, plotly_js=plotly_js))
     report["comparison"] = comparison
     passed = comparison.passed if result.outcome == FINISHED else None
     return SessionResult(result, out, recording, plan_json, report, passed)

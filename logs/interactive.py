@@ -50,8 +50,11 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int) -> tuple[np.ndarray,
     return t[idx], y[idx]
 
 
-def write_interactive(rec: Recording, path: str | Path, max_points: int = 20000) -> Path:
-    """Write the interactive page for `rec` to `path` (and plotly.min.js beside it)."""
+def write_interactive(rec: Recording, path: str | Path, max_points: int = 20000,
+                      plotly_js: str = "directory") -> Path:
+    """Write the interactive page for `rec` to `path`. `plotly_js`: "directory" writes
+    plotly.min.js beside the page; a path ending in .js (relative to the page) links a copy that
+    is already there, as a campaign does for all its cases (`write_plotly_js`)."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
@@ -93,5 +96,17 @@ def write_interactive(rec: Recording, path: str | Path, max_points: int = 20000)
     fig.update_layout(height=1300, title={"text": title, "y": 0.995, "yanchor": "top"},
                       hovermode="x unified", legend={"orientation": "h", "y": 1.015, "yanchor": "bottom"},
                       margin={"l": 70, "r": 20, "t": 150, "b": 40}, template="plotly_white")
-    fig.write_html(path, include_plotlyjs="directory", full_html=True, config={"responsive": True})
+    fig.write_html(path, include_plotlyjs=plotly_js, full_html=True, config={"responsive": True})
+    return path
+
+
+def write_plotly_js(path: str | Path) -> Path:
+    """plotly.min.js (the library the interactive pages load) written to `path`, once."""
+    path = Path(path)
+    if not path.exists():
+        from plotly.offline import get_plotlyjs
+
+        tmp = path.with_name(f".{path.name}.partial")
+        tmp.write_text(get_plotlyjs(), encoding="utf-8")
+        tmp.replace(path)
     return path

@@ -71,9 +71,11 @@ def _page(title: str, body: list[str]) -> str:
             + "\n".join(body) + f"\n<p><small>written {stamp} by hil report</small></p></body></html>\n")
 
 
-def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path) -> dict[str, Path]:
-    """Write report.html, fig14_speeds.png, fig15_forces.png, timing_hist.png, junit.xml and
-    metrics.json into out_dir; return their paths by kind."""
+def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path,
+                 plotly_js: str = "directory") -> dict[str, Path]:
+    """Write report.html, report_interactive.html, fig14_speeds.png, fig15_forces.png,
+    timing_hist.png, junit.xml and metrics.json into out_dir; return their paths by kind.
+    `plotly_js`: where the interactive page finds plotly (`logs.interactive.write_interactive`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {
@@ -81,7 +83,7 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path)
         "fig15": plots.fig15_forces(rec, out / "fig15_forces.png"),
         "timing": plots.timing_histogram(rec, out / "timing_hist.png", cycle_s(rec)),
     }
-    paths["interactive"] = write_interactive(rec, out / "report_interactive.html")
+    paths["interactive"] = write_interactive(rec, out / "report_interactive.html", plotly_js=plotly_js)
     paths["junit"] = write_junit([comparison], out / "junit.xml", [run_span_s(rec)], [run_start_iso(rec)])
     doc = {"recording": str(rec.path), "status": rec.status_line(), "metadata": rec.metadata,
            "plan_meta": rec.plan_meta, **comparison.to_dict()}

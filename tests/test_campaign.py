@@ -4,7 +4,6 @@ can read."""
 
 from __future__ import annotations
 
-import json
 import shutil
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -70,7 +69,11 @@ def test_every_case_runs_and_the_results_are_readable(campaign_run):
         case_dir = Path(r["case_dir"])
         assert (case_dir / "run.mcap").exists() and (case_dir / "report.html").exists()
         assert (case_dir / "scenario.toml").exists() and (case_dir / "rig.toml").exists()
+        # The interactive reports share the campaign's one copy of plotly.
+        assert 'src="../../plotly.min.js"' in (case_dir / "report_interactive.html").read_text()
+        assert not (case_dir / "plotly.min.js").exists()
         assert r["isolated"] is True and r["worker"].startswith("tcp://127.0.0.1:")
+    assert (d / "out" / "plotly.min.js").stat().st_size > 1_000_000
     # Two workers did the work.
     assert len({r["worker"] for r in result.rows}) == 2
     root = ET.parse(d / "out" / "junit.xml").getroot()
@@ -127,23 +130,28 @@ def test_a_crashing_and_a_hanging_case_fail_alone_and_the_campaign_goes_on(tmp_p
     path = write_campaign(tmp_path, """
 [campaign]
 name = "faulty plant"
+clouds = ["sample"]
 methods = ["ls"]
-seeds = [13, 1, 14]
+seeds = [13, 1]
 settle_s = 0.2
-timeout_s = 20
+
+[[case]]
+method = "ls"
+seed = 14
+timeout_s = 5
 """)
     result = run_campaign(load_campaign(path), tmp_path / "out", workers=1, progress=False,
                           target="campaign_cases:crash_or_hang")
     by_seed = {r["seed"]: r for r in result.rows}
     assert by_seed[13]["verdict"] == "ERROR" and "signal 11" in by_seed[13]["error"]
-    assert by_seed[14]["verdict"] == "ERROR" and "timed out after 20 s" in by_seed[14]["error"]
+    assert by_seed[14]["verdict"] == "ERROR" and "timed out after 5 s" in by_seed[14]["error"]
     assert by_seed[1]["verdict"] == "PASS"  # on the same worker, after the crash
     assert result.exit_code == 1
     root = ET.parse(tmp_path / "out" / "junit.xml").getroot()
     assert root.get("errors") == "2"
     # Errored cases are not finished: a rerun runs them again, and only them (the campaign
-    # without the hanging seed: the other cases keep their keys).
-    path.write_text(path.read_text().replace("seeds = [13, 1, 14]", "seeds = [13, 1]"))
+    # without the hanging case: the other cases keep their keys).
+    path.write_text(path.read_text().split("[[case]]")[0])
     again = run_campaign(load_campaign(path), tmp_path / "out", workers=1, progress=False,
                          target="campaign_cases:crash_or_hang")
     assert again.skipped == 1 and again.ran == 1 and again.rows[0]["verdict"] == "ERROR"

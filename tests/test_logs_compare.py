@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import re
-
 import math
+import re
 import xml.etree.ElementTree as ET
 
 import numpy as np

@@ -10,8 +10,8 @@ import subprocess
 
 import pytest
 
-from logs.compare import compare_run
 from hil.rig import load_rig
+from logs.compare import compare_run
 from logs.reader import read_recording
 from logs.report import write_report
 from logs.synthetic import Response, record_synthetic_run, synthetic_profile
