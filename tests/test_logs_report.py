@@ -40,9 +40,12 @@ def test_write_report_is_self_contained_and_has_the_metric_table(runs, tmp_path)
     for key in ("fig14", "fig15", "timing"):
         assert paths[key].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     html = paths["html"].read_text()
-    # Self-contained: figures embedded, nothing fetched from elsewhere.
+    # Self-contained: figures embedded, nothing fetched from elsewhere (no external image,
+    # script or stylesheet); the one link goes to the interactive page beside it.
     assert html.count("data:image/png;base64,") == 3
-    assert not re.search(r'(src|href)="(?!data:)', html)
+    assert not re.search(r'src="(?!data:)', html) and "<link" not in html and "<script" not in html
+    assert re.findall(r'href="([^"]*)"', html) == ["report_interactive.html"]
+    assert (paths["html"].parent / "report_interactive.html").exists()
     assert "hoist_speed.rmse_pct" in html and "PASS" in html
     assert "0.6114" in html  # run metadata shown
     doc = json.loads(paths["metrics"].read_text())
