@@ -38,9 +38,10 @@ class Metric:
     name: str
     value: float | None
     unit: str
-    limit: float | None = None  # upper bound (every limit here bounds from above)
+    limit: float | None = None  # upper bound, or the required value when `bound` is "equal"
     passed: bool | None = None  # None: no limit, or the recording lacks the data
     note: str = ""
+    bound: str = "max"  # "max": value <= limit; "equal": value must be the limit (a yes/no check)
 
     @property
     def checked(self) -> bool:
@@ -51,6 +52,11 @@ class Metric:
         if self.limit is None:
             return "-"
         return {True: "PASS", False: "FAIL", None: "N/A"}[self.passed]
+
+    def limit_text(self) -> str:
+        if self.limit is None:
+            return ""
+        return f"{'=' if self.bound == 'equal' else '≤'} {self.limit:g}"
 
     def value_text(self) -> str:
         if self.value is None or (isinstance(self.value, float) and not math.isfinite(self.value)):
@@ -90,8 +96,8 @@ class RunComparison:
             "truncated": self.truncated,
             "notes": list(self.notes),
             "metrics": [
-                {"name": m.name, "value": _finite(m.value), "unit": m.unit, "limit": m.limit, "status": m.status,
-                 "passed": m.passed, "note": m.note}
+                {"name": m.name, "value": _finite(m.value), "unit": m.unit, "limit": m.limit, "bound": m.bound,
+                 "status": m.status, "passed": m.passed, "note": m.note}
                 for m in self.metrics
             ],
         }
@@ -144,6 +150,11 @@ def r_squared(planned: np.ndarray, actual: np.ndarray) -> float:
     return 1.0 - float(np.sum((actual - planned) ** 2)) / ss_tot
 
 
+# Share of the actual's variance the best shifted plan must explain for its shift to count as
+# a lag (a correlation of 0.71); below it the lag is not measured (N/A), not guessed.
+MIN_LAG_FIT_R2 = 0.5
+
+
 def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: float = 2.0) -> float:
     """Delay of `actual` behind `planned` (s, positive = actual later) by cross-correlation,
     searched within ±max_lag_s (at most a quarter of the run)
@@ -153,7 +164,9 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     the largest lag at both ends and slid over the actual one (zero padding would bias the peak
     towards zero lag for signals that do not start and end at zero, such as forces); the
     correlation at each lag gives the residual of the best fit actual ≈ gain·planned + offset,
-    and the lag with the smallest residual wins (robust to a gain error of the drive)."""
+    and the lag with the smallest residual wins (robust to a gain error of the drive).
+    NaN (not measured) when the best lag lies on the window's edge or the shifted plan explains
+    less than MIN_LAG_FIT_R2 of the actual's variance."""
     if len(t) < 8:
         return math.nan
     dt = float(np.median(np.diff(t)))
@@ -182,7 +195,14 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     resid = (s2 - s1 * s1 / m) - num * num / (norm_p * norm_p)
     score = np.where(num > 0, -resid, -np.inf)
     i = int(np.argmax(score))
-    if not np.isfinite(score[i]):
+    if not np.isfinite(score[i]) or i in (0, len(score) - 1):
+        # Best at the edge of the search window: no peak was found inside it (a signal that
+        # barely moves, or a delay beyond the window). That is no measurement, not a lag.
+        return math.nan
+    ss_tot = s2[i] - s1[i] * s1[i] / m
+    if not ss_tot > 0 or num[i] * num[i] / (norm_p * norm_p * ss_tot) < MIN_LAG_FIT_R2:
+        # The shifted plan explains too little of the actual (noise around a still signal):
+        # the peak is the noise's, not a delay.
         return math.nan
     frac = 0.0
     if 0 < i < len(score) - 1 and np.isfinite(score[i - 1]) and np.isfinite(score[i + 1]):
@@ -450,7 +470,11 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
         metrics.append(_check(f"{sig}.rmse_pct", st.rmse_pct, "%", limits.speed_rmse_pct_max if speed else limits.force_rmse_pct_max,
                               "RMSE in % of the planned peak"))
         metrics.append(_check(f"{sig}.max_error", st.max_error, unit, None))
-        lag_note = f"{st.lag_s / cyc:.2f} cycles of {cyc * 1e3:g} ms" if cyc and math.isfinite(st.lag_s) else ""
+        if math.isfinite(st.lag_s):
+            lag_note = f"{st.lag_s / cyc:.2f} cycles of {cyc * 1e3:g} ms" if cyc else ""
+        else:
+            lag_note = (f"no correlation peak within ±{min(max_lag_s, st.samples * (cyc or 0) / 4):.3g} s "
+                        "(the signal barely moves, or the delay is beyond the window)") if st.samples else ""
         metrics.append(_check(f"{sig}.lag_s", st.lag_s, "s", limits.speed_lag_s_max if speed else None, lag_note, absolute=True))
         metrics.append(_check(f"{sig}.r2", st.r2, "", None))
 
@@ -507,7 +531,8 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
     metrics.append(_check("events.errors", float(n_err), "events", limits.error_events_max, ", ".join(kinds)))
     # A run cut off by a crash did not do what it was asked, whatever its partial metrics say.
     metrics.append(Metric("recording.complete", 0.0 if rec.truncated else 1.0, "", 1.0, not rec.truncated,
-                          rec.cut_reason if rec.truncated else ""))
+                          rec.cut_reason if rec.truncated else "1 = the recording ends with its summary and footer",
+                          bound="equal"))
     if rec.truncated:
         notes.append(rec.status_line())
     if not fb:

@@ -41,8 +41,11 @@ class Recorder:
     """Writes one run to `path`. `metadata` (str -> str) is stored as the MCAP metadata `run`."""
 
     def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, flush_interval_s: float = 1.0,
-                 flush_max_messages: int = 1000):
+                 flush_max_messages: int = 1000, live=None):
         self.path = Path(path)
+        # A `logs.live.LiveView` (or anything with log(topic, data, log_time_ns)) that gets every
+        # message as written, for a viewer watching the run as it happens.
+        self._live = live
         self.flush_interval_s = float(flush_interval_s)
         # Bounds the chunk (and the data a crash can lose) at fast cycles: at 1 ms, 3000
         # messages a second, a chunk is closed every third of a second.
@@ -67,6 +70,13 @@ class Recorder:
             raise
         self._finished = False
         self._interrupted_logged = False
+        # The plan's samples lie in the run's future when it is handed over; they wait here and
+        # are written as the run's clock passes them, so the file's log times never go back
+        # (streaming readers and live viewers play it in order).
+        self._plan_pending: list[tuple[int, bytes]] = []
+        self._plan_next = 0
+        self._plan_next_ns: int | None = None
+        self._last_ns = 0
         self._flushed_at = 0
         self.messages_written = 0
         self.flushes = 0
@@ -109,25 +119,48 @@ class Recorder:
             self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
 
     def plan(self, profile, start_ns: int, attach: bool = True) -> None:
-        """Write the planned reference: one `/plan` message per sample of `profile`
-        (a `planner.profile.SetpointProfile`) at log time `start_ns` + t_s; its meta as the
-        metadata `plan`; with `attach`, the profile itself as the attachment `setpoints.csv`."""
+        """The planned reference: one `/plan` message per sample of `profile` (a
+        `planner.profile.SetpointProfile`) at log time `start_ns` + t_s, each written when the
+        recording's clock reaches it (the rest at `finish()`), so messages stay in time order;
+        its meta as the metadata `plan` at once; with `attach`, the profile itself as the
+        attachment `setpoints.csv` at once (a run cut off early still holds its whole plan)."""
         cols = {name: profile.columns[name] for name in profile.columns}
         t = cols.pop("time_s")
         names = list(cols)
         rows = zip(*(cols[n].tolist() for n in names))
-        channel = self._channels["/plan"]
         start_ns = int(start_ns)
+        pending = []
         for t_s, row in zip(t.tolist(), rows):
             ns = start_ns + round(t_s * 1e9)
             msg = {"timestamp": timestamp(ns), "t_s": t_s}
             msg.update(zip(names, row))
-            self._add(channel, "/plan", ns, msg)
+            pending.append((ns, encode(msg)))
+        pending.sort(key=lambda item: item[0])
+        self._plan_pending, self._plan_next = pending, 0
+        self._plan_next_ns = pending[0][0] if pending else None
         meta = {"cycle_s": profile.cycle_s, "samples": len(profile), **sanitise(dict(profile.meta))}
         self.add_metadata("plan", {k: json.dumps(v) if isinstance(v, (dict, list)) else v for k, v in meta.items()})
         if attach:
             self.attach("setpoints.csv", profile_csv(profile), "text/csv")
+        self._write_plan_until(max(start_ns, self._last_ns))
         self.flush()
+
+    def _write_plan_until(self, until_ns: int) -> None:
+        """Write the waiting plan samples whose log time is at most `until_ns`."""
+        pending, i, n = self._plan_pending, self._plan_next, len(self._plan_pending)
+        channel, seq = self._channels["/plan"], self._sequence["/plan"]
+        while i < n and pending[i][0] <= until_ns:
+            t_ns, data = pending[i]
+            seq += 1
+            ns = max(t_ns, self._last_ns)
+            self._writer.add_message(channel, ns, data, seq)
+            if self._live is not None:
+                self._live.log("/plan", data, ns)
+            self._last_ns = ns
+            self.messages_written += 1
+            i += 1
+        self._sequence["/plan"], self._plan_next = seq, i
+        self._plan_next_ns = pending[i][0] if i < n else None
 
     def setpoint(self, log_time_ns: int, **fields) -> None:
         """One `/setpoint` message: cycle, t_s, hoist/crowd_setpoint_mA, control_word, heartbeat."""
@@ -161,9 +194,18 @@ class Recorder:
     def _add(self, channel: int, topic: str, log_time_ns: int, msg: dict) -> None:
         if self._finished:
             raise RecorderError(f"{self.path}: recording already finished")
-        seq = self._sequence[topic] = self._sequence[topic] + 1
         ns = int(log_time_ns)
-        self._writer.add_message(channel, ns, encode(msg), seq)
+        if self._plan_next_ns is not None and self._plan_next_ns <= ns:
+            self._write_plan_until(ns)
+        # Log times never go back: a message stamped before the last one written (an event
+        # from another clock) keeps its own time in its `timestamp` field.
+        ns = max(ns, self._last_ns)
+        self._last_ns = ns
+        seq = self._sequence[topic] = self._sequence[topic] + 1
+        data = encode(msg)
+        self._writer.add_message(channel, ns, data, seq)
+        if self._live is not None:
+            self._live.log(topic, data, ns)
         self.messages_written += 1
         if (self.messages_written - self._flushed_at >= self.flush_max_messages
                 or time.monotonic() - self._last_flush >= self.flush_interval_s):
@@ -191,6 +233,8 @@ class Recorder:
         self._finished = True
         with self._writing():
             try:
+                if self._plan_next_ns is not None:  # the plan beyond the last cycle
+                    self._write_plan_until(self._plan_pending[-1][0])
                 self._writer.finish()
             finally:
                 self._file.close()  # its own flush may fail too on a full disk
