@@ -2,7 +2,7 @@
 PY ?= python3
 STAMP := .venv-stamp
 
-.PHONY: demo test deps sysdeps fmu bench lint clean
+.PHONY: demo test deps sysdeps fmu bench lint clean mutate
 
 # Python packages (editable install of the project with its test extra).
 $(STAMP): pyproject.toml
@@ -24,8 +24,15 @@ fmu: deps
 demo: deps
 	$(PY) -m hil demo --out out/demo
 
+# The fast mutation scope first (scaling: an unexplained surviving mutant fails the run), then
+# the tests, whose summary closes the output.
 test: deps sysdeps
+	$(PY) -m benchmarks.mutation --scope fast --check
 	$(PY) -m pytest -q
+
+# Mutation testing of the full scope -> benchmarks/MUTATION.md (docs/mutation.md).
+mutate: deps
+	$(PY) -m benchmarks.mutation --scope full
 
 bench: deps
 	$(PY) -m benchmarks

@@ -1,0 +1,195 @@
+"""Mutation testing of the code that protects the machine or decides a verdict (mutmut).
+
+    python -m benchmarks.mutation                 # the full scope -> benchmarks/MUTATION.md
+    python -m benchmarks.mutation --scope fast --check   # the CI scope: exit 1 on an unexplained survivor
+
+mutmut changes one thing at a time in the scoped modules (an operator, a constant, a boundary,
+a removed argument) and runs the tests that cover the changed function; a mutant the tests do
+not notice "survives". A survivor is either a gap in the tests or an equivalent mutant (no
+observable behaviour changes). Equivalent mutants are not silenced: each is matched by a rule
+in EQUIVALENT below that says why, and listed in the report with it. `--check` fails on any
+survivor (or timeout) no rule explains, so a new unprotected check shows in CI.
+
+Scopes (SCOPES): each a set of modules and the tests that guard them. The fast scope runs in
+`make test`; the full scope with `make mutate`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+REPORT = Path(__file__).resolve().parent / "MUTATION.md"
+
+# module file -> the tests that guard it
+SCOPES: dict[str, dict[str, list[str]]] = {
+    "fast": {
+        "planner/signal.py": ["tests/test_signal_chain.py", "tests/test_export.py"],
+    },
+}
+SCOPES["full"] = {**SCOPES["fast"]}
+
+
+@dataclass(frozen=True)
+class Rule:
+    """A kind of mutant that changes no observable behaviour, and why."""
+
+    name: str
+    removed: str  # regex on the original line
+    added: str  # regex on the mutated line
+    why: str
+
+
+EQUIVALENT = [
+    Rule("asarray-dtype-float",
+         r"np\.asarray\((\w+), dtype=float\)", r"np\.asarray\((\w+), (dtype=None)?\s*\)",
+         "np.asarray(x, dtype=float) -> np.asarray(x): every numeric input (int, bool, float, arrays of "
+         "them) is promoted to float64 by the arithmetic that follows (division by a float, np.clip with "
+         "float bounds, np.where with a float branch), so values and dtypes of the results are the same."),
+]
+
+
+def _diff(name: str, cwd: Path) -> tuple[str, str]:
+    out = subprocess.run(["mutmut", "show", name], cwd=cwd, capture_output=True, text=True).stdout
+    removed = " ".join(line[1:].strip() for line in out.splitlines() if line.startswith("-") and not line.startswith("---"))
+    added = " ".join(line[1:].strip() for line in out.splitlines() if line.startswith("+") and not line.startswith("+++"))
+    return removed, added
+
+
+def explain(removed: str, added: str) -> Rule | None:
+    for rule in EQUIVALENT:
+        if re.search(rule.removed, removed) and re.search(rule.added, added):
+            return rule
+    return None
+
+
+def _module_of(mutant: str) -> str:
+    # planner.signal.x_rpm_to_mA__mutmut_4 -> planner/signal.py
+    parts = mutant.split(".")
+    mod = [p for p in parts if not p.startswith(("x_", "x\u01c1"))]
+    return "/".join(mod[:-1] if "__mutmut_" in mod[-1] else mod) + ".py"
+
+
+def run(scope: str, workdir: Path | None = None) -> dict:
+    """Run mutmut over `scope` in a scratch copy of the project; return the results."""
+    modules = SCOPES[scope]
+    tests = sorted({t for ts in modules.values() for t in ts})
+    work = workdir or ROOT / "build" / f"mutation-{scope}"
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    # A scratch copy with its own mutmut settings, so the project's tree and any running test
+    # session are left alone.
+    for item in ("planner", "plc_interface", "fmu", "hil", "logs", "tests"):
+        shutil.copytree(ROOT / item, work / item, ignore=shutil.ignore_patterns("__pycache__", "build"))
+    py = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    pytest_ini = py.get("tool", {}).get("pytest", {}).get("ini_options", {})
+    (work / "pyproject.toml").write_text(
+        "[tool.mutmut]\n"
+        'source_paths = ["planner", "plc_interface", "hil", "logs", "fmu"]\n'
+        f"only_mutate = {sorted(modules)!r}\n".replace("'", '"')
+        + f"pytest_add_cli_args_test_selection = {tests!r}\n".replace("'", '"')
+        + 'also_copy = ["planner", "plc_interface", "hil", "logs", "fmu"]\n'
+        "[tool.pytest.ini_options]\n"
+        f"markers = {pytest_ini.get('markers', [])!r}\n".replace("'", '"')
+    )
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    t0 = time.perf_counter()
+    r = subprocess.run(["mutmut", "run", "--max-children", str(os.cpu_count() or 1)], cwd=work, env=env,
+                       capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise SystemExit(f"mutmut run failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
+    res = subprocess.run(["mutmut", "results", "--all", "true"], cwd=work, capture_output=True, text=True).stdout
+    mutants = {}
+    for line in res.splitlines():
+        m = re.match(r"\s*(\S+): (\S.*)$", line)
+        if m:
+            mutants[m.group(1)] = m.group(2).strip()
+    explained, unexplained = {}, {}
+    for name, status in mutants.items():
+        if status in ("survived", "timeout", "no tests", "suspicious"):
+            removed, added = _diff(name, work)
+            rule = explain(removed, added)
+            (explained if rule and status == "survived" else unexplained)[name] = (status, removed, added,
+                                                                                 rule.name if rule else "")
+    return {"scope": scope, "modules": modules, "mutants": mutants, "explained": explained,
+            "unexplained": unexplained, "wall_s": wall}
+
+
+def report(results: list[dict]) -> str:
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lines = ["# Mutation testing report", "",
+             f"Written by `python -m benchmarks.mutation` on {stamp} (mutmut). Each mutant is one small change "
+             "to a scoped module; killed = a test failed, survived = no test noticed. Equivalent survivors "
+             "are listed with the rule that says why they change nothing; any other survivor is a gap.", ""]
+    rules = {r.name: r for r in EQUIVALENT}
+    for res in results:
+        lines += [f"## Scope `{res['scope']}` ({res['wall_s']:.0f} s)", "",
+                  "| module | guarded by | mutants | killed | survived | equivalent | timed out | "
+                  "killed of non-equivalent |", "|---|---|---|---|---|---|---|---|"]
+        for module, tests in res["modules"].items():
+            ms = {n: s for n, s in res["mutants"].items() if _module_of(n) == module}
+            killed = sum(s == "killed" for s in ms.values())
+            eq = sum(n in res["explained"] for n in ms)
+            surv = sum(s == "survived" for s in ms.values())
+            tout = sum(s == "timeout" for s in ms.values())
+            non_eq = len(ms) - eq
+            share = f"{100 * killed / non_eq:.1f} %" if non_eq else "–"
+            lines.append(f"| `{module}` | {', '.join(f'`{t}`' for t in tests)} | {len(ms)} | {killed} | {surv} | "
+                         f"{eq} | {tout} | {share} |")
+        lines.append("")
+        if res["unexplained"]:
+            lines += ["**Unexplained survivors (gaps in the tests):**", ""]
+            for n, (status, removed, added, _) in sorted(res["unexplained"].items()):
+                lines.append(f"- `{n}` ({status}): `{removed}` → `{added}`")
+            lines.append("")
+        else:
+            lines += ["No unexplained survivor.", ""]
+        if res["explained"]:
+            lines += ["**Equivalent survivors:**", ""]
+            by_rule: dict[str, list[str]] = {}
+            for n, (_, _, _, rule) in res["explained"].items():
+                by_rule.setdefault(rule, []).append(n)
+            for rule, names in by_rule.items():
+                lines.append(f"- {len(names)} × *{rule}*: {rules[rule].why} ({', '.join(f'`{n}`' for n in sorted(names))})")
+            lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.mutation", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scope", choices=sorted(SCOPES), default="full")
+    ap.add_argument("--check", action="store_true", help="exit 1 when a survivor is not explained as equivalent")
+    ap.add_argument("--out", default=None, help=f"report file (default: {REPORT} for the full scope, none for fast)")
+    args = ap.parse_args(argv)
+    if shutil.which("mutmut") is None:
+        print("mutmut is not installed: pip install -e '.[test]'", file=sys.stderr)
+        return 2
+    res = run(args.scope)
+    text = report([res])
+    out = Path(args.out) if args.out else (REPORT if args.scope == "full" else None)
+    if out is not None:
+        out.write_text(text)
+        print(f"wrote {out}")
+    n = len(res["mutants"])
+    killed = sum(s == "killed" for s in res["mutants"].values())
+    print(f"mutation scope {args.scope}: {n} mutants, {killed} killed, {len(res['explained'])} equivalent, "
+          f"{len(res['unexplained'])} unexplained, {res['wall_s']:.0f} s")
+    for name, (status, removed, added, _) in sorted(res["unexplained"].items()):
+        print(f"  {status}: {name}: {removed} -> {added}")
+    return 1 if args.check and res["unexplained"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
