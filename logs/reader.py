@@ -1,6 +1,6 @@
 """Read a run recording back, including one cut off by a crash.
 
-`read_recording(path)` streams the file record by record (notes/mcap.md: the indexed reader
+`read_recording(path)` streams the file record by record (docs/recording.md: the indexed reader
 refuses a file without a footer). A complete file ends in a footer; a file that stops earlier
 was cut off (a killed run, a full disk): everything up to the cut is kept, the cut record is
 dropped and `Recording.truncated` says so. Messages become columns: one numpy array per field

@@ -1,4 +1,4 @@
-"""The one recorder: a run as one MCAP file of JSON-schema channels (DESIGN.md "Recording").
+"""The one recorder: a run as one MCAP file of JSON-schema channels (docs/recording.md).
 
     with Recorder("run.mcap", {"link": url, "planner": "ptp", ...}) as rec:
         rec.attach("rig.toml", rig_text.encode(), "application/toml")

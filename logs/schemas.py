@@ -1,6 +1,6 @@
 """The JSON schemas of a run recording's channels and the JSON encoding of their messages.
 
-One channel per subsystem, one message per subsystem per tick (notes/mcap.md): `/plan` (the
+One channel per subsystem, one message per subsystem per tick (docs/recording.md): `/plan` (the
 planned reference, one message per planned sample), `/setpoint` (what was sent), `/feedback`
 (what came back), `/timing` (the cycle clock) and `/events` (state changes, faults, trips).
 Foxglove plots these by field path (`/feedback.hoist_speed_rpm`); it needs an object root, one

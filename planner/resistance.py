@@ -3,7 +3,7 @@
 The dig is planned in the vertical plane x = plane_x_m, so the surface reduces to its section
 z = f_s(plane_x, y), a polynomial in w = (y - y_c)/y_s (`Surface.profile`).
 
-Resistance ([X], notes/shovel-model.md): specific cutting resistance F_t = K1 * b * h *
+Resistance ([X], docs/equations.md): specific cutting resistance F_t = K1 * b * h *
 tanh(|v_teeth| / v_smooth), h = (f_s - z_teeth)+ the cut depth, and F_n = psi * F_t. F_t acts
 along -e_theta at the teeth, F_n along -e_r (the handle frame Eq. 10 uses). The tanh keeps the
 force continuous where the teeth start and stop.
