@@ -11,6 +11,14 @@ half of a scan's outputs (a float32's two words always belong together).
 Requests for any other unit id get exception 11 (gateway target device failed to respond), as a
 Modbus TCP gateway answers for an absent unit.
 
+Every function code that writes a holding register (6, 16, 22 mask write, 23 read/write) goes
+through the same range check. Modbus has no authentication, so the server guards itself as a
+careful PLC does (docs/security.md): it binds 127.0.0.1 unless told otherwise, and binding any
+other address needs an allow-list of client networks; one client controls at a time (the first
+that writes; the others get exception 6 "server busy" on a write until it disconnects or stops
+writing for longer than the watchdog); a connection limit and an idle timeout close what a
+forgotten or hostile client leaves open.
+
     plc = EmulatedPLC(rig, plant_factory)
     plc.start()            # serves on 127.0.0.1, a free port unless one is given
     print(plc.url)         # modbus-tcp://127.0.0.1:PORT?unit=1
@@ -20,6 +28,8 @@ Modbus TCP gateway answers for an absent unit.
 from __future__ import annotations
 
 import asyncio
+import contextvars
+import ipaddress
 import logging
 import threading
 import time
@@ -29,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 from pymodbus.constants import ExcCodes
 from pymodbus.framer import FramerType
 from pymodbus.server import ModbusSerialServer, ModbusTcpServer
+from pymodbus.server.requesthandler import ServerRequestHandler
 from pymodbus.simulator import DataType, SimData, SimDevice
 
 from planner.errors import UserError
@@ -44,11 +55,89 @@ quiet_pymodbus()
 
 FC_READ_HOLDING = 3
 FC_READ_INPUT = 4
-WRITE_FCS = (6, 16, 23)
+# Every function code that writes holding registers: each one passes the same range check.
+WRITE_FCS = (6, 16, 22, 23)
+MAX_CONNECTIONS = 4
+IDLE_TIMEOUT_S = 60.0
+
+# The connection whose request is being served (set per request task by _ClientHandler), so the
+# write hook knows who writes. None for the RTU port and the scan's own image updates.
+_CLIENT: contextvars.ContextVar = contextvars.ContextVar("modbus_client", default=None)
 
 
 class EmulatedPlcError(UserError, RuntimeError):
     """The emulated PLC cannot start (port in use, serial port missing, plant failed)."""
+
+
+def is_loopback(host: str) -> bool:
+    """True for an address only this machine can reach (127.0.0.0/8, ::1, localhost)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve to anything
+
+
+def parse_allow(entries) -> tuple:
+    """Client networks from strings ("10.0.3.7", "10.0.3.0/24", "::1"); EmulatedPlcError names a
+    bad entry."""
+    out = []
+    for entry in entries:
+        try:
+            out.append(ipaddress.ip_network(str(entry).strip(), strict=False))
+        except ValueError:
+            raise EmulatedPlcError(f"allow-list entry {entry!r} is not an IP address or network "
+                                   "(e.g. 10.0.3.7 or 10.0.3.0/24)") from None
+    return tuple(out)
+
+
+class _ClientHandler(ServerRequestHandler):
+    """One client connection: checked against the allow-list and the connection limit when it
+    connects, its last request time kept for the idle timeout, and itself made known to the
+    write hook while its request is served."""
+
+    def __init__(self, plc: EmulatedPLC, owner, *args):
+        super().__init__(owner, *args)
+        self.plc = plc
+        self.peer: tuple = ("?", 0)
+        self.last_rx_s = time.monotonic()
+
+    def connection_made(self, transport) -> None:
+        super().connection_made(transport)
+        self.peer = transport.get_extra_info("peername") or ("?", 0)
+        self.last_rx_s = time.monotonic()
+        refusal = self.plc._refusal(self)
+        if refusal:
+            self.plc.refused += 1
+            log.warning("refused Modbus client %s:%s: %s", self.peer[0], self.peer[1], refusal)
+            self.close()
+        else:
+            self.plc._clients.add(self)
+
+    def callback_data(self, data: bytes, addr=None) -> int:
+        self.last_rx_s = time.monotonic()
+        return super().callback_data(data, addr)
+
+    async def handle_request(self):
+        token = _CLIENT.set(self)
+        try:
+            await super().handle_request()
+        finally:
+            _CLIENT.reset(token)
+
+    @property
+    def open(self) -> bool:
+        return self.transport is not None and not self.is_closing
+
+
+class _GuardedTcpServer(ModbusTcpServer):
+    def __init__(self, plc: EmulatedPLC, *args, **kwargs):
+        self._plc = plc
+        super().__init__(*args, **kwargs)
+
+    def callback_new_connection(self):
+        return _ClientHandler(self._plc, self, self.trace_packet, self.trace_pdu, self.trace_connect)
 
 
 class EmulatedPLC:
@@ -56,6 +145,10 @@ class EmulatedPLC:
 
     plant_factory() is called in the server's thread and returns the plant (or a context manager
     yielding it: it is entered there and exited on stop), so an FMU instance lives in one thread.
+
+    allow: client addresses or networks that may connect (None: whoever reaches the port, only
+    accepted on a loopback host). shared_control: let every client write (a bench with two
+    masters on purpose); otherwise one controls at a time.
     """
 
     def __init__(
@@ -71,7 +164,32 @@ class EmulatedPLC:
         cycle_s: float | None = None,
         plant_fault_mask: int = 0,
         clock: Callable[[], float] = time.monotonic,
+        allow=None,
+        max_connections: int = MAX_CONNECTIONS,
+        idle_timeout_s: float = IDLE_TIMEOUT_S,
+        shared_control: bool = False,
     ):
+        if allow is None and not is_loopback(host):
+            raise EmulatedPlcError(
+                f"binding {host} exposes an unauthenticated Modbus server to the network: give the "
+                "clients allowed to connect (--allow ADDRESS[/BITS]) or bind 127.0.0.1")
+        if not max_connections >= 1:
+            raise EmulatedPlcError(f"max_connections must be at least 1, got {max_connections}")
+        if not idle_timeout_s > 0:
+            raise EmulatedPlcError(f"idle_timeout_s must be positive, got {idle_timeout_s}")
+        self.allow = None if allow is None else parse_allow(allow)
+        self.max_connections = int(max_connections)
+        self.idle_timeout_s = float(idle_timeout_s)
+        self.shared_control = bool(shared_control)
+        if not is_loopback(host):
+            log.warning("the emulated PLC binds %s: anyone on that network who is on the allow-list (%s) "
+                        "can move the plant; Modbus has no authentication (docs/security.md)",
+                        host, ", ".join(map(str, self.allow)))
+        self._controller: _ClientHandler | None = None
+        self._clients: set[_ClientHandler] = set()
+        self._control_s = 0.0
+        self.refused = 0  # connections refused (allow-list, limit)
+        self.refused_writes = 0  # writes refused to a client that does not control
         self.rig = rig
         self.codec = RegisterCodec.from_rig(rig)
         self.unit_id = rig.plc.unit_id
@@ -169,16 +287,71 @@ class EmulatedPLC:
         return SimDevice(id=0, simdata=[SimData(0, count=65535, values=0, datatype=DataType.REGISTERS)], action=refuse)
 
     async def _on_access(self, function_code, start_address, address, count, registers, set_values):
-        """Write hook: refuse setpoint values above plc.setpoint_max_mA (exception 3)."""
+        """Write hook, for every function code that writes holding registers (FC22 passes the
+        masked result): refuse setpoint values above plc.setpoint_max_mA (exception 3), then a
+        write from a client that does not control (exception 6)."""
         if function_code not in WRITE_FCS or not set_values:
             return None
         r = self.codec.registers
         limit = self.codec.setpoint_register_max()
         for i, value in enumerate(set_values):
             if address + i in (r.hoist_setpoint_uA, r.crowd_setpoint_uA) and int(value) > limit:
-                log.warning("refused setpoint write %d at register %d (max %d)", value, address + i, limit)
+                log.warning("refused setpoint write %d at register %d (FC%d, max %d)", value, address + i,
+                            function_code, limit)
                 return ExcCodes.ILLEGAL_VALUE
+        client = _CLIENT.get()
+        if client is not None and not self._may_write(client):
+            self.refused_writes += 1
+            return ExcCodes.DEVICE_BUSY
         return None
+
+    # -- who may connect, who may write -----------------------------------------------------------
+    def _refusal(self, client: _ClientHandler) -> str:
+        """Why a new connection is refused ("" if it is accepted)."""
+        if self.allow is not None:
+            try:
+                ip = ipaddress.ip_address(str(client.peer[0]).split("%")[0])
+            except ValueError:
+                return f"address {client.peer[0]!r} not understood"
+            mapped = getattr(ip, "ipv4_mapped", None)
+            if not any(ip in net or (mapped is not None and mapped in net) for net in self.allow):
+                return "not on the allow-list"
+        # Counted here, not from the server's table: asyncio creates the protocols of a burst of
+        # connections before it tells the first one it is connected.
+        self._clients = {c for c in self._clients if c.open}
+        if len(self._clients) >= self.max_connections:
+            return f"connection limit {self.max_connections} reached"
+        return ""
+
+    def _may_write(self, client: _ClientHandler) -> bool:
+        """One controlling client: the first that writes; control passes when it disconnects or
+        has not written for longer than the watchdog (the PLC has then stopped the drives)."""
+        if self.shared_control:
+            return True
+        now = time.monotonic()
+        ctl = self._controller
+        if ctl is client:
+            self._control_s = now
+            return True
+        if ctl is None or not ctl.open or now - self._control_s > self.rig.plc.watchdog_s:
+            if ctl is not None:
+                log.info("Modbus client %s:%s takes control from %s:%s", *client.peer[:2], *ctl.peer[:2])
+            self._controller, self._control_s = client, now
+            return True
+        log.warning("refused a write from %s:%s: %s:%s controls the PLC (exception 6)", *client.peer[:2], *ctl.peer[:2])
+        return False
+
+    async def _idle_loop(self) -> None:
+        """Close connections that sent nothing for idle_timeout_s."""
+        period = min(1.0, self.idle_timeout_s / 4)
+        while True:
+            await asyncio.sleep(period)
+            now = time.monotonic()
+            for conn in list(self._clients):
+                if conn.open and now - conn.last_rx_s > self.idle_timeout_s:
+                    log.warning("closed Modbus client %s:%s: idle for more than %g s", *conn.peer[:2],
+                                self.idle_timeout_s)
+                    conn.close()
 
     # -- the thread and its loop --------------------------------------------------------------------
     def _thread_main(self) -> None:
@@ -206,7 +379,7 @@ class EmulatedPLC:
         try:
             self.logic = PlcLogic(self.rig, plant, plant_fault_mask=self._fault_mask)
             devices = [self._device(), self._absent_unit()]
-            tcp = ModbusTcpServer(devices, address=(self._host, self._port))
+            tcp = _GuardedTcpServer(self, devices, address=(self._host, self._port))
             if not await tcp.listen():
                 raise EmulatedPlcError(f"cannot listen on {self._host}:{self._port} (port in use?)")
             servers.append(tcp)
@@ -223,7 +396,11 @@ class EmulatedPLC:
             await self._publish(await self._scan_once())
             self._ready.set()
             log.info("emulated PLC serving %s", self.url)
-            await self._scan_loop()
+            idle = asyncio.create_task(self._idle_loop())
+            try:
+                await self._scan_loop()
+            finally:
+                idle.cancel()
         finally:
             for s in servers:
                 await s.shutdown()

@@ -1,5 +1,10 @@
 """`hil emulate-plc [--port 5020] [--rig FILE] [--rtu /dev/ttyX] [--surface surface.json]
-[--start-y Y --start-z Z]`: serve the register map on 127.0.0.1 in front of the FMU plant.
+[--start-y Y --start-z Z] [--host ADDR --allow NET ...]`: serve the register map on 127.0.0.1 in
+front of the FMU plant.
+
+Another --host needs --allow (the client addresses or networks that may connect) and prints a
+warning: Modbus has no authentication (docs/security.md). One client controls at a time unless
+--shared-control; --max-connections and --idle-timeout bound what clients can hold open.
 
 Prints the address it serves and runs until SIGINT or SIGTERM, then stops cleanly (plant
 closed, port released). The plan's surface and start pose come from `--surface`/`--start-y/-z`
@@ -25,7 +30,15 @@ class EmulateArgsError(UserError, ValueError):
 def register(sub) -> None:
     p = sub.add_parser("emulate-plc", help="serve the register map over Modbus TCP (and RTU) in front of the FMU plant")
     p.add_argument("--port", type=int, default=5020, help="TCP port on 127.0.0.1 (default 5020; 0 = a free port)")
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; any other needs --allow)")
+    p.add_argument("--allow", metavar="NET", action="append", default=None,
+                   help="client address or network allowed to connect, e.g. 10.0.3.7 or 10.0.3.0/24 "
+                        "(repeatable; default: anyone who reaches a loopback port)")
+    p.add_argument("--max-connections", type=int, default=4, help="clients connected at once (default 4)")
+    p.add_argument("--idle-timeout", type=float, default=60.0, metavar="S",
+                   help="close a connection silent for S seconds (default 60)")
+    p.add_argument("--shared-control", action="store_true",
+                   help="let every client write (default: the first writer controls, others read only)")
     p.add_argument("--rig", metavar="FILE", help="rig file (default: the embedded rig)")
     p.add_argument("--rtu", metavar="TTY", help="also serve Modbus RTU on this serial port or pty")
     p.add_argument("--baud", type=int, default=19200, help="RTU baud rate (default 19200)")
@@ -74,7 +87,7 @@ def plan_inputs(args):
 
 
 def _run(args) -> int:
-    from plc_interface.emulated_plc import EmulatedPLC
+    from plc_interface.emulated_plc import EmulatedPLC, is_loopback
     from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
 
     rig = load_rig(args.rig)
@@ -83,7 +96,14 @@ def _run(args) -> int:
     factory = fmu_plant_factory(rig, args.fmu, surface, start, step_s=cycle_s)  # one plant step per scan
     plc = EmulatedPLC(rig, factory, host=args.host, port=args.port, rtu_port=args.rtu,
                       rtu_baudrate=args.baud, rtu_parity=args.parity, cycle_s=cycle_s,
-                      plant_fault_mask=fmu_fault_mask())
+                      plant_fault_mask=fmu_fault_mask(), allow=args.allow,
+                      max_connections=args.max_connections, idle_timeout_s=args.idle_timeout,
+                      shared_control=args.shared_control)
+    if not is_loopback(args.host):
+        print(f"WARNING: serving an unauthenticated Modbus server on {args.host}; clients allowed: "
+              f"{', '.join(map(str, plc.allow))}. Anyone who can reach it from those addresses can "
+              "move the plant: keep the bench on its own network segment (docs/security.md).",
+              file=sys.stderr, flush=True)
     done = threading.Event()
 
     def on_signal(signum, _frame):
