@@ -436,9 +436,11 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
     kinds = sorted({str(e.get("kind")) for e in rec.events if e.get("level") == "error"})
     metrics.append(_check("events.errors", float(n_err), "events", limits.error_events_max, ", ".join(kinds)))
     # A run cut off by a crash did not do what it was asked, whatever its partial metrics say.
-    metrics.append(Metric("recording.complete", 0.0 if rec.truncated else 1.0, "", 1.0, not rec.truncated,
-                          rec.cut_reason if rec.truncated else ""))
-    if rec.truncated:
+    # A damaged file (a chunk failed its CRC) lost data in the middle: its metrics are not the run's.
+    intact = not rec.truncated and not rec.damage
+    why = "; ".join(x for x in (rec.cut_reason if rec.truncated else "", rec.damage_line()) if x)
+    metrics.append(Metric("recording.complete", 1.0 if intact else 0.0, "", 1.0, intact, why))
+    if not intact:
         notes.append(rec.status_line())
     if not fb:
         notes.append("no /feedback messages: nothing to compare")
@@ -506,5 +508,5 @@ def summarise_runs(recs: list[Recording]) -> list[RunSummary]:
                 t, p, a = align(ref["t_s"], ref[name], fb["t_s"], fb[name])
                 rm[name] = rmse(p, a)
         out.append(RunSummary(rec.label, _meta_float(rec, "J"), j_act, vol, ff, t_f,
-                              e_a / J_PER_KWH / vol if e_a is not None and vol else None, rm, rec.truncated))
+                              e_a / J_PER_KWH / vol if e_a is not None and vol else None, rm, not rec.intact))
     return out

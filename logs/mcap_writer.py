@@ -6,7 +6,7 @@ written at each flush, about 1.3 ms per 1000 messages, which a 1 ms cycle cannot
 
 Layout written: magic, Header, then in the data section Schema and Channel records as they are
 registered, Metadata and Attachment records as they come, and per flush one zstd Chunk followed
-by its Message Index records (sorted by log time). `finish()` writes Data End, the summary
+by its Message Index records (sorted by log time). `finish()` writes Data End (with the CRC of every byte before it), the summary
 (schemas, channels, statistics, chunk/attachment/metadata indexes), the summary offsets, the
 Footer with the summary CRC, and the closing magic. Until then a reader that streams records
 can read everything up to the last flush.
@@ -62,6 +62,7 @@ class McapWriter:
                  background: bool = True):
         self._out = stream
         self._pos = 0
+        self._crc = 0  # CRC-32 of every byte written so far: the data-section CRC in Data End
         self._lock = threading.Lock()  # the stream and the offsets, shared with the worker
         self._background = background
         self._jobs: queue.SimpleQueue = queue.SimpleQueue()
@@ -88,6 +89,7 @@ class McapWriter:
             offset = self._pos
             self._out.write(data)
             self._pos += len(data)
+            self._crc = zlib.crc32(data, self._crc)
             if flush:
                 self._out.flush()
             return offset
@@ -186,6 +188,7 @@ class McapWriter:
             self._out.write(chunk_bytes)
             self._out.write(block)
             self._pos += len(chunk_bytes) + len(block)
+            self._crc = zlib.crc32(block, zlib.crc32(chunk_bytes, self._crc))
             self._out.flush()
             self._chunk_indexes.append(ChunkIndex(
                 message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
@@ -245,7 +248,7 @@ class McapWriter:
         self._drain()
         if job is not None:
             self._write_chunk(job)
-        self._record(DataEnd(data_section_crc=0))
+        self._record(DataEnd(data_section_crc=self._crc))
         summary_start = self._pos
         groups: list[tuple[int, list[McapRecord]]] = [
             (Opcode.SCHEMA, list(self._schemas)),

@@ -20,14 +20,34 @@ _PANELS_FORCE = (("hoist_force_N", "(a) hoist force", "force / N"),
                  ("crowd_force_N", "(b) crowd force", "force / N"))
 
 
+MAX_POINTS = 20_000  # per line: far more than a figure's pixels, far less than an hour at 1 kHz
+
+
+def thin(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) reduced to about max_points for drawing: per bucket of samples its minimum and
+    maximum, so peaks and spikes stay visible while a long run costs a bounded figure."""
+    t, y = np.asarray(t), np.asarray(y)
+    n = len(t)
+    if n <= max_points:
+        return t, y
+    step = -(-n // (max_points // 2))
+    m = (n // step) * step
+    tb, yb = t[:m].reshape(-1, step), y[:m].reshape(-1, step).astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        lo, hi = np.fmin.reduce(yb, axis=1), np.fmax.reduce(yb, axis=1)
+    tt = np.column_stack([tb[:, 0], tb[:, -1]]).ravel()
+    yy = np.column_stack([lo, hi]).ravel()
+    return np.concatenate([tt, t[m:]]), np.concatenate([yy, y[m:]])
+
+
 def _planned_vs_actual(rec: Recording, panels, title: str, path: Path) -> Path:
     fig, axes = plt.subplots(len(panels), 1, figsize=(8, 6), sharex=True)
     plan, fb = rec.plan, rec.feedback
     for ax, (name, sub, ylabel) in zip(axes, panels):
         if name in plan:
-            ax.plot(plan["t_s"], plan[name], "--", color="tab:blue", lw=1.4, label="planned")
+            ax.plot(*thin(plan["t_s"], plan[name]), "--", color="tab:blue", lw=1.4, label="planned")
         if name in fb:
-            ax.plot(fb["t_s"], fb[name], "-", color="tab:red", lw=1.0, label="actual")
+            ax.plot(*thin(fb["t_s"], fb[name]), "-", color="tab:red", lw=1.0, label="actual")
         ax.set_title(sub, loc="left", fontsize=10)
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
@@ -36,7 +56,8 @@ def _planned_vs_actual(rec: Recording, panels, title: str, path: Path) -> Path:
         else:
             ax.text(0.5, 0.5, f"no {name} recorded", ha="center", va="center", transform=ax.transAxes)
     axes[-1].set_xlabel("time / s")
-    fig.suptitle(title + (" (recording cut off)" if rec.truncated else ""), fontsize=11)
+    fig.suptitle(title + ("" if rec.intact else " (recording cut off)" if rec.truncated else " (recording damaged)"),
+                 fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -65,10 +86,10 @@ def fig16_overlay(recs: list[Recording], path: str | Path, labels: list[str] | N
         for i, (rec, label) in enumerate(zip(recs, labels)):
             c = colours[i % len(colours)]
             if name in rec.feedback:
-                ax.plot(rec.feedback["t_s"], rec.feedback[name], "-", color=c, lw=1.1,
-                        label=label + (" (cut off)" if rec.truncated else ""))
+                ax.plot(*thin(rec.feedback["t_s"], rec.feedback[name]), "-", color=c, lw=1.1,
+                        label=label + ("" if rec.intact else " (cut off)" if rec.truncated else " (damaged)"))
             if name in rec.plan:
-                ax.plot(rec.plan["t_s"], rec.plan[name], "--", color=c, lw=0.7, alpha=0.6)
+                ax.plot(*thin(rec.plan["t_s"], rec.plan[name]), "--", color=c, lw=0.7, alpha=0.6)
         ax.set_title(sub, loc="left", fontsize=10)
         ax.grid(True, alpha=0.3)
     for ax in axes[-1]:

@@ -74,7 +74,7 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path)
 
     verdict = "PASS" if comparison.passed else "FAIL"
     body = [
-        f'<div class="banner {"cut" if rec.truncated else "ok"}">{html.escape(rec.status_line())}</div>',
+        f'<div class="banner {"ok" if rec.intact else "cut"}">{html.escape(rec.status_line())}</div>',
         f'<div class="banner {"ok" if comparison.passed else "bad"}"><b>{verdict}</b>: '
         f"{sum(m.passed is True for m in comparison.metrics)} limits met, {len(comparison.failures)} exceeded, "
         f"{sum(m.checked and m.passed is None for m in comparison.metrics)} not evaluated</div>",
@@ -118,7 +118,7 @@ SUMMARY_HEAD = ["run", "J planned", "J actual", "V / m3", "fill factor", "t_f / 
 def summary_rows(summaries: list[RunSummary]) -> list[list[str]]:
     rows = []
     for s in summaries:
-        rows.append([s.label + (" (cut off)" if s.truncated else ""), _fmt(s.J), _fmt(s.J_actual), _fmt(s.V_m3),
+        rows.append([s.label + (" (cut off or damaged)" if s.truncated else ""), _fmt(s.J), _fmt(s.J_actual), _fmt(s.V_m3),
                      _fmt(s.fill_factor),
                      _fmt(s.t_f_s), _fmt(s.energy_per_volume_kWh_m3)]
                     + [_fmt(s.rmse_vs_reference.get(n)) for n in SIGNALS])

@@ -176,7 +176,7 @@ def test_sigkilled_run_keeps_everything_flushed_and_report_says_cut_off(tmp_path
     capsys.readouterr()
     rc = hil_main(["report", str(out), "--out", str(tmp_path / "report")])
     printed = capsys.readouterr().out
-    assert rc == 1  # a cut-off run is not a pass
+    assert rc == 4  # a cut-off run is not a pass: its own exit code
     assert "CUT OFF" in printed and "FAIL  recording.complete" in printed
     html = (tmp_path / "report" / "report.html").read_text()
     assert "CUT OFF" in html

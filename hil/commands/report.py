@@ -1,8 +1,13 @@
 """`hil report RUN.mcap [--rig FILE] [--out DIR]`: planned against actual for one recorded run.
 
 Writes the HTML report, the Fig. 14/15 figures, a timing histogram, junit.xml and metrics.json,
-prints PASS/FAIL per limited metric and where the files went. Exit 0 when every limit is met,
-1 when one is exceeded (or the recording was cut off), 2 when the recording cannot be read.
+prints PASS/FAIL per limited metric and where the files went. Exit codes: 0 every limit met on an
+intact recording; 1 a limit exceeded; 2 the recording cannot be read at all; 4 the recording is
+cut off (no footer: a killed run, a full disk) or damaged (a chunk failed its checksum), whatever
+the metrics say: the report is written, for what could be recovered.
+
+The recording is read with the columns the report needs only, measured values as float32
+(`REPORT_FIELDS`), so an hour at 1 kHz reports in bounded memory.
 Limits come from --rig, else from the rig file attached to the recording, else the default rig;
 the [limits] of the scenario attached to the recording override them, as they did in the run.
 """
@@ -17,12 +22,23 @@ from pydantic import ValidationError
 
 from hil.commands.run import print_limited_metrics
 from hil.rig import RigError, load_rig, parse_rig
-from logs.compare import compare_run
+from logs.compare import SIGNALS, compare_run
 from logs.limits import Comparison
 from logs.reader import Recording, read_recording
 from logs.report import write_report
 
 log = logging.getLogger(__name__)
+
+EXIT_PASS, EXIT_LIMIT, EXIT_UNREADABLE, EXIT_NOT_INTACT = 0, 1, 2, 4
+
+_ENERGY = ("hoist_energy_J", "crowd_energy_J", "volume_m3", "fill_factor")
+# What compare_run and the figures read: a recording's other columns are skipped while reading.
+REPORT_FIELDS = {
+    "/plan": ("t_s", *SIGNALS, *_ENERGY, "rope_speed_m_s", "handle_speed_m_s"),
+    "/feedback": ("t_s", "cycle", *SIGNALS, *(f"extra.{n}" for n in _ENERGY), "extra.hoist_power_W",
+                  "extra.crowd_power_W"),
+    "/timing": ("lateness_s", "write_rtt_s", "read_rtt_s", "work_s", "overrun"),
+}
 
 
 def register(sub) -> None:
@@ -68,7 +84,7 @@ def limits_for(rec: Recording, rig_path: str | None) -> tuple[Comparison, str]:
 
 
 def _run(args) -> int:
-    rec = read_recording(args.recording)
+    rec = read_recording(args.recording, fields=REPORT_FIELDS, compact=True)
     limits, source = limits_for(rec, args.rig)
     comp = compare_run(rec, limits)
     out = Path(args.out) if args.out else rec.path.with_name(rec.path.stem + "_report")
@@ -81,4 +97,8 @@ def _run(args) -> int:
     print(f"report: {paths['html']}")
     print(f"junit:  {paths['junit']}")
     print(f"files in {out}")
-    return 0 if comp.passed else 1
+    if not rec.intact:
+        what = "cut off" if rec.truncated else "damaged"
+        print(f"NOT A COMPLETE RECORDING ({what}): exit {EXIT_NOT_INTACT}; the metrics above cover what was recovered")
+        return EXIT_NOT_INTACT
+    return EXIT_PASS if comp.passed else EXIT_LIMIT
