@@ -30,6 +30,24 @@ def planned(tmp_path_factory):
     return make_plan(load_scenario(None), out), out
 
 
+def wait_for_cycles(mcap: Path, cycles: int, proc: subprocess.Popen, timeout_s: float = 90.0):
+    """Poll the recording a running `hil run` writes until `cycles` cycles of /feedback are on
+    disk (read back as a cut-off file); fails if the run ends first or the time runs out. A fixed
+    sleep would race a run that takes longer to start on a loaded machine."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, f"hil run ended (exit {proc.returncode}) before {cycles} cycles were recorded"
+        if mcap.exists() and mcap.stat().st_size > 0:
+            try:
+                rec = read_recording(mcap, fields={"/feedback": ("cycle",)})
+            except Exception:  # noqa: BLE001 - the header may not be written yet
+                rec = None
+            if rec is not None and rec.count("/feedback") >= cycles:
+                return rec
+        time.sleep(0.05)
+    pytest.fail(f"{mcap}: fewer than {cycles} cycles recorded within {timeout_s} s")
+
+
 def short_scenario(planned_dir: Path, tmp_path: Path, **changes):
     """A scenario file that streams the planned setpoints.csv (with its plan.json)."""
     text = ["[scenario]", f'setpoints = "{planned_dir / "setpoints.csv"}"', "settle_s = 0.5"]
@@ -130,7 +148,7 @@ def test_killing_the_emulated_plc_mid_run_stops_within_three_cycles(planned, tmp
     run = subprocess.Popen(HIL + ["run", "--link", f"modbus-tcp://127.0.0.1:{port}", "--out", str(out)],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(4.0)
+        wait_for_cycles(out / "run.mcap", 100, run)  # the run is under way, however long it took to start
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
         stdout, stderr = run.communicate(timeout=60)
@@ -157,24 +175,30 @@ def test_a_run_killed_mid_way_leaves_a_readable_recording(planned, tmp_path):
                            stderr=subprocess.DEVNULL)
     mcap = out / "run.mcap"
     try:
-        deadline = time.monotonic() + 60
-        # Wait for the run to be some seconds in (the recorder flushes about once a second).
-        while time.monotonic() < deadline and (not mcap.exists() or mcap.stat().st_size < 60_000):
-            time.sleep(0.1)
-        time.sleep(2.5)
+        # Some seconds into the cycles (the recorder flushes about once a second), then kill.
+        before = wait_for_cycles(mcap, 250, run)
+        kill_ns = time.time_ns()
         os.kill(run.pid, signal.SIGKILL)
         run.wait(10)
     finally:
         if run.poll() is None:
             run.kill()
             run.wait()
+    assert run.returncode == -signal.SIGKILL  # killed mid-run, not finished before the kill
     rec = read_recording(mcap)
-    assert rec.truncated
-    assert rec.count("/feedback") >= 100  # at least a second of 10 ms cycles survived
+    assert rec.truncated and not rec.damage
+    assert rec.count("/feedback") >= before.count("/feedback")  # nothing on disk was lost
+    # Loss: the wall time between the last recorded cycle and the kill (log time = the cycle's
+    # wall clock). The recorder flushes once a second; the margin is the writer thread's
+    # compression of the last chunk on a loaded machine.
+    loss_s = (kill_ns - int(rec.feedback["log_time_ns"].max())) / 1e9
+    print(f"SIGKILL lost {loss_s:.3f} s of recording")
+    assert 0 <= loss_s <= 1.25, loss_s
     p = subprocess.run(HIL + ["report", str(mcap), "--out", str(tmp_path / "report")], capture_output=True,
                        text=True, timeout=120)
-    assert p.returncode in (0, 1), p.stdout + p.stderr
-    assert "cut off" in p.stdout.lower()
+    assert p.returncode == 4, p.stdout + p.stderr  # cut off: its own exit code, whatever the metrics
+    assert "cut off" in p.stdout.lower() and "Traceback" not in p.stderr
+    assert "CUT OFF" in (tmp_path / "report" / "report.html").read_text()
 
 
 def test_demo_runs_the_whole_loop(tmp_path):
