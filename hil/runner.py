@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.errors import UserError
 from planner.profile import SetpointProfile
 from plc_interface.link import (
     CTRL_ENABLE,
@@ -173,8 +174,9 @@ class Runner:
             if remaining > SPIN_NS:
                 time.sleep((remaining - SPIN_NS) / 1e9)
 
-    def _event(self, kind: str, message: str, level: str = "info", t_s: float = 0.0) -> None:
-        getattr(log, "error" if level == "error" else "warning" if level == "warning" else "info")(message)
+    def _event(self, kind: str, message: str, level: str = "info", t_s: float = 0.0, echo: bool = True) -> None:
+        if echo:
+            getattr(log, "error" if level == "error" else "warning" if level == "warning" else "info")(message)
         self.rec.event(self.wall_ns(), kind, message, level=level, t_s=t_s)
 
     def _cycle_io(self, sp: Setpoints) -> tuple[int, Feedback]:
@@ -223,6 +225,7 @@ class Runner:
         overruns = 0
         done = 0
         outcome, message = FINISHED, "profile finished"
+        echo = True  # the outcome goes to the log too, unless the CLI prints it anyway
         rec = self.rec
         missed = 0
         worst = 0.0  # largest lateness so far, for the progress line
@@ -299,6 +302,10 @@ class Runner:
             outcome, message = INTERRUPTED, "interrupted by the operator"
         except LinkError as exc:
             outcome, message = (ERROR, str(exc))
+        except UserError as exc:  # e.g. the recording cannot be written (disk full): its message says it
+            outcome, message = ERROR, str(exc)  # all and the CLI prints it once; -vv shows the traceback
+            echo = False
+            log.debug("run aborted", exc_info=True)
         except Exception as exc:  # the safe stop below must happen whatever went wrong
             outcome, message = ERROR, f"{type(exc).__name__}: {exc}"
             log.exception("run aborted")
@@ -309,5 +316,5 @@ class Runner:
             t_end = done * self.cycle_s
             self._safe_stop(t_end, outcome)
             level = "info" if outcome == FINISHED else "error"
-            self._event(outcome, message, level, t_end)
+            self._event(outcome, message, level, t_end, echo)
         return RunResult(outcome, message, done, overruns, lateness[:done], work[:done])

@@ -216,9 +216,10 @@ class McapWriter:
                 return
 
     def _check_worker(self) -> None:
+        # Sticky: once the worker has failed (a full disk) it is gone, and every later call says
+        # so, instead of queueing chunks nobody writes.
         if self._worker_error is not None:
-            exc, self._worker_error = self._worker_error, None
-            raise exc
+            raise self._worker_error
 
     def flush(self) -> None:
         """Close the open chunk (if it holds messages) and write it, in the background or here."""
