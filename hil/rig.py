@@ -103,12 +103,20 @@ def _format_errors(label: str, err: ValidationError) -> str:
     return "\n".join(lines)
 
 
+def read_toml(text: str, label: str, error: type[UserError] = RigError) -> dict[str, Any]:
+    """TOML text -> dict; `error` naming `label` for text that is not TOML or nests so deeply
+    that the parser gives up (a 500-deep array: RecursionError)."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{label}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise error(f"{label}: not valid TOML: arrays or tables nested too deeply") from None
+
+
 def parse_rig(text: str, label: str = "<rig>", *, merge_default: bool = True) -> Rig:
     """Validate rig TOML text. With merge_default, keys missing from it come from the default."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise RigError(f"{label}: not valid TOML: {exc}") from None
+    data = read_toml(text, label)
     if merge_default:
         base = tomllib.loads(default_rig_text())
         data = _merge(base, data, "", label)

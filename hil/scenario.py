@@ -7,7 +7,6 @@ file and the key, as for the rig file.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -15,7 +14,7 @@ from typing import Literal
 
 from pydantic import Field, ValidationError
 
-from hil.rig import Rig, RigError, _format_errors, load_rig
+from hil.rig import Rig, RigError, _format_errors, load_rig, read_toml
 from logs.limits import Comparison
 from planner.params import Section
 
@@ -77,10 +76,7 @@ def load_scenario(path: str | Path | None = None, *, link: str | None = None,
         except (OSError, UnicodeDecodeError) as exc:
             raise ScenarioError(f"{p}: cannot read scenario: {exc}") from None
         label, base = str(p), p.resolve().parent
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{label}: not valid TOML: {exc}") from None
+    data = read_toml(text, label, ScenarioError)
     try:
         sf = ScenarioFile.model_validate(data)
     except ValidationError as exc:

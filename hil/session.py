@@ -93,7 +93,7 @@ def _plan_json_context(path: Path):
 
     try:
         doc = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:
         raise ScenarioError(f"{path}: cannot read plan: {exc}") from None
     if "plans" in doc:
         doc = next((e for e in doc["plans"] if e.get("method") == doc.get("exported")), doc["plans"][0])

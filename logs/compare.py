@@ -245,7 +245,7 @@ def nominal_volume_m3(rec: Recording) -> float | None:
         if name.endswith(".toml"):
             try:
                 v = _float(tomllib.loads(data.decode()).get("limits", {}).get("V_n_m3"))
-            except (tomllib.TOMLDecodeError, UnicodeDecodeError, AttributeError):
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError, AttributeError, RecursionError):
                 continue
             if v:
                 return v
@@ -467,7 +467,7 @@ def _attached_rig(rec: Recording) -> dict:
         if name.endswith(".toml") and name.startswith("rig"):
             try:
                 return tomllib.loads(data.decode())
-            except (tomllib.TOMLDecodeError, UnicodeDecodeError):
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError):
                 return {}
     return {}
 

@@ -10,16 +10,45 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-Pos = Annotated[float, Field(gt=0)]
-NonNeg = Annotated[float, Field(ge=0)]
+# No physical quantity of a rig reaches 1e12 in SI units (a shovel's hoist power is ~1e6 W, its
+# rope force ~1e6 N); a larger value is a typo or a wrong unit, and 1e300 would overflow the model.
+MAGNITUDE_MAX = 1e12
+Pos = Annotated[float, Field(gt=0, le=MAGNITUDE_MAX)]
+NonNeg = Annotated[float, Field(ge=0, le=MAGNITUDE_MAX)]
 Fraction = Annotated[float, Field(ge=0, le=1)]
+# Dimensions of the machine: the largest rope shovels have ~20 m booms and handles; 100 m still
+# passes a wrong unit of one step (dm), not a length in mm.
+LENGTH_MAX_M = 100.0
+Length = Annotated[float, Field(gt=0, le=LENGTH_MAX_M)]
+NonNegLength = Annotated[float, Field(ge=0, le=LENGTH_MAX_M)]
+Offset = Annotated[float, Field(ge=-LENGTH_MAX_M, le=LENGTH_MAX_M)]
+# Positions in the pile's frame (a point cloud may sit at survey coordinates).
+Coordinate = Annotated[float, Field(ge=-1e7, le=1e7)]
+Mass = Annotated[float, Field(gt=0, le=1e7)]
+Finite = Annotated[float, Field(ge=-MAGNITUDE_MAX, le=MAGNITUDE_MAX)]
+
+
+def _arrays_as_tuples(value):
+    if isinstance(value, list):
+        return tuple(_arrays_as_tuples(v) for v in value)
+    return value
 
 
 class Section(BaseModel):
     """Base of every rig section: frozen values, unknown keys rejected, and no NaN or inf (TOML
     spells them nan and inf; they would pass gt/lt bounds unnoticed and poison the model)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+    # Strict types: `unit_id = true` is not 1 and `realtime = "yes"` is not true (lax parsing
+    # would take both). TOML arrays arrive as lists; strict validation takes tuples, so they are
+    # turned into tuples first.
+    @model_validator(mode="before")
+    @classmethod
+    def _toml_arrays(cls, data):
+        if isinstance(data, dict):
+            return {k: _arrays_as_tuples(v) for k, v in data.items()}
+        return data
 
 
 def _ordered(name: str, pair: tuple[float, float]) -> None:
@@ -43,31 +72,31 @@ class Range(Section):
 class Structure(Section):
     """Table 1 and the frame that places it (notes: docs/geometry.md)."""
 
-    L_m1_m: Pos
-    L_m2_m: Pos
-    sheave_radius_m: Pos
-    L_h_m: Pos
-    L_d_m: Pos
-    H_m: Pos
-    m_h_kg: Pos
-    m_0_kg: Pos
+    L_m1_m: Length
+    L_m2_m: Length
+    sheave_radius_m: Length
+    L_h_m: Length
+    L_d_m: Length
+    H_m: Length
+    m_h_kg: Mass
+    m_0_kg: Mass
     boom_angle_deg: Annotated[float, Field(gt=0, lt=90)]
-    EF_m: NonNeg
-    ED_m: NonNeg
-    PF_m: NonNeg
-    boom_foot_y_m: float
-    dipper_bottom_offset_m: NonNeg = 0.0
-    gravity_m_s2: Pos = 9.81
+    EF_m: NonNegLength
+    ED_m: NonNegLength
+    PF_m: NonNegLength
+    boom_foot_y_m: Offset
+    dipper_bottom_offset_m: NonNegLength = 0.0
+    gravity_m_s2: Annotated[float, Field(gt=0, le=100)] = 9.81
 
 
 class Limits(Section):
     """Table 2: the values of constraints C1-C13."""
 
-    h_e_m: NonNeg
-    V_n_m3: Pos
+    h_e_m: NonNegLength
+    V_n_m3: Annotated[float, Field(gt=0, le=1000)]
     fill_min: Pos
     fill_max: Pos
-    r_a_m: Pos
+    r_a_m: Length
     v_ra_m_s: Pos
     v_ha_m_s: Pos
     F_ha_N: Pos
@@ -86,10 +115,10 @@ class Limits(Section):
 class Bounds(Range):
     """Table 3: bounds of the PTP decision vector [c_y6, c_z6, p_y(t_f), p_z(t_f), t_f]."""
 
-    c_y6: tuple[float, float]
-    c_z6: tuple[float, float]
-    p_y_tf_m: tuple[float, float]
-    p_z_tf_m: tuple[float, float]
+    c_y6: tuple[Finite, Finite]
+    c_z6: tuple[Finite, Finite]
+    p_y_tf_m: tuple[Coordinate, Coordinate]
+    p_z_tf_m: tuple[Coordinate, Coordinate]
     t_f_s: tuple[Pos, Pos]
     # the baselines (the paper gives no bounds for them; docs/deviations.md)
     tvp_switch_1_frac: tuple[Annotated[float, Field(gt=0, lt=1)], Annotated[float, Field(gt=0, lt=1)]] = (0.05, 0.45)
@@ -146,20 +175,20 @@ class Material(Section):
 class Dig(Section):
     """Where the dig is planned and where it starts."""
 
-    plane_x_m: float
+    plane_x_m: Coordinate
     start: Literal["toe", "fixed"]
-    start_y_m: float
-    start_z_m: float
+    start_y_m: Coordinate
+    start_z_m: Coordinate
     toe_tolerance_m: Pos
 
 
 class SurfaceParams(Range):
     """PRS fit settings (Eq. 1-5, 26)."""
 
-    crop_x_m: tuple[float, float]
-    crop_y_m: tuple[float, float]
-    crop_z_m: tuple[float, float]
-    k_grid: tuple[Annotated[int, Field(ge=1, le=16)], ...]
+    crop_x_m: tuple[Coordinate, Coordinate]
+    crop_y_m: tuple[Coordinate, Coordinate]
+    crop_z_m: tuple[Coordinate, Coordinate]
+    k_grid: Annotated[tuple[Annotated[int, Field(ge=1, le=16)], ...], Field(min_length=1)]
     holdout_fraction: Annotated[float, Field(gt=0, lt=1)]
     r2_gain_min: NonNeg
     default_k: Annotated[int, Field(ge=1, le=16)]

@@ -57,8 +57,8 @@ def _read_json(path: str, what: str) -> dict:
         return json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise EmulateArgsError(f"{what} {path}: not found") from None
-    except (OSError, ValueError) as exc:
-        raise EmulateArgsError(f"{what} {path}: cannot read: {exc}") from None
+    except (OSError, ValueError, RecursionError) as exc:
+        raise EmulateArgsError(f"{what} {path}: cannot read: {exc or 'nested too deeply'}") from None
 
 
 def plan_inputs(args):

@@ -15,13 +15,12 @@ the [limits] of the scenario attached to the recording override them, as they di
 from __future__ import annotations
 
 import logging
-import tomllib
 from pathlib import Path
 
 from pydantic import ValidationError
 
 from hil.commands.run import print_limited_metrics
-from hil.rig import RigError, load_rig, parse_rig
+from hil.rig import RigError, load_rig, parse_rig, read_toml
 from logs.compare import SIGNALS, compare_run
 from logs.limits import Comparison
 from logs.reader import Recording, read_recording
@@ -74,11 +73,11 @@ def limits_for(rec: Recording, rig_path: str | None) -> tuple[Comparison, str]:
         return limits, source
     label = f"{rec.path}:scenario.toml"
     try:
-        over = tomllib.loads(data.decode("utf-8")).get("limits", {})
+        over = read_toml(data.decode("utf-8"), label).get("limits", {})
         if over:
             limits = Comparison.model_validate({**limits.model_dump(), **over})
             source += f" with the [limits] of {label}"
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValidationError, AttributeError, TypeError) as exc:
+    except (UnicodeDecodeError, ValidationError, AttributeError, TypeError) as exc:
         raise RigError(f"{label}: [limits] not usable: {exc}") from None
     return limits, source
 

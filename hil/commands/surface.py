@@ -9,7 +9,7 @@ import json
 import logging
 from pathlib import Path
 
-from planner.errors import UserError
+from planner.errors import UserError, shown
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +38,7 @@ def run(args) -> int:
     rig = load_rig(args.rig)
     sp = rig.surface
     path = Path(args.cloud) if args.cloud else sample_pile_path()
-    label = str(path) if args.cloud else f"{path.name} (bundled sample pile)"
+    label = shown(path) if args.cloud else f"{path.name} (bundled sample pile)"
     raw = read_cloud(path)
     pts = crop_to_rig(raw, sp, str(path))
     k_grid = tuple(sp.k_grid)
@@ -68,7 +68,7 @@ def run(args) -> int:
     if not args.no_figures:
         from planner.surface_figures import fig9, fig10
 
-        name = path.name
+        name = shown(path.name)  # matplotlib cannot draw the surrogates of a non-UTF-8 name
         written.append(fig9(pts, grid, out / "fig9_surface_residual.png",
                             title=f"PRS surface and absolute residual for each k: {name}"))
         written.append(fig10(grid, out / "fig10_r2_time.png",
