@@ -168,7 +168,7 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     if m < 4 or norm_p == 0.0:
         return math.nan
     # Σ a[j+i]·core[i] for j = 0..2k (lag j - k); the mean of a cancels because Σcore = 0.
-    num = sps.correlate(a, core, mode="valid", method="auto")
+    num = _sliding_dot(a, core)
     c1 = np.concatenate([[0.0], np.cumsum(a)])
     c2 = np.concatenate([[0.0], np.cumsum(a * a)])
     j = np.arange(2 * k + 1)
@@ -189,6 +189,23 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
         if den < 0:
             frac = 0.5 * (y0 - y2) / den
     return float((i - k + frac) * dt)
+
+
+CORRELATE_BLOCK = 1 << 16
+
+
+def _sliding_dot(a: np.ndarray, core: np.ndarray) -> np.ndarray:
+    """Σ_i a[j+i]·core[i] for j = 0 .. len(a) - len(core): the "valid" correlation, computed over
+    blocks of `core` so that an hour at 1 kHz does not need FFTs the length of the run (the
+    block sums are the same sum, regrouped)."""
+    lags = len(a) - len(core) + 1
+    if len(core) <= 4 * CORRELATE_BLOCK:
+        return sps.correlate(a, core, mode="valid", method="auto")
+    num = np.zeros(lags)
+    for b0 in range(0, len(core), CORRELATE_BLOCK):
+        block = core[b0 : b0 + CORRELATE_BLOCK]
+        num += sps.correlate(a[b0 : b0 + len(block) + lags - 1], block, mode="valid", method="fft")
+    return num
 
 
 @dataclass(frozen=True)

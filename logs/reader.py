@@ -62,8 +62,9 @@ _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, com
 _ZSTD_CHUNK_PREFIX = 1 + 8 + _CHUNK_HEAD.size + 4 + 8
 MAX_CHUNK_BYTES = 1 << 30  # a chunk claiming more is damaged (the recorder writes about 1 s)
 
-# Columns that keep float64 in compact mode: times and counters need the digits.
-_EXACT = frozenset({"t_s", "cycle", "scheduled_s", "log_time_ns", "cycle_counter", "heartbeat", "heartbeat_echo"})
+# Columns that keep float64 in compact mode: times need the digits (float32 resolves 0.24 ms at
+# t = 3600 s). Cycle numbers and counters are exact in float32 up to 2**24 (4.6 h at 1 kHz).
+_EXACT = frozenset({"t_s", "scheduled_s", "log_time_ns"})
 
 
 class RecordingError(UserError, ValueError):

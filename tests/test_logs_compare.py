@@ -215,3 +215,22 @@ def test_objective_of_an_actual_run_by_eq_17_with_the_rig_bounds():
     expected = 0.4 * (13.2 - 8) / 8 + 0.3 * abs(1 - 0.1452 / 0.16) / 2 + 0.3 * 0.1061 / 0.03
     assert J == pytest.approx(expected)
     assert objective_J(13.2, 0.1452, E_J, {}) is None  # no rig attached: not computable
+
+
+def test_lag_of_a_long_run_is_found_by_the_blockwise_correlation():
+    # 320 000 samples: the correlation runs over blocks of the plan (bounded memory for an
+    # hour at 1 kHz); the blocks must add up to the same correlation and the same lag.
+    from logs.compare import CORRELATE_BLOCK, _sliding_dot, lag_s
+
+    rng = np.random.default_rng(5)
+    n, dt, delay = 320_000, 0.001, 7
+    t = np.arange(n) * dt
+    planned = np.sin(2 * np.pi * t / 40.0) + 0.3 * np.sin(2 * np.pi * t / 3.1)
+    actual = np.concatenate([np.full(delay, planned[0]), planned[:-delay]]) + rng.normal(0, 0.01, n)
+    core = planned[2000 : n - 2000] - planned[2000 : n - 2000].mean()
+    assert len(core) > 4 * CORRELATE_BLOCK
+    import scipy.signal as sps
+
+    np.testing.assert_allclose(_sliding_dot(actual, core), sps.correlate(actual, core, mode="valid"), rtol=1e-9,
+                               atol=1e-6)
+    assert lag_s(t, planned, actual) == pytest.approx(delay * dt, abs=0.2 * dt)

@@ -1,0 +1,170 @@
+"""Reporting a long recording in bounded memory: `hil report` on a synthetic run of an hour at
+1 kHz (3.6 M cycles, 14.4 M messages with the plan), peak RSS and time of the report process,
+against the target of < 500 MB. Also the reader's full read (every column, float64) of a shorter
+file, per cycle, to show where the memory goes.
+
+The recording has the runner's layout (/plan sampled at the cycle, then per cycle /setpoint,
+/feedback with 8 extra values and /timing, events) and is written with the project's
+`McapWriter` in chunks of 1000 messages, as the recorder closes them at 1 kHz; the JSON is
+built here with orjson for speed (the recorder's own encoding costs about 4x more and is
+measured in bench_recorder).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import orjson
+
+from logs.mcap_writer import McapWriter
+from logs.schemas import SCHEMAS
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGET_MB = 500.0
+
+
+def write_long_recording(path: Path, duration_s: float, cycle_s: float = 0.001) -> int:
+    """An hour-long-style run recording; returns the number of cycles."""
+    n = int(round(duration_s / cycle_s)) + 1
+    t = np.arange(n) * cycle_s
+    s = t / duration_s
+    rng = np.random.default_rng(1)
+    hoist = 1200.0 * np.sin(np.pi * s) ** 2
+    crowd = 900.0 * np.sin(2 * np.pi * s) * np.sin(np.pi * s)
+    f_h = 12000.0 + 15000.0 * np.sin(np.pi * s)
+    f_c = 3000.0 + 6000.0 * np.sin(np.pi * s) * (1 - s)
+    e_h = np.cumsum(f_h * np.abs(hoist) * 2e-4 * cycle_s)
+    e_c = np.cumsum(f_c * np.abs(crowd) * 2e-4 * cycle_s)
+    vol = 0.146 * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    start_ns = time.time_ns()
+    with open(path, "wb") as f:
+        w = McapWriter(f, profile="shovel-hil", library="bench_report")
+        ch = {}
+        for topic, schema in SCHEMAS.items():
+            sid = w.register_schema(schema["title"], "jsonschema", orjson.dumps(schema))
+            ch[topic] = w.register_channel(topic, "json", sid)
+        w.add_metadata("run", {"planner": "synthetic", "link": "synthetic:", "cycle_s": str(cycle_s)})
+        w.add_attachment(start_ns, start_ns, "rig.toml", "application/toml", b"[comparison]\n")
+        cols = [x.tolist() for x in (t, hoist / 73.0, crowd / 71.5, hoist, crowd, f_h, f_c, e_h, e_c, vol, vol / 0.16)]
+        ts_fmt = b'"timestamp":{"sec":%d,"nsec":%d}}'
+
+        def stamp(ns: int) -> bytes:
+            return ts_fmt % (ns // 1_000_000_000, ns % 1_000_000_000)
+
+        # Byte templates: the same JSON orjson would write, four times faster to build.
+        plan_t = (b'{"t_s":%a,"hoist_setpoint_mA":%a,"crowd_setpoint_mA":%a,"hoist_speed_rpm":%a,'
+                  b'"crowd_speed_rpm":%a,"hoist_force_N":%a,"crowd_force_N":%a,"hoist_energy_J":%a,'
+                  b'"crowd_energy_J":%a,"volume_m3":%a,"fill_factor":%a,')
+        sp_t = b'{"cycle":%d,"t_s":%a,"hoist_setpoint_mA":%a,"crowd_setpoint_mA":%a,"control_word":3,"heartbeat":%d,'
+        fb_t = (b'{"cycle":%d,"t_s":%a,"hoist_speed_rpm":%a,"crowd_speed_rpm":%a,"hoist_force_N":%a,'
+                b'"crowd_force_N":%a,"status_word":3,"fault_code":0,"heartbeat_echo":%d,"cycle_counter":%d,'
+                b'"extra":{"teeth_y_m":%a,"teeth_z_m":0.5,"volume_m3":%a,"fill_factor":%a,"hoist_energy_J":%a,'
+                b'"crowd_energy_J":%a,"hoist_torque_Nm":%a,"crowd_torque_Nm":%a},')
+        tm_t = (b'{"cycle":%d,"scheduled_s":%a,"lateness_s":%a,"write_rtt_s":0.0002,"read_rtt_s":0.0002,'
+                b'"work_s":0.0005,"overrun":false,')
+        add, flush = w.add_message, w.flush
+        c_plan, c_sp, c_fb, c_tm, c_ev = (ch[k] for k in ("/plan", "/setpoint", "/feedback", "/timing", "/events"))
+        # The plan first, as the recorder writes it before cycle 0; chunks of 1000 messages.
+        for i, row in enumerate(zip(*cols)):
+            ns = start_ns + i * 1_000_000
+            add(c_plan, ns, plan_t % row + stamp(ns))
+            if i % 1000 == 999:
+                flush()
+        flush()
+        w.add_metadata("plan", {"cycle_s": str(cycle_s), "samples": str(n), "fill_factor": "0.91"})
+        add(c_ev, start_ns, orjson.dumps({"timestamp": {"sec": start_ns // 10**9, "nsec": start_ns % 10**9},
+                                          "t_s": 0.0, "level": "info", "kind": "start", "message": "synthetic run"}))
+        flush()
+        noise = rng.normal(0.0, 5.0, n).tolist()
+        late = np.abs(rng.normal(0.0, 1e-4, n)).tolist()
+        for i, (ts, sh, sc, vh, vc, fh, fc, eh, ec, v, ff) in enumerate(zip(*cols)):
+            ns = start_ns + i * 1_000_000
+            st = stamp(ns)
+            hb = i & 0xFFFF
+            add(c_sp, ns, sp_t % (i, ts, sh, sc, hb) + st)
+            add(c_fb, ns, fb_t % (i, ts, vh + noise[i], vc + noise[i], fh, fc, hb, hb, 1.0 + ts * 1e-4, v, ff, eh, ec,
+                                  fh * 0.01, fc * 0.01) + st)
+            add(c_tm, ns, tm_t % (i, ts, late[i]) + st)
+            if i % 333 == 332:
+                flush()
+        end_ns = start_ns + (n - 1) * 1_000_000
+        add(c_ev, end_ns, orjson.dumps({"timestamp": {"sec": end_ns // 10**9, "nsec": end_ns % 10**9},
+                                        "t_s": float(t[-1]), "level": "info", "kind": "finished",
+                                        "message": "synthetic run finished"}))
+        w.finish()
+    return n
+
+
+def _measure(argv: list[str]) -> tuple[float, float, int, str]:
+    """(peak RSS MB, wall s, exit code, last lines of stdout) of one process."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    out = proc.stdout.read().decode(errors="replace")
+    _pid, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return usage.ru_maxrss / 1024.0, wall, proc.returncode, out
+
+
+READ_ALL = ("import sys; from logs.reader import read_recording; r = read_recording(sys.argv[1]); "
+            "print(r.messages_read)")
+
+
+def run(quick: bool = False) -> str:
+    long_s = 600.0 if quick else 3600.0
+    short_s = 60.0
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for duration_s in (short_s, long_s):
+            path = Path(tmp) / f"run_{duration_s:g}s.mcap"
+            t0 = time.perf_counter()
+            cycles = write_long_recording(path, duration_s)
+            write_s = time.perf_counter() - t0
+            size_MB = path.stat().st_size / 1e6
+            rss, wall, rc, out = _measure([sys.executable, "-m", "hil", "report", str(path), "--out",
+                                           str(Path(tmp) / f"report_{duration_s:g}")])
+            status = next((ln for ln in out.splitlines() if ln.startswith(("PASS", "FAIL"))), out[-200:])
+            full = _measure([sys.executable, "-c", READ_ALL, str(path)]) if duration_s == short_s else None
+            rows.append((duration_s, cycles, size_MB, write_s, rss, wall, rc, status, full))
+            path.unlink()
+    lines = [
+        "## Reporting a long recording: memory and time",
+        "",
+        f"`hil report` (a process of its own; peak RSS from `wait4`) on synthetic runs at 1 kHz written with the "
+        f"runner's layout (14.4 M messages an hour). Target: an hour at 1 kHz in < {TARGET_MB:g} MB. "
+        f"Load average at the end: {os.getloadavg()[0]:.1f}.",
+        "",
+        "| run | cycles | file MB | write s | `hil report` peak RSS MB | report s | exit | target met | verdict line |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for duration_s, cycles, size_MB, write_s, rss, wall, rc, status, _full in rows:
+        met = "yes" if rss < TARGET_MB else "NO"
+        lines.append(f"| {duration_s / 60:g} min | {cycles:,} | {size_MB:.0f} | {write_s:.0f} | {rss:.0f} | {wall:.0f} | "
+                     f"{rc} | {met if duration_s >= 3600 else '(not the hour)'} | {status} |")
+    short = rows[0]
+    full = short[8]
+    lines += [
+        "",
+        f"The interpreter with the report's imports alone peaks at {_baseline_mb():.0f} MB; the long run's peak "
+        f"minus the short run's, per extra cycle: {(rows[1][4] - short[4]) * 1e6 / max(1, rows[1][1] - short[1]):.0f} B "
+        "(the columns the report keeps, `REPORT_FIELDS`, measured values as float32, and the metrics' work arrays).",
+        f"A full read of every column as float64 (`read_recording(path)`, no projection) of the "
+        f"{short_s / 60:g} min file: peak {full[0]:.0f} MB, {full[1]:.1f} s.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _baseline_mb() -> float:
+    rss, _wall, _rc, _out = _measure([sys.executable, "-c", "import hil.commands.report, logs.plots"])
+    return rss
+
+
+if __name__ == "__main__":
+    print(run(quick=True))
