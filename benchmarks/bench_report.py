@@ -101,19 +101,40 @@ def write_long_recording(path: Path, duration_s: float, cycle_s: float = 0.001) 
     return n
 
 
+# The peak is read from /proc/self/status (VmHWM, the high-water mark of this process's memory
+# since exec) at the end of the child: ru_maxrss from wait4 would include the pages the child
+# shared with this (large) process between fork and exec.
+WRAP = ("import sys, runpy\n"
+        "def peak():\n"
+        "    for line in open('/proc/self/status'):\n"
+        "        if line.startswith('VmHWM:'):\n"
+        "            print('PEAK_KB', int(line.split()[1]), flush=True)\n"
+        "sys.argv = sys.argv[1:]\n"
+        "try:\n"
+        "    if sys.argv[0] == '-c':\n"
+        "        exec(sys.argv[1], {'__name__': '__main__'})\n"
+        "        rc = 0\n"
+        "    else:\n"
+        "        from hil.cli import main\n"
+        "        rc = main(sys.argv[1:])\n"
+        "finally:\n"
+        "    peak()\n"
+        "sys.exit(rc)\n")
+
+
 def _measure(argv: list[str]) -> tuple[float, float, int, str]:
-    """(peak RSS MB, wall s, exit code, last lines of stdout) of one process."""
+    """(peak RSS MB, wall s, exit code, stdout) of `hil ARGV...` or of `-c CODE ARG...` in a
+    process of its own."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
-    out = proc.stdout.read().decode(errors="replace")
-    _pid, status, usage = os.wait4(proc.pid, 0)
+    p = subprocess.run([sys.executable, "-c", WRAP, *argv], capture_output=True, text=True, env=env, cwd=ROOT,
+                       timeout=3600)
     wall = time.perf_counter() - t0
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return usage.ru_maxrss / 1024.0, wall, proc.returncode, out
+    kb = next((int(ln.split()[1]) for ln in p.stdout.splitlines() if ln.startswith("PEAK_KB")), 0)
+    return kb / 1024.0, wall, p.returncode, p.stdout + p.stderr[-2000:]
 
 
-READ_ALL = ("import sys; from logs.reader import read_recording; r = read_recording(sys.argv[1]); "
+READ_ALL = ("import sys; from logs.reader import read_recording; r = read_recording(sys.argv[2]); "
             "print(r.messages_read)")
 
 
@@ -128,10 +149,9 @@ def run(quick: bool = False) -> str:
             cycles = write_long_recording(path, duration_s)
             write_s = time.perf_counter() - t0
             size_MB = path.stat().st_size / 1e6
-            rss, wall, rc, out = _measure([sys.executable, "-m", "hil", "report", str(path), "--out",
-                                           str(Path(tmp) / f"report_{duration_s:g}")])
+            rss, wall, rc, out = _measure(["hil", "report", str(path), "--out", str(Path(tmp) / f"report_{duration_s:g}")])
             status = next((ln for ln in out.splitlines() if ln.startswith(("PASS", "FAIL"))), out[-200:])
-            full = _measure([sys.executable, "-c", READ_ALL, str(path)]) if duration_s == short_s else None
+            full = _measure(["-c", READ_ALL, str(path)]) if duration_s == short_s else None
             rows.append((duration_s, cycles, size_MB, write_s, rss, wall, rc, status, full))
             path.unlink()
     lines = [
@@ -162,7 +182,7 @@ def run(quick: bool = False) -> str:
 
 
 def _baseline_mb() -> float:
-    rss, _wall, _rc, _out = _measure([sys.executable, "-c", "import hil.commands.report, logs.plots"])
+    rss, _wall, _rc, _out = _measure(["-c", "import hil.commands.report, logs.plots"])
     return rss
 
 

@@ -234,24 +234,69 @@ def _flat_rows(rows: list) -> list[dict]:
     return out
 
 
+def _missing(dtype: np.dtype):
+    return {"O": "", "b": False, "i": 0}.get(dtype.kind, np.nan)
+
+
+class _Column:
+    """One column in a buffer that grows by half again when full (one large allocation rather
+    than a piece per chunk: thousands of small long-lived arrays would pin the heap between the
+    chunks' short-lived buffers, and the process would keep memory it no longer uses)."""
+
+    def __init__(self, dtype):
+        self.buf = np.empty(0, dtype=dtype)
+
+    def _grow(self, size: int) -> None:
+        new = np.full(size, _missing(self.buf.dtype), dtype=self.buf.dtype)
+        new[: len(self.buf)] = self.buf
+        self.buf = new
+
+    def put(self, start: int, values: np.ndarray) -> None:
+        kind, have = values.dtype.kind, self.buf.dtype.kind
+        if kind != have:  # a column whose type changes between chunks: widen (bool -> float -> object)
+            target = np.dtype(object) if "O" in (kind, have) else np.dtype(np.float64)
+            if self.buf.dtype != target and have != "f":
+                self.buf = self.buf.astype(target)
+            values = values.astype(self.buf.dtype)
+        end = start + len(values)
+        if end > len(self.buf):
+            self._grow(max(end, len(self.buf) + len(self.buf) // 2 + 1024))
+        if self.buf.dtype == object:
+            self.buf[start:end] = ["" if v is None else v for v in values]
+        else:
+            self.buf[start:end] = values
+
+    def array(self, n: int) -> np.ndarray:
+        if len(self.buf) < n:
+            self._grow(n)
+        out = self.buf[:n]
+        return out.copy() if len(self.buf) > n else out  # let the spare capacity go
+
+
 class _TopicColumns:
-    """Columns of one topic built from per-chunk pieces: (first row, array) per column."""
+    """The columns of one topic, filled a chunk at a time."""
 
     def __init__(self, keep: frozenset[str] | None, compact: bool):
         self.keep = keep
         self.compact = compact
         self.n = 0
-        self.pieces: dict[str, list[tuple[int, np.ndarray]]] = {}
+        self.cols: dict[str, _Column] = {}
 
     def _want(self, name: str) -> bool:
         return self.keep is None or name in self.keep
+
+    def _put(self, name: str, start: int, values: np.ndarray) -> None:
+        col = self.cols.get(name)
+        if col is None:
+            col = self.cols[name] = _Column(values.dtype)
+        col.put(start, values)
 
     def add(self, rows: list[dict], log_times: list[int]) -> None:
         if not rows:
             return
         n0 = self.n
         if self._want("log_time_ns"):
-            self.pieces.setdefault("log_time_ns", []).append((n0, np.asarray(log_times, dtype=np.int64)))
+            self._put("log_time_ns", n0, np.asarray(log_times, dtype=np.int64))
         first = rows[0]
         names = dict.fromkeys(first)
         if any(len(r) != len(first) for r in rows):
@@ -261,7 +306,7 @@ class _TopicColumns:
             if not self._want(name):
                 continue
             vals = [r.get(name) for r in rows]
-            self.pieces.setdefault(name, []).append((n0, _piece(vals, self._float_dtype(name))))
+            self._put(name, n0, _piece(vals, self._float_dtype(name)))
         self.n += len(rows)
 
     def _float_dtype(self, name: str):
@@ -269,20 +314,8 @@ class _TopicColumns:
 
     def columns(self) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {}
-        for name in list(self.pieces):
-            parts = self.pieces.pop(name)  # freed column by column: peak = columns + one column
-            kinds = {p.dtype.kind for _, p in parts}
-            if "O" in kinds:
-                col = np.full(self.n, "", dtype=object)
-            elif kinds == {"b"}:
-                col = np.zeros(self.n, dtype=bool)
-            elif kinds == {"i"} and name == "log_time_ns":
-                col = np.zeros(self.n, dtype=np.int64)
-            else:
-                col = np.full(self.n, np.nan, dtype=self._float_dtype(name))
-            for start, p in parts:
-                col[start : start + len(p)] = p if col.dtype != object else ["" if v is None else v for v in p]
-            out[name] = col
+        for name in list(self.cols):
+            out[name] = self.cols.pop(name).array(self.n)  # one column at a time: peak = columns + one
         return out
 
 
