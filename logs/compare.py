@@ -117,13 +117,19 @@ def align(t_plan: np.ndarray, y_plan: np.ndarray, t_act: np.ndarray, y_act: np.n
     linearly interpolated onto them. Non-finite samples are dropped."""
     t_plan, y_plan = np.asarray(t_plan, float), np.asarray(y_plan, float)
     t_act, y_act = np.asarray(t_act, float), np.asarray(y_act, float)
+    # Copies only where needed: on an hour at 1 kHz each copy is 29 MB.
     ok_p = np.isfinite(t_plan) & np.isfinite(y_plan)
-    t_plan, y_plan = t_plan[ok_p], y_plan[ok_p]
+    if not ok_p.all():
+        t_plan, y_plan = t_plan[ok_p], y_plan[ok_p]
+    del ok_p
     if len(t_plan) < 2:
         return np.empty(0), np.empty(0), np.empty(0)
-    order = np.argsort(t_plan, kind="stable")
-    t_plan, y_plan = t_plan[order], y_plan[order]
+    if np.any(t_plan[1:] < t_plan[:-1]):
+        order = np.argsort(t_plan, kind="stable")
+        t_plan, y_plan = t_plan[order], y_plan[order]
     ok = np.isfinite(t_act) & np.isfinite(y_act) & (t_act >= t_plan[0]) & (t_act <= t_plan[-1])
+    if ok.all():
+        return t_act, np.interp(t_act, t_plan, y_plan), y_act
     t = t_act[ok]
     return t, np.interp(t, t_plan, y_plan), y_act[ok]
 
@@ -169,11 +175,12 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
         return math.nan
     # Σ a[j+i]·core[i] for j = 0..2k (lag j - k); the mean of a cancels because Σcore = 0.
     num = _sliding_dot(a, core)
-    c1 = np.concatenate([[0.0], np.cumsum(a)])
-    c2 = np.concatenate([[0.0], np.cumsum(a * a)])
-    j = np.arange(2 * k + 1)
-    s1 = c1[j + m] - c1[j]
-    s2 = c2[j + m] - c2[j]
+    # Σ a and Σ a² over each window a[j : j+m], j = 0..2k: the first window's sum, then what
+    # enters and leaves as it slides (O(k) memory instead of two cumulative sums of the run).
+    lags = 2 * k + 1
+    enter, leave = a[m : m + lags - 1], a[: lags - 1]
+    s1 = np.concatenate([[a[:m].sum()], enter - leave]).cumsum()
+    s2 = np.concatenate([[np.dot(a[:m], a[:m])], enter * enter - leave * leave]).cumsum()
     # Residual of the best affine fit a ≈ g·core + b over each window, with g > 0. Its noise
     # part is the same at every lag; maximising the Pearson r instead would favour windows
     # that hold more signal variance.

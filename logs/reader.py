@@ -41,7 +41,7 @@ import numpy as np
 import orjson
 import zstandard
 from mcap.data_stream import ReadDataStream
-from mcap.records import Attachment, Channel, Metadata
+from mcap.records import Attachment, Channel, Metadata, Statistics
 
 from planner.errors import UserError
 
@@ -243,8 +243,8 @@ class _Column:
     than a piece per chunk: thousands of small long-lived arrays would pin the heap between the
     chunks' short-lived buffers, and the process would keep memory it no longer uses)."""
 
-    def __init__(self, dtype):
-        self.buf = np.empty(0, dtype=dtype)
+    def __init__(self, dtype, capacity: int = 0):
+        self.buf = np.full(capacity, _missing(np.dtype(dtype)), dtype=dtype)
 
     def _grow(self, size: int) -> None:
         new = np.full(size, _missing(self.buf.dtype), dtype=self.buf.dtype)
@@ -276,9 +276,10 @@ class _Column:
 class _TopicColumns:
     """The columns of one topic, filled a chunk at a time."""
 
-    def __init__(self, keep: frozenset[str] | None, compact: bool):
+    def __init__(self, keep: frozenset[str] | None, compact: bool, expected: int = 0):
         self.keep = keep
         self.compact = compact
+        self.expected = expected  # messages the summary says the topic has: the columns' size
         self.n = 0
         self.cols: dict[str, _Column] = {}
 
@@ -288,7 +289,7 @@ class _TopicColumns:
     def _put(self, name: str, start: int, values: np.ndarray) -> None:
         col = self.cols.get(name)
         if col is None:
-            col = self.cols[name] = _Column(values.dtype)
+            col = self.cols[name] = _Column(values.dtype, self.expected if values.dtype.kind in "fi" else 0)
         col.put(start, values)
 
     def add(self, rows: list[dict], log_times: list[int]) -> None:
@@ -550,7 +551,8 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
         else:
             channels[c.id] = c.topic
             builders.setdefault(c.topic, _TopicColumns(None if keep is None or c.topic == "/events"
-                                                       else keep[c.topic], compact and c.topic != "/events"))
+                                                       else keep[c.topic], compact and c.topic != "/events",
+                                                       expected.get(c.id, 0)))
 
     def decode(batch: dict[int, tuple[list[bytes], list[int]]]) -> None:
         nonlocal n
@@ -599,7 +601,9 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
             walk._damaged(-1, -1, f"a record with opcode 0x{opcode:02x} does not parse ({type(exc).__name__})")
 
     with path.open("rb") as f:
-        walk = _Walk(f, path.stat().st_size, path)
+        size = path.stat().st_size
+        expected = _summary_counts(f, size)
+        walk = _Walk(f, size, path)
         loose: dict[int, tuple[list[bytes], list[int]]] = {}  # messages outside chunks
         for opcode, body in walk.records():
             if opcode == OP_CHUNK:
@@ -642,6 +646,34 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
     if not rec.intact:
         log.info("%s", rec.status_line())
     return rec
+
+
+def _summary_counts(f, size: int) -> dict[int, int]:
+    """Messages per channel from the summary's Statistics record of a finished file, so the
+    columns are allocated once at their size ({} when there is no usable summary; a count the
+    file cannot hold is ignored, as a damaged summary may claim anything)."""
+    try:
+        f.seek(size - len(MAGIC) - 29)
+        tail = f.read(29 + len(MAGIC))
+        if len(tail) != 29 + len(MAGIC) or tail[-len(MAGIC):] != MAGIC or tail[0] != OP_FOOTER:
+            return {}
+        summary_start, summary_offset_start, _crc = struct.unpack_from("<QQI", tail, 9)
+        end = summary_offset_start or (size - len(MAGIC) - 29)
+        if not 0 < summary_start < end <= size:
+            return {}
+        f.seek(summary_start)
+        blob = f.read(min(end - summary_start, 1 << 24))
+        pos = 0
+        while pos + 9 <= len(blob):
+            opcode, length = _HEAD.unpack_from(blob, pos)
+            if opcode == 0x0B:  # Statistics
+                stats = Statistics.read(ReadDataStream(_Bytes(blob[pos + 9 : pos + 9 + length])))
+                limit = size // 20  # no message record is shorter than 31 bytes
+                return {c: n for c, n in stats.channel_message_counts.items() if 0 <= n <= limit}
+            pos += 9 + length
+    except Exception:  # noqa: BLE001 - a hint only: without it the columns grow as they fill
+        return {}
+    return {}
 
 
 class _Bytes:
