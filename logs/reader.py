@@ -293,11 +293,26 @@ class _TopicColumns:
         col.put(start, values)
 
     def add(self, rows: list[dict], log_times: list[int]) -> None:
+        """Rows of one chunk: flattened dicts, or with `keep` the decoded messages as they are
+        (the kept fields are picked from them, `extra.x` from the nested object)."""
         if not rows:
             return
         n0 = self.n
         if self._want("log_time_ns"):
             self._put("log_time_ns", n0, np.asarray(log_times, dtype=np.int64))
+        if self.keep is not None:
+            for name in self.keep:
+                if name == "log_time_ns":
+                    continue
+                head, _, rest = name.partition(".")
+                if rest:
+                    vals = [_pick(r.get(head), rest) for r in rows]
+                else:
+                    vals = [r.get(name) for r in rows]
+                if any(v is not None for v in vals):  # a field this topic does not carry is no column
+                    self._put(name, n0, _piece(vals, self._float_dtype(name)))
+            self.n += len(rows)
+            return
         first = rows[0]
         names = dict.fromkeys(first)
         if any(len(r) != len(first) for r in rows):
@@ -318,6 +333,15 @@ class _TopicColumns:
         for name in list(self.cols):
             out[name] = self.cols.pop(name).array(self.n)  # one column at a time: peak = columns + one
         return out
+
+
+def _pick(value, path: str):
+    """value[a][b]... for a dotted path, None where it is missing."""
+    for key in path.split("."):
+        if type(value) is not dict:
+            return None
+        value = value.get(key)
+    return None if type(value) is dict else value
 
 
 def _piece(vals: list, float_dtype) -> np.ndarray:
@@ -568,12 +592,16 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
                     except orjson.JSONDecodeError:
                         log.warning("%s: skipped a %s message that is not JSON", path, channels[cid])
                 times = kept
-            flat = _flat_rows(rows)
+            builder = builders[channels[cid]]
+            if builder.keep is not None:  # a projection: fields are picked, nothing is flattened
+                flat = [r for r in rows if isinstance(r, dict)]
+            else:
+                flat = _flat_rows(rows)
             if len(flat) != len(rows):  # a message that is not a JSON object: dropped with its time
                 times = [t for r, t in zip(rows, times) if isinstance(r, dict)]
                 log.warning("%s: skipped %d %s messages that are not JSON objects", path, len(rows) - len(flat),
                             channels[cid])
-            builders[channels[cid]].add(flat, times)
+            builder.add(flat, times)
             counts[channels[cid]] += len(flat)
             n += len(flat)
 
