@@ -161,7 +161,14 @@ def test_bad_clouds_rigs_scenarios_and_tables(tmp_path):
         if data is not None:
             f.write_bytes(data)
         add(f"cloud {name}", ["surface", f, "--no-figures", "--out", tmp_path / "surf"], 2, (str(f), *names))
-    # A non-UTF-8 file name that is missing (an existing one is read: tests/test_cloud.py).
+    # A file name that is not UTF-8: a missing one is named, an existing one is read and drawn
+    # (matplotlib cannot draw the surrogates Python keeps for such bytes).
+    odd = os.fsdecode(os.fsencode(str(d)) + b"/pile\xff.ply")
+    add("cloud missing non-utf8", ["surface", odd, "--no-figures", "--out", tmp_path / "surf"], 2, ("pile",))
+    sample = ROOT / "planner" / "data" / "sample_pile.ply"
+    Path(os.fsdecode(os.fsencode(str(d)) + b"/real\xfe.ply")).write_bytes(sample.read_bytes())
+    real = os.fsdecode(os.fsencode(str(d)) + b"/real\xfe.ply")
+    add("cloud non-utf8 name", ["surface", real, "--out", tmp_path / "surf_odd"], 0, ("real",))
     d_rig = tmp_path / "rigs"
     d_rig.mkdir()
     for name, text, names in RIG_CASES:
