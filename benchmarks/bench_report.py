@@ -157,7 +157,7 @@ def run(quick: bool = False) -> str:
     lines = [
         "## Reporting a long recording: memory and time",
         "",
-        f"`hil report` (a process of its own; peak RSS from `wait4`) on synthetic runs at 1 kHz written with the "
+        f"`hil report` (a process of its own; peak RSS = its VmHWM at exit) on synthetic runs at 1 kHz written with the "
         f"runner's layout (14.4 M messages an hour). Target: an hour at 1 kHz in < {TARGET_MB:g} MB. "
         f"Load average at the end: {os.getloadavg()[0]:.1f}.",
         "",
