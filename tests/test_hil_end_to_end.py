@@ -177,6 +177,9 @@ def test_a_run_killed_mid_way_leaves_a_readable_recording(planned, tmp_path):
     try:
         # Some seconds into the cycles (the recorder flushes about once a second), then kill.
         before = wait_for_cycles(mcap, 250, run)
+        # A flush has just landed: kill most of a flush interval later, so the measured loss is
+        # near the worst case rather than just after a flush.
+        time.sleep(0.7)
         kill_ns = time.time_ns()
         os.kill(run.pid, signal.SIGKILL)
         run.wait(10)
