@@ -261,8 +261,12 @@ def test_the_connection_limit_and_the_idle_timeout_are_enforced(fmu_path):
         p.stop()
 
 
-def test_binding_beyond_loopback_needs_an_allow_list(fmu_path):
+def test_binding_beyond_loopback_needs_an_allow_list(fmu_path, caplog):
     factory = fmu_plant_factory(RIG, str(fmu_path), None, None)
+    # With an allow-list it is accepted, loudly (constructed only: tests bind 127.0.0.1 alone).
+    with caplog.at_level("WARNING", logger="plc_interface.emulated_plc"):
+        EmulatedPLC(RIG, factory, host="0.0.0.0", allow=["10.0.3.7"])
+    assert "binds 0.0.0.0" in caplog.text and "no authentication" in caplog.text
     with pytest.raises(EmulatedPlcError, match="binding 0.0.0.0 exposes .*--allow"):
         EmulatedPLC(RIG, factory, host="0.0.0.0")
     with pytest.raises(EmulatedPlcError, match="allow-list entry 'ten.0.0.1'"):
