@@ -89,10 +89,10 @@ def load_scenario(path: str | Path | None = None, *, link: str | None = None,
         q = Path(value)
         return q if q.is_absolute() else base / q
 
-    rig_file = Path(rig_path) if rig_path else resolve(body.rig)
+    rig_file = rig_path or (body.rig if body.rig.startswith("preset:") else resolve(body.rig))
     rig = load_rig(rig_file)
     try:
-        limits = Comparison.model_validate({**rig.comparison.model_dump(), **sf.limits})
+        limits = Comparison.model_validate({**rig.plant_comparison().model_dump(), **sf.limits})
     except ValidationError as exc:
         raise ScenarioError(_format_errors(f"{label}: limits", exc)) from None
     for what, q in (("cloud", resolve(body.cloud)), ("setpoints", resolve(body.setpoints))):
