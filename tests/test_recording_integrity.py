@@ -74,7 +74,8 @@ def test_an_intact_recording_passes_every_check(recording):
 @pytest.mark.parametrize("chunk_no", [2, 5])
 def test_a_flipped_byte_in_a_chunk_is_caught_reported_and_the_rest_recovered(recording, tmp_path, chunk_no, counting,
                                                                             capsys):
-    """Chunk 2 and 5 in file order (here: plan and events) and the 2nd and 5th chunk of cycles."""
+    """Chunk 2 and 5 in file order and the 2nd and 5th chunk that holds cycles (the plan's samples
+    are written among the cycles, so most chunks hold some of each)."""
     path, data, chunks, per_chunk = recording
     full = read_recording(path)
     order = [i for i, c in enumerate(per_chunk) if counting == "file" or c.get("/feedback")]
@@ -91,7 +92,9 @@ def test_a_flipped_byte_in_a_chunk_is_caught_reported_and_the_rest_recovered(rec
     assert rec.messages_read == full.messages_read - sum(lost.values())
     for topic in ("/plan", "/feedback", "/timing", "/events"):
         assert rec.count(topic) == full.count(topic) - lost.get(topic, 0), topic
-    assert bool(rec.gaps) == bool(lost.get("/feedback")) == (counting == "feedback")
+    assert bool(rec.gaps) == bool(lost.get("/feedback"))
+    if counting == "feedback":
+        assert lost["/feedback"] > 0
     if lost.get("/feedback"):
         (gap,) = rec.gaps
         assert gap.cycles == lost["/feedback"]
