@@ -2,7 +2,7 @@
 PY ?= python3
 STAMP := .venv-stamp
 
-.PHONY: demo test deps sysdeps fmu bench lint clean
+.PHONY: demo test deps sysdeps fmu bench lint clean mutate
 
 # Python packages (editable install of the project with its test extra).
 $(STAMP): pyproject.toml
@@ -11,11 +11,13 @@ $(STAMP): pyproject.toml
 
 deps: $(STAMP)
 
-# Debian packages the interop tests use (mbpoll, socat, libmodbus). Needs root or sudo.
+# Debian packages the tests use: mbpoll, socat, libmodbus (interop), chromium (the reports
+# rendered in a real browser). Needs root or sudo.
 sysdeps:
-	@if ! command -v mbpoll >/dev/null || ! command -v socat >/dev/null || [ ! -e /usr/include/modbus/modbus.h ]; then \
+	@if ! command -v mbpoll >/dev/null || ! command -v socat >/dev/null || [ ! -e /usr/include/modbus/modbus.h ] \
+	    || ! command -v chromium >/dev/null; then \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
-	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq mbpoll socat libmodbus-dev gcc >/dev/null; \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq mbpoll socat libmodbus-dev gcc chromium >/dev/null; \
 	fi
 
 fmu: deps
@@ -24,8 +26,15 @@ fmu: deps
 demo: deps
 	$(PY) -m hil demo --out out/demo
 
+# The fast mutation scope first (scaling: an unexplained surviving mutant fails the run), then
+# the tests, whose summary closes the output.
 test: deps sysdeps
+	$(PY) -m benchmarks.mutation --scope fast --check
 	$(PY) -m pytest -q
+
+# Mutation testing of the full scope -> benchmarks/MUTATION.md (docs/mutation.md).
+mutate: deps
+	$(PY) -m benchmarks.mutation --scope full
 
 bench: deps
 	$(PY) -m benchmarks

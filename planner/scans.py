@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.cloud import CloudError, crop_to_rig, read_cloud, sample_pile_path
+from planner.errors import shown
 from planner.holes import Coverage, Hole, find_holes
 from planner.outliers import remove_outliers
 from planner.pose import Pose, pose_for
@@ -148,7 +149,7 @@ def read_scans(paths: Sequence[str | Path], rig) -> list[Scan]:
     if not paths:
         p = sample_pile_path()
         return [Scan(f"{p.name} (bundled sample pile)", read_cloud(p), pose_for(None, rig), p.name)]
-    return [Scan(str(p), read_cloud(p), pose_for(p, rig), Path(p).name) for p in paths]
+    return [Scan(shown(p), read_cloud(p), pose_for(p, rig), shown(Path(p).name)) for p in paths]
 
 
 def dig_strip(rig) -> tuple[tuple[float, float], tuple[float, float]]:

@@ -72,7 +72,7 @@ def run(args) -> int:
     if not args.no_figures:
         from planner.surface_figures import fig9, fig10, fig_coverage
 
-        name = ", ".join(s.name for s in cloud.scans)
+        name = ", ".join(s.name for s in cloud.scans)  # shown(): matplotlib cannot draw a non-UTF-8 name
         written.append(fig9(pts, grid, out / "fig9_surface_residual.png",
                             title=f"PRS surface and absolute residual for each k: {name}"))
         written.append(fig10(grid, out / "fig10_r2_time.png",
