@@ -26,7 +26,7 @@ class ScenarioError(RigError):
 class ScenarioBody(Section):
     name: str = "dig"
     rig: str = ""
-    cloud: str | list[str] = ""
+    cloud: str | tuple[str, ...] = ""  # one scan or a list of scans to merge
     setpoints: str = ""
     method: Literal["ptp", "tvp", "ls"] = "ptp"
     link: str = "fmu:"
