@@ -72,17 +72,17 @@ class CampaignError(UserError, ValueError):
 
 # -- the campaign file ---------------------------------------------------------------------------
 class GenerateBody(Section):
-    seeds: list[int] = Field(min_length=1)
+    seeds: tuple[int, ...] = Field(min_length=1)
     overrides: dict[str, float | int | bool] = {}
     suffix: Literal["ply", "npy", "xyz", "las", "pcd"] = "ply"
 
 
 class CampaignBody(Section):
     name: str = "campaign"
-    clouds: list[str] = []
+    clouds: tuple[str, ...] = ()
     generate: GenerateBody | None = None
-    methods: list[Literal["ptp", "tvp", "ls"]] = Field(default=["ptp"], min_length=1)
-    seeds: list[int] = Field(default=[1], min_length=1)
+    methods: tuple[Literal["ptp", "tvp", "ls"], ...] = Field(default=("ptp",), min_length=1)
+    seeds: tuple[int, ...] = Field(default=(1,), min_length=1)
     link: str = "fmu:"
     rig: str = ""
     settle_s: float = Field(default=1.0, ge=0.0, le=60.0)
@@ -92,7 +92,7 @@ class CampaignBody(Section):
 
 class VaryBody(Section):
     key: str
-    values: list[float | int | bool | str] = Field(min_length=1)
+    values: tuple[float | int | bool | str, ...] = Field(min_length=1)
 
 
 class CaseBody(Section):
@@ -105,8 +105,8 @@ class CaseBody(Section):
 
 class CampaignFile(Section):
     campaign: CampaignBody
-    vary: list[VaryBody] = []
-    case: list[CaseBody] = []
+    vary: tuple[VaryBody, ...] = ()
+    case: tuple[CaseBody, ...] = ()
     limits: dict[str, float] = {}
 
 
