@@ -32,6 +32,7 @@ from planner.params import (
     Structure,
     SurfaceParams,
 )
+from plc_interface.opcua_map import OpcUaMap
 from plc_interface.registers import Plc, RegisterMap
 
 DEFAULT_NAME = "default_rig.toml"
@@ -54,6 +55,7 @@ class Rig(Section):
     signal: Signal
     plc: Plc
     registers: RegisterMap
+    opcua: OpcUaMap
     fmu: FmuParams
     comparison: Comparison
 

@@ -148,7 +148,8 @@ def _load_builtin_links() -> None:
     # Imported lazily so that `import plc_interface.link` needs none of pymodbus, can, fmpy.
     import importlib
 
-    for mod in ("plc_interface.modbus_link", "plc_interface.canopen_link", "plc_interface.fmu_link"):
+    for mod in ("plc_interface.modbus_link", "plc_interface.canopen_link", "plc_interface.fmu_link",
+                "plc_interface.opcua_link"):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:

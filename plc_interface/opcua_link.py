@@ -1,0 +1,523 @@
+"""OPC UA link: `opcua://[USER@]host:4840[/path]?mode=poll&security=SignAndEncrypt&timeout=0.5`.
+
+A thin adapter over asyncua's client (asyncua stays behind this file). The node map, the cycle
+mode, security and login come from the rig's `[opcua]` section; URL options override them.
+
+Per cycle, in the `poll` mode: `write()` sends setpoints, control word and heartbeat in one
+Write request; `read()` reads every feedback node in one Read request (the PLC answers with one
+consistent snapshot). In the `subscribe` mode `read()` sends nothing: it returns the latest
+values the server's data-change notifications brought (the server publishes at
+`publishing_interval_s`), so a cycle costs one request, at the price of feedback up to one
+publishing interval old.
+
+asyncua is asynchronous; the link runs its client on a private event loop in a thread of its
+own and hands each request to it (`run_coroutine_threadsafe`). Measured against the emulated
+PLC (benchmarks/bench_opcua.py) this costs the same as driving the loop from the caller's thread
+and less than asyncua's own sync wrapper, and unlike the caller's loop it keeps the session's
+keep-alive and the subscription's notifications running between cycles.
+
+At open the link connects, looks up the namespace index of `namespace_uri`, resolves browse
+paths (one request), reads every node's data type (one request) and reads the feedback once. A
+node that does not exist, is of a non-numeric type, or a namespace the server does not have,
+raises one LinkError naming the rig key and the node. The optional extra feedback nodes are
+probed then: absent ones are said once and left out.
+
+Errors: unreachable at open -> LinkUnreachable; no answer in time -> LinkTimeout; the session
+gone (server stopped, connection reset) -> LinkLost (no reconnect: the PLC's watchdog stops the
+drives, the run stops); a login refused -> LoginRefused; a write the server refuses (out of
+range, not writable, wrong type) -> NodeWriteRefused naming the node and the status.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import logging
+import math
+import os
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+from urllib.parse import parse_qsl, unquote, urlsplit
+
+from asyncua import Client, ua
+from asyncua.crypto import security_policies
+
+from plc_interface.emulated_opcua import mA_to_setpoint, quiet_asyncua
+from plc_interface.link import (
+    CTRL_STOP,
+    Feedback,
+    Link,
+    LinkError,
+    LinkLost,
+    LinkTimeout,
+    Setpoints,
+    register_link,
+)
+from plc_interface.opcua_map import READ_MEASURED, READ_NODES, READ_WORDS, WRITE_NODES, OpcUaMap
+from plc_interface.regmap import RegisterCodec
+
+if TYPE_CHECKING:
+    from hil.rig import Rig
+
+log = logging.getLogger(__name__)
+quiet_asyncua()
+
+DEFAULT_PORT = 4840  # IANA port of OPC UA over TCP
+
+# Built-in numeric data types (their node ids in namespace 0 equal the variant type numbers).
+NUMERIC_TYPES = {
+    ua.VariantType.Boolean, ua.VariantType.SByte, ua.VariantType.Byte, ua.VariantType.Int16,
+    ua.VariantType.UInt16, ua.VariantType.Int32, ua.VariantType.UInt32, ua.VariantType.Int64,
+    ua.VariantType.UInt64, ua.VariantType.Float, ua.VariantType.Double,
+}
+INT_RANGE = {
+    ua.VariantType.SByte: (-(2**7), 2**7 - 1), ua.VariantType.Byte: (0, 2**8 - 1),
+    ua.VariantType.Int16: (-(2**15), 2**15 - 1), ua.VariantType.UInt16: (0, 2**16 - 1),
+    ua.VariantType.Int32: (-(2**31), 2**31 - 1), ua.VariantType.UInt32: (0, 2**32 - 1),
+    ua.VariantType.Int64: (-(2**63), 2**63 - 1), ua.VariantType.UInt64: (0, 2**64 - 1),
+}
+LOGIN_REFUSED = {
+    ua.StatusCodes.BadUserAccessDenied, ua.StatusCodes.BadIdentityTokenInvalid,
+    ua.StatusCodes.BadIdentityTokenRejected, ua.StatusCodes.BadUserSignatureInvalid,
+}
+SESSION_GONE = {
+    ua.StatusCodes.BadSessionClosed, ua.StatusCodes.BadSessionIdInvalid, ua.StatusCodes.BadSecureChannelClosed,
+    ua.StatusCodes.BadConnectionClosed, ua.StatusCodes.BadServerNotConnected, ua.StatusCodes.BadCommunicationError,
+}
+URL_OPTIONS = {  # URL option -> rig key it overrides
+    "mode": "mode", "security": "security_mode", "policy": "security_policy", "cert": "certificate",
+    "key": "private_key", "server_cert": "server_certificate", "namespace": "namespace_uri",
+    "application_uri": "application_uri",
+}
+
+
+class LinkUnreachable(LinkLost):
+    """The OPC UA server could not be reached when the link opened."""
+
+
+class LoginRefused(LinkError):
+    """The server refused the user name and password (or anonymous access)."""
+
+
+class NodeWriteRefused(LinkError):
+    """The server refused a write of one node (out of range, not writable, wrong type)."""
+
+
+@dataclass(frozen=True)
+class _Node:
+    key: str  # the rig key (opcua.<key>) or the extra feedback name
+    ref: str  # as written in the rig
+    nodeid: ua.NodeId
+    vtype: ua.VariantType
+
+
+def _status_name(code) -> str:
+    return ua.StatusCode(code).name
+
+
+def _client_cert_dir() -> Path:
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "shovel-hil" / "opcua"
+
+
+@register_link("opcua")
+class OpcUaLink(Link):
+    """OPC UA client link; the node map is the rig's [opcua] section."""
+
+    def __init__(self, url: str, rig: Rig, *, endpoint: str, opcua: OpcUaMap, username: str,
+                 password: str | None, timeout_s: float):
+        super().__init__()
+        self.url = url
+        self.rig = rig
+        self.map = opcua
+        self.endpoint = endpoint
+        self.username = username
+        self._password = password
+        self.timeout_s = timeout_s
+        self.codec = RegisterCodec.from_rig(rig)  # the one setpoint range check
+        self.client: Client | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._write: list[_Node] = []
+        self._read: list[_Node] = []
+        self._read_ids: list[ua.NodeId] = []
+        self._latest: dict[ua.NodeId, Any] = {}
+        self._subscription = None
+        self._lost: str | None = None
+        self._wrote_since_heartbeat = False
+        self.absent_extras: list[str] = []
+
+    @property
+    def device(self) -> str:
+        return self.endpoint
+
+    # -- URL ------------------------------------------------------------------------------------
+    @classmethod
+    def from_url(cls, url: str, rig: Rig, **_plan) -> OpcUaLink:
+        # Plan keywords (surface=, start_yz_m=) are for in-process plants; a PLC does not take them.
+        parts = urlsplit(url)
+        if not parts.hostname:
+            raise LinkError(f"link {url!r}: no host (opcua://HOST:4840)")
+        if parts.password is not None:
+            raise LinkError(f"link {url!r}: no password in the URL (it is recorded with the run); "
+                            f"put it in the environment variable ${rig.opcua.password_env}")
+        try:
+            port = parts.port or DEFAULT_PORT
+        except ValueError:
+            raise LinkError(f"link {url!r}: bad port") from None
+        q = dict(parse_qsl(parts.query, keep_blank_values=True))
+        timeout_text = q.pop("timeout", rig.plc.timeout_s)
+        try:
+            timeout_s = float(timeout_text)
+        except ValueError:
+            raise LinkError(f"link {url!r}: timeout={timeout_text!r} is not a number") from None
+        if not timeout_s > 0:
+            raise LinkError(f"link {url!r}: timeout must be > 0 s")
+        updates = {}
+        for option in list(q):
+            if option not in URL_OPTIONS:
+                known = ", ".join(sorted([*URL_OPTIONS, "timeout"]))
+                raise LinkError(f"link {url!r}: unknown option {option!r}; known: {known}")
+            updates[URL_OPTIONS[option]] = q.pop(option)
+        try:
+            opcua = OpcUaMap.model_validate({**rig.opcua.model_dump(), **updates})
+        except ValueError as exc:  # pydantic's ValidationError: name the option, one line
+            first = exc.errors()[0] if hasattr(exc, "errors") else {"loc": ("?",), "msg": str(exc)}
+            key = ".".join(str(p) for p in first["loc"]) or "?"
+            option = next((o for o, k in URL_OPTIONS.items() if k == key), key)
+            raise LinkError(f"link {url!r}: {option}: {first['msg']}") from None
+        username = unquote(parts.username) if parts.username else opcua.username
+        password = os.environ.get(opcua.password_env) if username else None
+        if username and password is None:
+            raise LinkError(f"link {url!r}: login as {username!r} needs the password in the environment "
+                            f"variable ${opcua.password_env} (opcua.password_env)")
+        path = parts.path or "/"
+        endpoint = f"opc.tcp://{parts.hostname}:{port}{path}"
+        return cls(url, rig, endpoint=endpoint, opcua=opcua, username=username, password=password,
+                   timeout_s=timeout_s)
+
+    # -- the private event loop ---------------------------------------------------------------
+    def _run(self, coro, what: str, timeout_s: float | None = None):
+        """Run `coro` on the link's loop and wait for it; asyncua's errors become LinkErrors."""
+        if self._loop is None:
+            coro.close()
+            raise LinkLost(f"{self.device}: link is not open")
+        if self._lost:
+            coro.close()
+            raise LinkLost(f"{self.device}: {what}: {self._lost}")
+        fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
+        limit = timeout_s if timeout_s is not None else self.timeout_s
+        try:
+            return fut.result(limit + 0.5)  # asyncua's own request timeout answers first
+        except (concurrent.futures.TimeoutError, TimeoutError, asyncio.TimeoutError):
+            fut.cancel()
+            raise LinkTimeout(f"{self.device}: {what}: no answer within {limit} s") from None
+        except ua.UaStatusCodeError as exc:
+            if exc.code in SESSION_GONE:
+                raise LinkLost(f"{self.device}: {what}: session lost ({_status_name(exc.code)})") from None
+            raise LinkError(f"{self.device}: {what}: {_status_name(exc.code)}") from None
+        except (ConnectionError, OSError, ua.UaError) as exc:
+            raise LinkLost(f"{self.device}: {what}: connection lost ({exc or type(exc).__name__})") from None
+
+    def _start_loop(self) -> None:
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="opcua-link", daemon=True)
+        self._thread.start()
+
+    def _stop_loop(self) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(5)
+            self._loop.close()
+        self._loop = None
+        self._thread = None
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def open(self) -> None:
+        """Connect, resolve the node map, read every node's type and the feedback once."""
+        if self.client is not None:
+            return
+        self._start_loop()
+        self._lost = None
+        try:
+            self._run(self._connect(), "connecting", timeout_s=self.timeout_s + 10.0)
+            self._run(self._resolve(), "resolving the node map", timeout_s=self.timeout_s + 5.0)
+            if self.map.mode == "subscribe":
+                self._run(self._subscribe(), "subscribing to the feedback nodes", timeout_s=self.timeout_s + 5.0)
+            self.read()
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        if self.client is not None and self._loop is not None:
+            client, self.client = self.client, None
+            fut = asyncio.run_coroutine_threadsafe(client.disconnect(), self._loop)
+            try:
+                fut.result(self.timeout_s + 1.0)
+            except Exception:  # noqa: BLE001 - closing a link whose server is gone must not fail
+                fut.cancel()
+        self.client = None
+        self._stop_loop()
+
+    async def _connect(self) -> None:
+        m = self.map
+        client = Client(self.endpoint, timeout=self.timeout_s)
+        client.application_uri = m.application_uri
+        if self.username:
+            client.set_user(self.username)
+            client.set_password(self._password or "")
+        if m.security_mode != "None":
+            await self._set_security(client)
+        try:
+            await client.connect()
+        except (ConnectionRefusedError, socket.gaierror, OSError) as exc:
+            if isinstance(exc, TimeoutError):
+                raise LinkTimeout(f"{self.device}: cannot connect: no answer within {self.timeout_s} s "
+                                  "(host down or port filtered?)") from None
+            raise LinkUnreachable(f"{self.device}: cannot connect: {exc.strerror or exc} "
+                                  "(is the PLC's OPC UA server on, and are host and port right?)") from None
+        except ua.UaStatusCodeError as exc:
+            await _quiet_disconnect(client)
+            if exc.code in LOGIN_REFUSED:
+                who = f"user {self.username!r}" if self.username else "anonymous login"
+                hint = f"check opcua.username and ${self.map.password_env}" if self.username else \
+                    "the server wants a user name (opcua://USER@host or opcua.username)"
+                raise LoginRefused(f"{self.device}: {who} refused ({_status_name(exc.code)}); {hint}") from None
+            raise LinkError(f"{self.device}: cannot connect: {_status_name(exc.code)}") from None
+        except (asyncio.TimeoutError, TimeoutError):
+            await _quiet_disconnect(client)
+            raise LinkTimeout(f"{self.device}: cannot connect: no answer within {self.timeout_s} s") from None
+        except ua.UaError as exc:
+            await _quiet_disconnect(client)
+            raise LinkError(f"{self.device}: cannot connect with security {m.security_mode} "
+                            f"{m.security_policy}: {exc}") from None
+        self.client = client
+
+    async def _set_security(self, client: Client) -> None:
+        """Sign or SignAndEncrypt with the rig's certificate, or one made once for this bench."""
+        from asyncua.crypto.cert_gen import setup_self_signed_certificate
+        from cryptography.x509.oid import ExtendedKeyUsageOID
+
+        m = self.map
+        cert, key = m.certificate, m.private_key
+        if not cert:
+            folder = _client_cert_dir()
+            folder.mkdir(parents=True, exist_ok=True)
+            key_p, cert_p = folder / "client_key.pem", folder / "client_cert.der"
+            await setup_self_signed_certificate(key_p, cert_p, m.application_uri, socket.gethostname(),
+                                                [ExtendedKeyUsageOID.CLIENT_AUTH],
+                                                {"commonName": "shovel-hil bench"})
+            log.info("OPC UA client certificate %s (trust it on the PLC)", cert_p)
+            cert, key = str(cert_p), str(key_p)
+        for option, path in (("certificate", cert), ("private_key", key), ("server_certificate", m.server_certificate)):
+            if path and not Path(path).is_file():
+                raise LinkError(f"{self.device}: opcua.{option} {path}: no such file")
+        policy = getattr(security_policies, f"SecurityPolicy{m.security_policy}")
+        mode = getattr(ua.MessageSecurityMode, m.security_mode)
+        try:
+            await client.set_security(policy, cert, key, server_certificate=m.server_certificate or None, mode=mode)
+        except (ConnectionRefusedError, OSError) as exc:
+            raise LinkUnreachable(f"{self.device}: cannot connect: {exc.strerror or exc}") from None
+        except ua.UaError as exc:
+            raise LinkError(f"{self.device}: security {m.security_mode} {m.security_policy}: {exc}") from None
+        except ValueError as exc:  # certificate/URI mismatch, unreadable key
+            raise LinkError(f"{self.device}: security {m.security_mode} {m.security_policy}: {exc}") from None
+
+    # -- node map -------------------------------------------------------------------------------
+    async def _resolve(self) -> None:
+        m = self.map
+        try:
+            idx = await self.client.get_namespace_index(m.namespace_uri)
+        except ValueError:
+            spaces = await self.client.get_namespace_array()
+            raise LinkError(f"{self.device}: opcua.namespace_uri {m.namespace_uri!r} is not served; the server "
+                            f"has: {', '.join(spaces[1:]) or 'none'}") from None
+        wanted = m.write_refs() + m.read_refs() + [(n, m.extra_node(n)) for n in m.extra_feedback]
+        ids = await self._node_ids(wanted, idx)
+        types = await self.client.uaclient.read_attributes(list(ids.values()), ua.AttributeIds.DataType)
+        nodes: dict[str, _Node] = {}
+        for (key, ref), dv in zip(wanted, types):
+            nodeid = ids[key]
+            optional = key in m.extra_feedback
+            if not dv.StatusCode.is_good():
+                if optional:
+                    self.absent_extras.append(key)
+                    continue
+                raise LinkError(f"{self.device}: opcua.{key}: node {ref!r} ({nodeid.to_string()}): "
+                                f"{_status_name(dv.StatusCode.value)}")
+            dtype = dv.Value.Value
+            vtype = ua.VariantType(dtype.Identifier) if dtype.NamespaceIndex == 0 and isinstance(dtype.Identifier, int) \
+                and dtype.Identifier in {t.value for t in NUMERIC_TYPES} else None
+            if vtype is None:
+                if optional:
+                    self.absent_extras.append(key)
+                    continue
+                raise LinkError(f"{self.device}: opcua.{key}: node {ref!r} has data type {dtype.to_string()}, "
+                                "not a number (Boolean, integer, Float or Double)")
+            nodes[key] = _Node(key, ref, nodeid, vtype)
+        if self.absent_extras:
+            log.warning("%s: extra feedback %s not served; left out of this run", self.device,
+                        ", ".join(self.absent_extras))
+        self._write = [nodes[k] for k in WRITE_NODES]
+        self._read = [nodes[k] for k in READ_NODES] + [nodes[k] for k in m.extra_feedback if k in nodes]
+        self._read_ids = [n.nodeid for n in self._read]
+
+    async def _node_ids(self, wanted: list[tuple[str, str]], idx: int) -> dict[str, ua.NodeId]:
+        """Node ids of the map: parsed, or resolved from browse paths in one request."""
+        ids: dict[str, ua.NodeId] = {}
+        paths: list[tuple[str, str, str]] = []
+        for key, ref in wanted:
+            if ref.startswith("/"):
+                parts = [p if ":" in p else f"{idx}:{p}" for p in ref[1:].split("/")]
+                paths.append((key, ref, "/" + "/".join(parts)))
+                continue
+            text = ref if ref.startswith(("ns=", "nsu=")) else f"ns={idx};{ref}"
+            try:
+                nodeid = ua.NodeId.from_string(text)
+            except (ValueError, ua.UaError) as exc:
+                raise LinkError(f"{self.device}: opcua.{key}: {ref!r} is not a node id ({exc})") from None
+            if getattr(nodeid, "NamespaceUri", None):
+                nsu = nodeid.NamespaceUri
+                try:
+                    nodeid = ua.NodeId(nodeid.Identifier, await self.client.get_namespace_index(nsu))
+                except ValueError:
+                    raise LinkError(f"{self.device}: opcua.{key}: namespace {nsu!r} is not served") from None
+            ids[key] = nodeid
+        if paths:
+            results = await self.client.translate_browsepaths(self.client.nodes.objects.nodeid,
+                                                              [p for _k, _r, p in paths])
+            for (key, ref, _p), res in zip(paths, results):
+                if not res.StatusCode.is_good() or not res.Targets:
+                    raise LinkError(f"{self.device}: opcua.{key}: browse path {ref!r} from Objects: "
+                                    f"{_status_name(res.StatusCode.value)}")
+                ids[key] = ua.NodeId.from_string(res.Targets[0].TargetId.to_string())
+        return ids
+
+    async def _subscribe(self) -> None:
+        link = self
+
+        class Handler:
+            def datachange_notification(self, node, val, data):
+                link._latest[node.nodeid] = val
+
+            def status_change_notification(self, status):
+                code = getattr(status, "Status", status)
+                if isinstance(code, ua.StatusCode) and not code.is_good():
+                    link._lost = f"subscription ended ({code.name})"
+
+        interval_ms = self.map.publishing_interval_s * 1000.0
+        self._subscription = await self.client.create_subscription(interval_ms, Handler())
+        nodes = [self.client.get_node(n) for n in self._read_ids]
+        handles = await self._subscription.subscribe_data_change(nodes, queuesize=1, sampling_interval=interval_ms)
+        for node, h in zip(self._read, handles if isinstance(handles, list) else [handles]):
+            if isinstance(h, ua.StatusCode) and not h.is_good():
+                raise LinkError(f"{self.device}: opcua.{node.key}: node {node.ref!r}: cannot subscribe ({h.name})")
+        end = time.monotonic() + max(1.0, self.timeout_s)
+        while len(self._latest) < len(self._read_ids):  # the server sends every value once at start
+            if time.monotonic() > end:
+                missing = [n.key for n in self._read if n.nodeid not in self._latest]
+                raise LinkTimeout(f"{self.device}: no first notification of {', '.join(missing)} "
+                                  f"within {max(1.0, self.timeout_s)} s")
+            await asyncio.sleep(0.002)
+
+    # -- per cycle ------------------------------------------------------------------------------
+    def _encode(self, node: _Node, value: float) -> ua.DataValue:
+        vt = node.vtype
+        if vt in INT_RANGE:
+            lo, hi = INT_RANGE[vt]
+            value = max(lo, min(hi, int(round(value))))
+        elif vt == ua.VariantType.Boolean:
+            value = bool(value)
+        else:
+            value = float(value)
+        return ua.DataValue(ua.Variant(value, vt))
+
+    def _values(self, setpoints: Setpoints) -> list[float]:
+        unit, signal = self.map.setpoint_unit, self.rig.signal
+        return [mA_to_setpoint(setpoints.hoist_setpoint_mA, unit, signal),
+                mA_to_setpoint(setpoints.crowd_setpoint_mA, unit, signal),
+                int(setpoints.control_word) & 0xFFFF, self._heartbeat & 0xFFFF]
+
+    def write(self, setpoints: Setpoints) -> None:
+        self.codec.check_setpoints(setpoints)
+        dvs = [self._encode(n, v) for n, v in zip(self._write, self._values(setpoints))]
+        t0 = time.perf_counter()
+        self._write_nodes(self._write, dvs)
+        self.last_write_rtt_s = time.perf_counter() - t0
+        self._wrote_since_heartbeat = True
+
+    def _write_nodes(self, nodes: list[_Node], dvs: list[ua.DataValue]) -> None:
+        if self.client is None:
+            raise LinkLost(f"{self.device}: link is not open")
+        what = "writing " + ", ".join(n.key for n in nodes)
+        results = self._run(self.client.uaclient.write_attributes([n.nodeid for n in nodes], dvs,
+                                                                  ua.AttributeIds.Value), what)
+        for node, status in zip(nodes, results):
+            if not status.is_good():
+                raise NodeWriteRefused(f"{self.device}: writing opcua.{node.key} ({node.ref}): {status.name}"
+                                       + _WRITE_HINTS.get(status.value, ""))
+
+    def _send_heartbeat(self, value: int) -> None:
+        # The heartbeat rides in the next write (one request per cycle), as over Modbus.
+        if not self._wrote_since_heartbeat:
+            node = self._write[3]
+            self._write_nodes([node], [self._encode(node, value)])
+        self._wrote_since_heartbeat = False
+
+    def read(self) -> Feedback:
+        if self.client is None:
+            raise LinkLost(f"{self.device}: link is not open")
+        t0 = time.perf_counter()
+        if self._subscription is not None:
+            if self._lost:
+                raise LinkLost(f"{self.device}: reading the feedback: {self._lost}")
+            latest = self._latest
+            values = [latest.get(i) for i in self._read_ids]
+        else:
+            dvs = self._run(self.client.uaclient.read_attributes(self._read_ids, ua.AttributeIds.Value),
+                            "reading the feedback nodes")
+            values = []
+            for node, dv in zip(self._read, dvs):
+                if not dv.StatusCode.is_good():
+                    raise LinkError(f"{self.device}: reading opcua.{node.key} ({node.ref}): {dv.StatusCode.name}")
+                values.append(dv.Value.Value)
+        self.last_read_rtt_s = time.perf_counter() - t0
+        return self._feedback(values)
+
+    def _feedback(self, values: list) -> Feedback:
+        by_key = {n.key: v for n, v in zip(self._read, values)}
+
+        def num(key: str) -> float:
+            v = by_key.get(key)
+            v = float(v) if v is not None else math.nan
+            return v
+
+        measured = {k: num(k) for k in READ_MEASURED}
+        words = {k: int(num(k)) if math.isfinite(num(k)) else 0 for k in READ_WORDS}
+        extra = {n.key: num(n.key) for n in self._read[len(READ_NODES):]}
+        return Feedback(**measured, **words, extra=extra)
+
+    def stop(self) -> None:
+        """Zero the setpoints (the range's zero: 4 mA with 4-20 mA) and set the stop bit."""
+        z = self.rig.signal.zero_mA
+        self.write(Setpoints(z, z, CTRL_STOP))
+
+
+_WRITE_HINTS = {
+    ua.StatusCodes.BadOutOfRange: " (the PLC refused the value: out of its range)",
+    ua.StatusCodes.BadUserAccessDenied: " (the node is not writable for this user: check its access level)",
+    ua.StatusCodes.BadNotWritable: " (the node is not writable: check its access level in the PLC project)",
+    ua.StatusCodes.BadTypeMismatch: " (the node's data type changed since the link opened?)",
+}
+
+
+async def _quiet_disconnect(client: Client) -> None:
+    try:
+        await client.disconnect()
+    except Exception:  # noqa: BLE001 - best effort after a failed connect
+        pass
