@@ -339,7 +339,7 @@ class OpcUaLink(Link):
                             f"has: {', '.join(spaces[1:]) or 'none'}") from None
         wanted = m.write_refs() + m.read_refs() + [(n, m.extra_node(n)) for n in m.extra_feedback]
         ids = await self._node_ids(wanted, idx)
-        types = await self.client.uaclient.read_attributes(list(ids.values()), ua.AttributeIds.DataType)
+        types = await self.client.uaclient.read_attributes([ids[k] for k, _r in wanted], ua.AttributeIds.DataType)
         nodes: dict[str, _Node] = {}
         for (key, ref), dv in zip(wanted, types):
             nodeid = ids[key]

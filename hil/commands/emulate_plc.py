@@ -1,5 +1,7 @@
 """`hil emulate-plc [--port 5020] [--rig FILE] [--rtu /dev/ttyX] [--surface surface.json]
 [--start-y Y --start-z Z]`: serve the register map on 127.0.0.1 in front of the FMU plant.
+`hil emulate-plc --opcua [--port 4840] [--security None,SignAndEncrypt] [--user NAME]` serves
+the rig's [opcua] node map over OPC UA instead (the same PLC logic; docs/opcua.md).
 
 Prints the address it serves and runs until SIGINT or SIGTERM, then stops cleanly (plant
 closed, port released). The plan's surface and start pose come from `--surface`/`--start-y/-z`
@@ -24,7 +26,7 @@ class EmulateArgsError(UserError, ValueError):
 
 def register(sub) -> None:
     p = sub.add_parser("emulate-plc", help="serve the register map over Modbus TCP (and RTU) in front of the FMU plant")
-    p.add_argument("--port", type=int, default=5020, help="TCP port on 127.0.0.1 (default 5020; 0 = a free port)")
+    p.add_argument("--port", type=int, help="TCP port on 127.0.0.1 (default 5020, with --opcua 4840; 0 = a free port)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--rig", metavar="FILE", help="rig file (default: the embedded rig)")
     p.add_argument("--rtu", metavar="TTY", help="also serve Modbus RTU on this serial port or pty")
@@ -36,6 +38,12 @@ def register(sub) -> None:
     p.add_argument("--start-z", type=float, help="start pose of the teeth, z (m)")
     p.add_argument("--fmu", metavar="FMU", help="plant FMU (default: the project's, built if needed)")
     p.add_argument("--cycle-ms", type=float, help="scan cycle in ms (default: the rig's plc.cycle_s)")
+    p.add_argument("--opcua", action="store_true", help="serve the [opcua] node map over OPC UA instead of Modbus")
+    p.add_argument("--security", default="None", metavar="MODES",
+                   help="OPC UA endpoints offered, comma-separated: None, Sign, SignAndEncrypt (default None)")
+    p.add_argument("--cert-dir", metavar="DIR", help="OPC UA: where the server certificate is kept (made on first use)")
+    p.add_argument("--user", metavar="NAME", help="OPC UA: refuse anonymous sessions; this user's password is "
+                   "read from $HIL_OPCUA_PASSWORD (opcua.password_env)")
     p.set_defaults(func=_run)
 
 
@@ -73,17 +81,40 @@ def plan_inputs(args):
     return surface, start
 
 
+def _opcua_plc(args, rig, factory, cycle_s, fault_mask):
+    import os
+
+    from plc_interface.emulated_opcua import EmulatedOpcUaPLC
+
+    if args.rtu:
+        raise EmulateArgsError("--rtu is Modbus RTU: it does not go with --opcua")
+    users = None
+    if args.user:
+        password = os.environ.get(rig.opcua.password_env)
+        if not password:
+            raise EmulateArgsError(f"--user {args.user}: put the password in ${rig.opcua.password_env}")
+        users = {args.user: password}
+    return EmulatedOpcUaPLC(rig, factory, host=args.host, port=4840 if args.port is None else args.port,
+                            cycle_s=cycle_s, plant_fault_mask=fault_mask,
+                            security=[m.strip() for m in args.security.split(",") if m.strip()],
+                            cert_dir=args.cert_dir, users=users)
+
+
 def _run(args) -> int:
-    from plc_interface.emulated_plc import EmulatedPLC
     from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
 
     rig = load_rig(args.rig)
     surface, start = plan_inputs(args)
     cycle_s = args.cycle_ms / 1000.0 if args.cycle_ms else None
     factory = fmu_plant_factory(rig, args.fmu, surface, start, step_s=cycle_s)  # one plant step per scan
-    plc = EmulatedPLC(rig, factory, host=args.host, port=args.port, rtu_port=args.rtu,
-                      rtu_baudrate=args.baud, rtu_parity=args.parity, cycle_s=cycle_s,
-                      plant_fault_mask=fmu_fault_mask())
+    if args.opcua:
+        plc = _opcua_plc(args, rig, factory, cycle_s, fmu_fault_mask())
+    else:
+        from plc_interface.emulated_plc import EmulatedPLC
+
+        plc = EmulatedPLC(rig, factory, host=args.host, port=5020 if args.port is None else args.port,
+                          rtu_port=args.rtu, rtu_baudrate=args.baud, rtu_parity=args.parity, cycle_s=cycle_s,
+                          plant_fault_mask=fmu_fault_mask())
     done = threading.Event()
 
     def on_signal(signum, _frame):
@@ -93,6 +124,9 @@ def _run(args) -> int:
     try:
         plc.start()
         rtu = f" and Modbus RTU on {args.rtu} ({args.baud} {args.parity}81)" if args.rtu else ""
+        if args.opcua:
+            login = f", login as {args.user}" if args.user else ", anonymous"
+            rtu = f" (endpoint {plc.endpoint}, security {'/'.join(plc.security)}{login})"
         print(f"emulated PLC serving {plc.url}{rtu}; scan {plc.cycle_s * 1e3:g} ms, "
               f"watchdog {rig.plc.watchdog_s * 1e3:g} ms; SIGINT/SIGTERM stops", flush=True)
         while not done.is_set():
