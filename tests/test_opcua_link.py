@@ -35,6 +35,7 @@ from plc_interface.link import (
     STATUS_RUNNING,
     STATUS_WATCHDOG,
     LinkError,
+    LinkLost,
     Setpoints,
     open_link,
 )
@@ -174,8 +175,17 @@ def test_login_refused_with_a_wrong_password_and_accepted_with_the_right_one(fmu
         with pytest.raises(LoginRefused, match="anonymous login refused"):
             open_link(secured.url, RIG).open()
         monkeypatch.setenv("HIL_OPCUA_PASSWORD", "s3cret")
-        with open_link(url, RIG) as link:
+        link = open_link(url, RIG)
+        link.open()
+        try:
             assert link.read().status_word & STATUS_READY
+            secured.stop()  # the PLC goes away mid-run: the next cycle says so, within the timeout
+            t0 = time.monotonic()
+            with pytest.raises(LinkLost):
+                run_cycles(link, Setpoints(0.0, 0.0, CTRL_ENABLE), 2.0)
+            assert time.monotonic() - t0 < RIG.plc.timeout_s + 1.5
+        finally:
+            link.close()
         monkeypatch.delenv("HIL_OPCUA_PASSWORD")
         with pytest.raises(LinkError, match=r"needs the password in the environment variable \$HIL_OPCUA_PASSWORD"):
             open_link(url, RIG)

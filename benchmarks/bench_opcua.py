@@ -1,0 +1,207 @@
+"""OPC UA on loopback: the round trip of one cycle (write setpoints + read feedback) through
+`OpcUaLink` against `hil emulate-plc --opcua` (its own process, FMU plant, 10 ms scan), in the
+poll and the subscribe mode, beside the Modbus TCP link against `hil emulate-plc` measured in the
+same run; asyncua driven three ways (the link's private loop thread, a loop in the caller's
+thread, asyncua's sync wrapper) for the choice the link makes; and the cycle rate held over a
+whole dig.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+from benchmarks.bench_modbus import PERIODS_S, ROOT, _cycles, _held, _rates, _stats_ms, _stop
+from hil.rig import load_rig
+from plc_interface.link import CTRL_ENABLE, open_link
+
+PLC_CYCLE_S = 0.010
+TARGET_MEDIAN_MS = 2.0
+
+
+def _start(fmu_path, *extra):
+    cmd = [sys.executable, "-m", "hil", "emulate-plc", "--port", "0", "--fmu", str(fmu_path), *extra]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=ROOT)
+    line = proc.stdout.readline()
+    m = re.search(r"serving ((?:opcua|modbus-tcp)://[^\s;]+)", line)
+    if not m:
+        proc.kill()
+        proc.wait(5)
+        raise RuntimeError(f"emulate-plc {' '.join(extra)} did not start: {line!r}")
+    return proc, m.group(1)
+
+
+def _raw_asyncua(endpoint: str, rig, n: int) -> dict[str, np.ndarray]:
+    """The same cycle (one Write of the 4 bench nodes, one Read of the feedback nodes) with asyncua
+    driven from a loop in the caller's thread, from a loop thread, and through asyncua.sync."""
+    from asyncua import Client, ua
+    from asyncua import sync as ua_sync
+
+    m = rig.opcua
+    wnames = ["hoist_setpoint", "crowd_setpoint", "control_word", "heartbeat"]
+    rnames = ["hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N", "status_word", "fault_code",
+              "heartbeat_echo", "cycle_counter"] + list(m.extra_feedback)
+    wtypes = [ua.VariantType.Float, ua.VariantType.Float, ua.VariantType.UInt16, ua.VariantType.UInt16]
+
+    def ids(idx):
+        refs = [getattr(m, k) for k in wnames] + [m.extra_node(k) if k in m.extra_feedback else getattr(m, k)
+                                                  for k in rnames]
+        nodes = [ua.NodeId.from_string(f"ns={idx};{r}") for r in refs]
+        return nodes[:4], nodes[4:]
+
+    async def cycle(c, wn, rn, k):
+        dvs = [ua.DataValue(ua.Variant(v, t)) for v, t in zip([0.0, 0.0, CTRL_ENABLE, k & 0xFFFF], wtypes)]
+        await c.uaclient.write_attributes(wn, dvs, ua.AttributeIds.Value)
+        await c.uaclient.read_attributes(rn, ua.AttributeIds.Value)
+
+    async def prepare(c):
+        await c.connect()
+        return ids(await c.get_namespace_index(m.namespace_uri))
+
+    out = {}
+    # a loop in the caller's thread
+    loop = asyncio.new_event_loop()
+    c = Client(endpoint, timeout=4)
+    wn, rn = loop.run_until_complete(prepare(c))
+    t = np.empty(n + 50)
+    for k in range(n + 50):
+        t0 = time.perf_counter()
+        loop.run_until_complete(cycle(c, wn, rn, k))
+        t[k] = time.perf_counter() - t0
+    out["asyncua, loop in the caller's thread (`run_until_complete`)"] = t[50:].copy()
+    loop.run_until_complete(c.disconnect())
+    loop.close()
+    # a private loop thread (what OpcUaLink does)
+    loop = asyncio.new_event_loop()
+    th = threading.Thread(target=loop.run_forever, daemon=True)
+    th.start()
+
+    def run(coro):
+        return asyncio.run_coroutine_threadsafe(coro, loop).result()
+
+    c = Client(endpoint, timeout=4)
+    wn, rn = run(prepare(c))
+    for k in range(n + 50):
+        t0 = time.perf_counter()
+        run(cycle(c, wn, rn, k))
+        t[k] = time.perf_counter() - t0
+    out["asyncua, private loop thread (`run_coroutine_threadsafe`)"] = t[50:].copy()
+    run(c.disconnect())
+    loop.call_soon_threadsafe(loop.stop)
+    th.join(5)
+    loop.close()
+    # asyncua's sync wrapper
+    sc = ua_sync.Client(endpoint, timeout=4)
+    sc.connect()
+    try:
+        wn, rn = ids(sc.get_namespace_index(m.namespace_uri))
+        wnodes, rnodes = [sc.get_node(x) for x in wn], [sc.get_node(x) for x in rn]
+        for k in range(n + 50):
+            t0 = time.perf_counter()
+            sc.write_values(wnodes, [ua.Variant(v, tt) for v, tt in zip([0.0, 0.0, CTRL_ENABLE, k & 0xFFFF], wtypes)])
+            sc.read_values(rnodes)
+            t[k] = time.perf_counter() - t0
+        out["`asyncua.sync.Client` (`write_values` + `read_values`)"] = t[50:].copy()
+    finally:
+        sc.disconnect()  # also stops its own ThreadLoop
+    return out
+
+
+def run(quick: bool = False) -> str:
+    from fmu.build import ensure_fmu
+
+    rig = load_rig()
+    n = 500 if quick else 3000
+    dig_s = 2.0 if quick else 12.0  # a PTP dig of the default rig lasts 8-16 s (Table 3)
+    fmu_path = ensure_fmu()
+    rows, rates, scan_lines = [], {}, {}
+
+    proc, url = _start(fmu_path, "--opcua")
+    try:
+        for mode in ("poll", "subscribe"):
+            with open_link(f"{url}?mode={mode}", rig) as link:
+                _cycles(link, 50)
+                rows.append((f"OpcUaLink, {mode}", _cycles(link, n)))
+                if mode == "poll":
+                    rates["OPC UA (poll)"] = _rates(link, dig_s)
+        raw = _raw_asyncua("opc.tcp" + url[len("opcua"):], rig, n)
+    finally:
+        scan_lines["OPC UA"] = (_stop(proc).strip().splitlines() or [""])[-1]
+
+    proc, murl = _start(fmu_path)
+    try:
+        with open_link(murl, rig) as link:
+            _cycles(link, 50)
+            rows.append(("ModbusTcpLink (same run)", _cycles(link, n)))
+    finally:
+        scan_lines["Modbus"] = (_stop(proc).strip().splitlines() or [""])[-1]
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+
+    med = {name: float(np.median(t)) for name, t in rows}
+    poll_ms = med["OpcUaLink, poll"] * 1e3
+    out = [
+        "## OPC UA round trip (loopback)",
+        "",
+        f"{n} back-to-back cycles per row; a cycle = `write()` (one Write of setpoints, control word and heartbeat) "
+        f"+ `heartbeat()` (rides in the write) + `read()` (poll: one Read of the 8 feedback and "
+        f"{len(rig.opcua.extra_feedback)} extra nodes; subscribe: the latest data-change values, no request), "
+        f"against `hil emulate-plc --opcua` in its own process (FMU plant, 10 ms scan). Load average at the end: "
+        f"{load} on {os.cpu_count()} cores.",
+        "",
+        "| client | cycle median (ms) | cycle p99 (ms) | median share of a 10 ms PLC cycle |",
+        "|---|---|---|---|",
+    ]
+    for name, t in rows:
+        m50, p99 = _stats_ms(t)
+        out.append(f"| {name} | {m50:.3f} | {p99:.3f} | {m50 / (PLC_CYCLE_S * 1e3) * 100:.1f} % |")
+    ratio = med["OpcUaLink, poll"] / med["ModbusTcpLink (same run)"]
+    verdict = "meets" if poll_ms <= TARGET_MEDIAN_MS else "misses"
+    out += ["", f"The OPC UA poll cycle takes **{ratio:.2f}×** the Modbus TCP cycle measured in this run "
+            f"({poll_ms:.3f} ms against {med['ModbusTcpLink (same run)'] * 1e3:.3f} ms); it {verdict} the 2 ms "
+            f"target. The subscribe cycle takes {med['OpcUaLink, subscribe'] / med['OpcUaLink, poll']:.2f}× the "
+            "poll cycle (one request instead of two)."]
+    out += ["", "### Driving asyncua from a synchronous runner (the link's choice)", "",
+            "The same Write + Read with asyncua's client, no link code around it:", "",
+            "| asyncua driven by | cycle median (ms) | cycle p99 (ms) |", "|---|---|---|"]
+    for name, t in raw.items():
+        m50, p99 = _stats_ms(t)
+        out.append(f"| {name} | {m50:.3f} | {p99:.3f} |")
+    out += ["", "The link uses the private loop thread: it costs about what the caller's loop costs, less than the "
+            "sync wrapper, and keeps the session keep-alive and subscription notifications running between cycles."]
+    out += [
+        "",
+        f"### Cycle rate over a whole dig ({dig_s:g} s), poll mode",
+        "",
+        "Paced cycles on an absolute schedule (as in the Modbus benchmark); an overrun is a cycle that ends after "
+        "the next one is due.",
+        "",
+        "| link | cycle (ms) | rate (Hz) | cycles | overruns | lateness p99 (ms) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, rr in rates.items():
+        for period, (cyc, over, p99_late) in rr.items():
+            out.append(f"| {name} | {period * 1e3:g} | {1 / period:g} | {cyc} | {over} | {p99_late * 1e3:.3f} |")
+    out.append("")
+    for name, rr in rates.items():
+        held = _held(rr)
+        hundred = rr.get(PERIODS_S[0])
+        if hundred is not None:
+            out.append(f"- {name}: 100 Hz over the dig: {hundred[1]} overruns in {hundred[0]} cycles "
+                       f"({'held' if hundred[1] == 0 else 'not held in this run'}).")
+        if held is not None:
+            out.append(f"- {name}: **{1 / held:g} Hz ({held * 1e3:g} ms cycle)** held the whole dig without an overrun.")
+    for name, line in scan_lines.items():
+        if line:
+            out.append(f"- {name} emulated PLC's own 10 ms scan over its run: {line}.")
+    return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":
+    print(run(quick="--quick" in sys.argv))
