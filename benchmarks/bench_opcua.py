@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from benchmarks.bench_modbus import PERIODS_S, ROOT, _cycles, _held, _rates, _stats_ms, _stop
+from benchmarks.bench_modbus import PERIODS_S, ROOT, SPIN_S, _cycles, _held, _paced, _rates, _stats_ms, _stop
 from hil.rig import load_rig
 from plc_interface.link import CTRL_ENABLE, open_link
 
@@ -38,80 +38,98 @@ def _start(fmu_path, *extra):
     return proc, m.group(1)
 
 
-def _raw_asyncua(endpoint: str, rig, n: int) -> dict[str, np.ndarray]:
+def _interleaved(fns: dict, n: int, period_s: float | None, block: int = 25) -> dict[str, np.ndarray]:
+    """Cycle durations (s) of each fn, taking turns in blocks of `block` cycles, so that a load
+    that changes during the run falls on all of them alike. period_s None: back to back;
+    otherwise paced on an absolute schedule (sleep, then spin the last 0.5 ms)."""
+    out = {name: [] for name in fns}
+    names = list(fns)
+    t0 = time.perf_counter()
+    k = 0
+    for b in range(n // block * len(names)):
+        name = names[b % len(names)]
+        for _ in range(block):
+            if period_s is not None:
+                due = t0 + k * period_s
+                while (rem := due - time.perf_counter()) > 0:
+                    if rem > SPIN_S:
+                        time.sleep(rem - SPIN_S)
+            start = time.perf_counter()
+            fns[name](k)
+            out[name].append(time.perf_counter() - start)
+            k += 1
+    return {name: np.array(v) for name, v in out.items()}
+
+
+def _raw_asyncua(endpoint: str, rig, n: int, n_paced: int) -> tuple[dict, dict]:
     """The same cycle (one Write of the 4 bench nodes, one Read of the feedback nodes) with asyncua
-    driven from a loop in the caller's thread, from a loop thread, and through asyncua.sync."""
+    driven from a loop in the caller's thread (what OpcUaLink does), from a loop thread of its own,
+    and through asyncua.sync; all three connected at once and measured in turns, back to back and
+    paced at 100 Hz."""
     from asyncua import Client, ua
     from asyncua import sync as ua_sync
 
     m = rig.opcua
     wnames = ["hoist_setpoint", "crowd_setpoint", "control_word", "heartbeat"]
     rnames = ["hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N", "status_word", "fault_code",
-              "heartbeat_echo", "cycle_counter"] + list(m.extra_feedback)
+              "heartbeat_echo", "cycle_counter"]
+    refs = [getattr(m, k) for k in wnames + rnames] + [m.extra_node(k) for k in m.extra_feedback]
     wtypes = [ua.VariantType.Float, ua.VariantType.Float, ua.VariantType.UInt16, ua.VariantType.UInt16]
 
     def ids(idx):
-        refs = [getattr(m, k) for k in wnames] + [m.extra_node(k) if k in m.extra_feedback else getattr(m, k)
-                                                  for k in rnames]
         nodes = [ua.NodeId.from_string(f"ns={idx};{r}") for r in refs]
         return nodes[:4], nodes[4:]
 
+    def values(k):
+        return [ua.Variant(v, t) for v, t in zip([0.0, 0.0, CTRL_ENABLE, k & 0xFFFF], wtypes)]
+
     async def cycle(c, wn, rn, k):
-        dvs = [ua.DataValue(ua.Variant(v, t)) for v, t in zip([0.0, 0.0, CTRL_ENABLE, k & 0xFFFF], wtypes)]
-        await c.uaclient.write_attributes(wn, dvs, ua.AttributeIds.Value)
+        await c.uaclient.write_attributes(wn, [ua.DataValue(v) for v in values(k)], ua.AttributeIds.Value)
         await c.uaclient.read_attributes(rn, ua.AttributeIds.Value)
 
     async def prepare(c):
         await c.connect()
         return ids(await c.get_namespace_index(m.namespace_uri))
 
-    out = {}
-    # a loop in the caller's thread
-    loop = asyncio.new_event_loop()
-    c = Client(endpoint, timeout=4)
-    wn, rn = loop.run_until_complete(prepare(c))
-    t = np.empty(n + 50)
-    for k in range(n + 50):
-        t0 = time.perf_counter()
-        loop.run_until_complete(cycle(c, wn, rn, k))
-        t[k] = time.perf_counter() - t0
-    out["asyncua, loop in the caller's thread (`run_until_complete`)"] = t[50:].copy()
-    loop.run_until_complete(c.disconnect())
-    loop.close()
-    # a private loop thread (what OpcUaLink does)
+    own = asyncio.new_event_loop()
+    c1 = Client(endpoint, timeout=4)
+    w1, r1 = own.run_until_complete(prepare(c1))
+
     loop = asyncio.new_event_loop()
     th = threading.Thread(target=loop.run_forever, daemon=True)
     th.start()
 
-    def run(coro):
+    def call(coro):
         return asyncio.run_coroutine_threadsafe(coro, loop).result()
 
-    c = Client(endpoint, timeout=4)
-    wn, rn = run(prepare(c))
-    for k in range(n + 50):
-        t0 = time.perf_counter()
-        run(cycle(c, wn, rn, k))
-        t[k] = time.perf_counter() - t0
-    out["asyncua, private loop thread (`run_coroutine_threadsafe`)"] = t[50:].copy()
-    run(c.disconnect())
-    loop.call_soon_threadsafe(loop.stop)
-    th.join(5)
-    loop.close()
-    # asyncua's sync wrapper
+    c2 = Client(endpoint, timeout=4)
+    w2, r2 = call(prepare(c2))
     sc = ua_sync.Client(endpoint, timeout=4)
     sc.connect()
+    w3, r3 = ids(sc.get_namespace_index(m.namespace_uri))
+    w3, r3 = [sc.get_node(x) for x in w3], [sc.get_node(x) for x in r3]
+
+    def sync_cycle(k):
+        sc.write_values(w3, values(k))
+        sc.read_values(r3)
+
+    fns = {
+        "a loop in the caller's thread, `run_until_complete` (the link's way)":
+            lambda k: own.run_until_complete(cycle(c1, w1, r1, k)),
+        "a loop thread of its own, `run_coroutine_threadsafe`": lambda k: call(cycle(c2, w2, r2, k)),
+        "`asyncua.sync.Client`, `write_values` + `read_values`": sync_cycle,
+    }
     try:
-        wn, rn = ids(sc.get_namespace_index(m.namespace_uri))
-        wnodes, rnodes = [sc.get_node(x) for x in wn], [sc.get_node(x) for x in rn]
-        for k in range(n + 50):
-            t0 = time.perf_counter()
-            sc.write_values(wnodes, [ua.Variant(v, tt) for v, tt in zip([0.0, 0.0, CTRL_ENABLE, k & 0xFFFF], wtypes)])
-            sc.read_values(rnodes)
-            t[k] = time.perf_counter() - t0
-        out["`asyncua.sync.Client` (`write_values` + `read_values`)"] = t[50:].copy()
+        _interleaved(fns, 50, None)  # warm up
+        return _interleaved(fns, n, None), _interleaved(fns, n_paced, PLC_CYCLE_S)
     finally:
         sc.disconnect()  # also stops its own ThreadLoop
-    return out
+        call(c2.disconnect())
+        loop.call_soon_threadsafe(loop.stop)
+        th.join(5)
+        loop.close()
+        own.run_until_complete(c1.disconnect())
+        own.close()
 
 
 def run(quick: bool = False) -> str:
@@ -131,7 +149,7 @@ def run(quick: bool = False) -> str:
                 rows.append((f"OpcUaLink, {mode}", _cycles(link, n)))
                 if mode == "poll":
                     rates["OPC UA (poll)"] = _rates(link, dig_s)
-        raw = _raw_asyncua("opc.tcp" + url[len("opcua"):], rig, n)
+        raw, raw_paced = _raw_asyncua("opc.tcp" + url[len("opcua"):], rig, n // 2, n_paced=200 if quick else 500)
     finally:
         scan_lines["OPC UA"] = (_stop(proc).strip().splitlines() or [""])[-1]
 
@@ -140,6 +158,7 @@ def run(quick: bool = False) -> str:
         with open_link(murl, rig) as link:
             _cycles(link, 50)
             rows.append(("ModbusTcpLink (same run)", _cycles(link, n)))
+            rates["Modbus TCP (same run)"] = {PERIODS_S[0]: _paced(link, PERIODS_S[0], dig_s)}
     finally:
         scan_lines["Modbus"] = (_stop(proc).strip().splitlines() or [""])[-1]
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
@@ -168,16 +187,20 @@ def run(quick: bool = False) -> str:
             f"target. The subscribe cycle takes {med['OpcUaLink, subscribe'] / med['OpcUaLink, poll']:.2f}× the "
             "poll cycle (one request instead of two)."]
     out += ["", "### Driving asyncua from a synchronous runner (the link's choice)", "",
-            "The same Write + Read with asyncua's client, no link code around it:", "",
-            "| asyncua driven by | cycle median (ms) | cycle p99 (ms) |", "|---|---|---|"]
+            "The same Write + Read with asyncua's client and no link code around it; the three clients are "
+            "connected at once and take turns in blocks of 25 cycles (a changing load falls on all alike), back "
+            "to back and paced at 100 Hz (cycles spaced by sleeps, as the runner does):", "",
+            "| asyncua driven from | back to back median (ms) | p99 (ms) | paced at 100 Hz median (ms) | p99 (ms) |",
+            "|---|---|---|---|---|"]
     for name, t in raw.items():
         m50, p99 = _stats_ms(t)
-        out.append(f"| {name} | {m50:.3f} | {p99:.3f} |")
-    out += ["", "The link uses the private loop thread: it costs about what the caller's loop costs, less than the "
-            "sync wrapper, and keeps the session keep-alive and subscription notifications running between cycles."]
+        pm, pp = _stats_ms(raw_paced[name])
+        out.append(f"| {name} | {m50:.3f} | {p99:.3f} | {pm:.3f} | {pp:.3f} |")
+    out += ["", "A loop thread costs two thread wake-ups more per request than the caller's loop (request out, "
+            "answer back); between paced cycles every thread sleeps, so each wake-up waits for the scheduler."]
     out += [
         "",
-        f"### Cycle rate over a whole dig ({dig_s:g} s), poll mode",
+        f"### Cycle rate over a whole dig ({dig_s:g} s): OPC UA poll, and Modbus TCP at 100 Hz beside it",
         "",
         "Paced cycles on an absolute schedule (as in the Modbus benchmark); an overrun is a cycle that ends after "
         "the next one is due.",
