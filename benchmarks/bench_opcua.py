@@ -63,7 +63,7 @@ def _interleaved(fns: dict, n: int, period_s: float | None, block: int = 25) -> 
 
 def _raw_asyncua(endpoint: str, rig, n: int, n_paced: int) -> tuple[dict, dict]:
     """The same cycle (one Write of the 4 bench nodes, one Read of the feedback nodes) with asyncua
-    driven from a loop in the caller's thread (what OpcUaLink does), from a loop thread of its own,
+    driven from a loop in the caller's thread, from a loop thread of its own (what OpcUaLink does),
     and through asyncua.sync; all three connected at once and measured in turns, back to back and
     paced at 100 Hz."""
     from asyncua import Client, ua
@@ -114,9 +114,9 @@ def _raw_asyncua(endpoint: str, rig, n: int, n_paced: int) -> tuple[dict, dict]:
         sc.read_values(r3)
 
     fns = {
-        "a loop in the caller's thread, `run_until_complete` (the link's way)":
+        "a loop in the caller's thread, `run_until_complete`":
             lambda k: own.run_until_complete(cycle(c1, w1, r1, k)),
-        "a loop thread of its own, `run_coroutine_threadsafe`": lambda k: call(cycle(c2, w2, r2, k)),
+        "a loop thread of its own, `run_coroutine_threadsafe` (the link's way)": lambda k: call(cycle(c2, w2, r2, k)),
         "`asyncua.sync.Client`, `write_values` + `read_values`": sync_cycle,
     }
     try:
@@ -196,8 +196,10 @@ def run(quick: bool = False) -> str:
         m50, p99 = _stats_ms(t)
         pm, pp = _stats_ms(raw_paced[name])
         out.append(f"| {name} | {m50:.3f} | {p99:.3f} | {pm:.3f} | {pp:.3f} |")
-    out += ["", "A loop thread costs two thread wake-ups more per request than the caller's loop (request out, "
-            "answer back); between paced cycles every thread sleeps, so each wake-up waits for the scheduler."]
+    out += ["", "A loop thread costs two thread wake-ups more per request than the caller's loop; but paced, "
+            "the caller's thread is the one that sleeps and spins between cycles and must then wake for the "
+            "answer, and on a loaded machine that costs more. The link uses the loop thread (it also keeps "
+            "keep-alive and subscription notifications running between cycles)."]
     out += [
         "",
         f"### Cycle rate over a whole dig ({dig_s:g} s): OPC UA poll, and Modbus TCP at 100 Hz beside it",

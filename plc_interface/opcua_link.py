@@ -10,15 +10,14 @@ values the server's data-change notifications brought (the server publishes at
 `publishing_interval_s`), so a cycle costs one request, at the price of feedback up to one
 publishing interval old.
 
-asyncua is asynchronous; the link runs its client on a private event loop driven from the
-caller's thread (`run_until_complete` per request). Measured against the emulated PLC
-(benchmarks/bench_opcua.py) this is the cheapest of the three ways tried: a loop thread of its
-own costs two thread wake-ups more per request (on a loaded machine that shows in paced cycles),
-asyncua's sync wrapper (also a loop thread) more again. The price: asyncua's background work
-(session keep-alive, secure-channel renewal, subscription notifications) runs only while the
-link is called, which the runner does every cycle; a link left idle for longer than the
-session timeout the server granted finds its session gone (LinkLost). Use a link from one
-thread, outside a running asyncio loop.
+asyncua is asynchronous; the link runs its client on a private event loop in a thread of its own
+and hands each request to it (`run_coroutine_threadsafe`). benchmarks/bench_opcua.py measured the
+three ways to drive asyncua from the synchronous runner, in turns against the same server: this
+one, a loop driven from the caller's thread (`run_until_complete`), and asyncua's sync wrapper.
+Back to back they cost about the same; paced at 100 Hz on a loaded machine the caller's loop was
+up to 2.5x slower in some runs (the thread that sleeps and spins between cycles is also the one
+that must wake for the answer), the loop thread never was. The loop thread also keeps the
+session keep-alive and the subscription's notifications running between cycles.
 
 At open the link connects, looks up the namespace index of `namespace_uri`, resolves browse
 paths (one request), reads every node's data type (one request) and reads the feedback once. A
@@ -39,6 +38,7 @@ import logging
 import math
 import os
 import socket
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -143,6 +143,7 @@ class OpcUaLink(Link):
         self.codec = RegisterCodec.from_rig(rig)  # the one setpoint range check
         self.client: Client | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
         self._write: list[_Node] = []
         self._read: list[_Node] = []
         self._read_ids: list[ua.NodeId] = []
@@ -203,7 +204,7 @@ class OpcUaLink(Link):
 
     # -- the private event loop ---------------------------------------------------------------
     def _run(self, coro, what: str, timeout_s: float | None = None):
-        """Run `coro` on the link's loop, in the caller's thread; asyncua's errors become
+        """Run `coro` on the link's loop thread and wait for it; asyncua's errors become
         LinkErrors. Per-cycle requests carry asyncua's own request timeout (the link timeout);
         `timeout_s` bounds longer steps (connect, resolve) as a whole."""
         if self._loop is None:
@@ -212,12 +213,12 @@ class OpcUaLink(Link):
         if self._lost:
             coro.close()
             raise LinkLost(f"{self.device}: {what}: {self._lost}")
-        if timeout_s is not None:
-            coro = asyncio.wait_for(coro, timeout_s)
+        limit = timeout_s if timeout_s is not None else self.timeout_s
+        fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
         try:
-            return self._loop.run_until_complete(coro)
-        except (TimeoutError, asyncio.TimeoutError):
-            limit = timeout_s if timeout_s is not None else self.timeout_s
+            return fut.result(limit + 0.5)  # asyncua's own timeout answers first
+        except (TimeoutError, asyncio.TimeoutError):  # concurrent.futures' is the same class
+            fut.cancel()
             raise LinkTimeout(f"{self.device}: {what}: no answer within {limit:g} s") from None
         except ua.UaStatusCodeError as exc:
             if exc.code in SESSION_GONE:
@@ -228,15 +229,29 @@ class OpcUaLink(Link):
             self._lost = f"connection lost ({exc or type(exc).__name__})"
             raise LinkLost(f"{self.device}: {what}: {self._lost}") from None
 
+    def _start_loop(self) -> None:
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="opcua-link", daemon=True)
+        self._thread.start()
+
     def _close_loop(self) -> None:
         loop, self._loop = self._loop, None
         if loop is None:
             return
-        pending = [t for t in asyncio.all_tasks(loop) if not t.done()]
-        for task in pending:  # asyncua's keep-alive and channel-renewal tasks of a lost session
-            task.cancel()
-        if pending:
-            loop.run_until_complete(asyncio.gather(*pending, return_exceptions=True))
+
+        async def cancel_rest():  # asyncua's keep-alive and channel-renewal tasks of a lost session
+            rest = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+            for task in rest:
+                task.cancel()
+            await asyncio.gather(*rest, return_exceptions=True)
+
+        try:
+            asyncio.run_coroutine_threadsafe(cancel_rest(), loop).result(2.0)
+        except Exception:  # noqa: BLE001 - best effort on the way out
+            pass
+        loop.call_soon_threadsafe(loop.stop)
+        self._thread.join(5)
+        self._thread = None
         loop.close()
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -244,7 +259,7 @@ class OpcUaLink(Link):
         """Connect, resolve the node map, read every node's type and the feedback once."""
         if self.client is not None:
             return
-        self._loop = asyncio.new_event_loop()
+        self._start_loop()
         self._lost = None
         try:
             self._run(self._connect(), "connecting", timeout_s=self.timeout_s + 10.0)
@@ -259,10 +274,11 @@ class OpcUaLink(Link):
     def close(self) -> None:
         if self.client is not None and self._loop is not None:
             client, self.client = self.client, None
+            fut = asyncio.run_coroutine_threadsafe(client.disconnect(), self._loop)
             try:
-                self._loop.run_until_complete(asyncio.wait_for(client.disconnect(), self.timeout_s + 1.0))
+                fut.result(self.timeout_s + 1.0)
             except Exception:  # noqa: BLE001 - closing a link whose server is gone must not fail
-                pass
+                fut.cancel()
         self.client = None
         self._subscription = None
         self._close_loop()
@@ -477,9 +493,9 @@ class OpcUaLink(Link):
             raise LinkLost(f"{self.device}: link is not open")
         t0 = time.perf_counter()
         if self._subscription is not None:
-            # Take in the notifications waiting on the socket (the loop runs only inside calls).
-            self._run(asyncio.sleep(0), "reading the feedback notifications")
-            latest = self._latest
+            if self._lost:
+                raise LinkLost(f"{self.device}: reading the feedback: {self._lost}")
+            latest = self._latest  # filled by the loop thread as notifications arrive
             values = [latest.get(i) for i in self._read_ids]
         else:
             dvs = self._run(self.client.uaclient.read_attributes(self._read_ids, ua.AttributeIds.Value),
