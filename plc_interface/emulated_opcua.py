@@ -55,10 +55,14 @@ SECURITY_MODES = ("None", "Sign", "SignAndEncrypt")
 def quiet_asyncua() -> None:
     """asyncua logs every connection and a few harmless warnings (no signing policy, revised
     session timeout); the link and the emulator report what matters in their own words."""
-    for name in ("asyncua", "asyncua.server", "asyncua.client"):
+    levels = {"asyncua": logging.ERROR,
+              # a refused login or write is logged at ERROR with the service fault; the emulator
+              # says it once in its own words (_PasswordUsers, the write guard)
+              "asyncua.server.uaprocessor": logging.CRITICAL, "asyncua.server.internal_session": logging.CRITICAL}
+    for name, level in levels.items():
         lg = logging.getLogger(name)
         if lg.level == logging.NOTSET:
-            lg.setLevel(logging.ERROR)
+            lg.setLevel(level)
 
 
 def setpoint_variant_type(unit: str):
@@ -402,6 +406,8 @@ class _PasswordUsers:
 
         if username in self._users and password == self._users[username]:
             return User(role=UserRole.User, name=username)
+        log.warning("refused an OPC UA session: %s", f"user {username!r}, wrong password or unknown user"
+                    if username else "anonymous")
         return None
 
 

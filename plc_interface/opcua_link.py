@@ -217,7 +217,7 @@ class OpcUaLink(Link):
         fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
         try:
             return fut.result(limit + 0.5)  # asyncua's own timeout answers first
-        except (TimeoutError, asyncio.TimeoutError):  # concurrent.futures' is the same class
+        except TimeoutError:  # concurrent.futures' is the same class
             fut.cancel()
             raise LinkTimeout(f"{self.device}: {what}: no answer within {limit:g} s") from None
         except ua.UaStatusCodeError as exc:
@@ -294,7 +294,8 @@ class OpcUaLink(Link):
             await self._set_security(client)
         try:
             await client.connect()
-        except (ConnectionRefusedError, socket.gaierror, OSError) as exc:
+        except OSError as exc:  # refused, no route, unknown host; TimeoutError is one too
+            await _quiet_disconnect(client)
             if isinstance(exc, TimeoutError):
                 raise LinkTimeout(f"{self.device}: cannot connect: no answer within {self.timeout_s} s "
                                   "(host down or port filtered?)") from None
@@ -308,13 +309,13 @@ class OpcUaLink(Link):
                     "the server wants a user name (opcua://USER@host or opcua.username)"
                 raise LoginRefused(f"{self.device}: {who} refused ({_status_name(exc.code)}); {hint}") from None
             raise LinkError(f"{self.device}: cannot connect: {_status_name(exc.code)}") from None
-        except (asyncio.TimeoutError, TimeoutError):
-            await _quiet_disconnect(client)
-            raise LinkTimeout(f"{self.device}: cannot connect: no answer within {self.timeout_s} s") from None
         except ua.UaError as exc:
             await _quiet_disconnect(client)
-            raise LinkError(f"{self.device}: cannot connect with security {m.security_mode} "
-                            f"{m.security_policy}: {exc}") from None
+            if "No matching endpoints" in str(exc):
+                sec = "None" if m.security_mode == "None" else f"{m.security_mode} {m.security_policy}"
+                raise LinkError(f"{self.device}: the server offers no endpoint with security {sec}; "
+                                "set ?security= or opcua.security_mode") from None
+            raise LinkError(f"{self.device}: cannot connect: {exc}") from None
         self.client = client
 
     async def _set_security(self, client: Client) -> None:
@@ -343,6 +344,9 @@ class OpcUaLink(Link):
         except (ConnectionRefusedError, OSError) as exc:
             raise LinkUnreachable(f"{self.device}: cannot connect: {exc.strerror or exc}") from None
         except ua.UaError as exc:
+            if "No matching endpoints" in str(exc):
+                raise LinkError(f"{self.device}: the server offers no endpoint with security {m.security_mode} "
+                                f"{m.security_policy}; set ?security=/?policy= or opcua.security_mode/_policy") from None
             raise LinkError(f"{self.device}: security {m.security_mode} {m.security_policy}: {exc}") from None
         except ValueError as exc:  # certificate/URI mismatch, unreadable key
             raise LinkError(f"{self.device}: security {m.security_mode} {m.security_policy}: {exc}") from None

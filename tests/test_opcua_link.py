@@ -204,8 +204,10 @@ def test_sign_and_encrypt_with_basic256sha256(fmu_path, tmp_path, monkeypatch):
         pinned = f"{secured.url}?security=SignAndEncrypt&server_cert={secured.server_certificate}"
         with open_link(pinned, RIG) as link:
             assert link.read().status_word & STATUS_READY
-        with pytest.raises(LinkError, match=r"127.0.0.1"):  # no unsecured endpoint offered
+        with pytest.raises(LinkError, match=r"offers no endpoint with security None"):
             open_link(secured.url, RIG).open()
+        with pytest.raises(LinkError, match=r"offers no endpoint with security Sign Basic256Sha256"):
+            open_link(f"{secured.url}?security=Sign", RIG).open()
     finally:
         secured.stop()
 
