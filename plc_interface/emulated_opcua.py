@@ -27,7 +27,6 @@ BadUserAccessDenied.
 from __future__ import annotations
 
 import asyncio
-import gc
 import logging
 import socket
 import tempfile
@@ -223,11 +222,6 @@ class EmulatedOpcUaPLC:
                                        "(port in use?)") from None
             try:
                 self.address = (self._host, self._port)
-                # asyncua's address space is ~10^5 long-lived objects; a full garbage collection
-                # walking them stalled the server for 0.5 s on a loaded machine. Frozen, they are
-                # left out of every collection.
-                gc.collect()
-                gc.freeze()
                 await self._publish(self._scan_once())
                 self._ready.set()
                 log.info("emulated OPC UA PLC serving %s", self.url)

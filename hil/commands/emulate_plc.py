@@ -10,6 +10,7 @@ or `--plan DIR/plan.json`; without them the plant uses the sample pile's default
 
 from __future__ import annotations
 
+import gc
 import json
 import signal
 import sys
@@ -123,6 +124,11 @@ def _run(args) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         plc.start()
+        # This process is the PLC: its long-lived objects (asyncua's address space is ~10^5 of
+        # them) are frozen out of the garbage collector, whose full passes over them stalled the
+        # OPC UA server for 0.5 s on a loaded machine.
+        gc.collect()
+        gc.freeze()
         rtu = f" and Modbus RTU on {args.rtu} ({args.baud} {args.parity}81)" if args.rtu else ""
         if args.opcua:
             login = f", login as {args.user}" if args.user else ", anonymous"

@@ -35,7 +35,7 @@ def register(sub) -> None:
     p = sub.add_parser("link", help="talk to a PLC, drives or the FMU through a link URL")
     ls = p.add_subparsers(dest="link_command", metavar="ACTION", required=True)
     c = ls.add_parser("check", help="connect, read status and feedback once, print them (writes nothing)")
-    c.add_argument("url", metavar="URL", help="fmu:, modbus-tcp://host:port?unit=1, modbus-rtu:///dev/ttyX?baud=19200, canopen://...")
+    c.add_argument("url", metavar="URL", help="fmu:, modbus-tcp://host:port?unit=1, modbus-rtu:///dev/ttyX?baud=19200, canopen://..., opcua://host:4840")
     c.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     c.add_argument("--rig", metavar="FILE", help="rig file (register map, unit id, timeout)")
     c.set_defaults(func=_check)
