@@ -20,7 +20,7 @@ import numpy as np
 
 from benchmarks.bench_modbus import PERIODS_S, ROOT, SPIN_S, _cycles, _held, _paced, _rates, _stats_ms, _stop
 from hil.rig import load_rig
-from plc_interface.link import CTRL_ENABLE, open_link
+from plc_interface.link import CTRL_ENABLE, Setpoints, open_link
 
 PLC_CYCLE_S = 0.010
 TARGET_MEDIAN_MS = 2.0
@@ -141,26 +141,31 @@ def run(quick: bool = False) -> str:
     fmu_path = ensure_fmu()
     rows, rates, scan_lines = [], {}, {}
 
+    def cycle_of(link):
+        def one(_k):
+            link.write(sp)
+            link.heartbeat()
+            link.read()
+        return one
+
+    sp = Setpoints(0.0, 0.0, CTRL_ENABLE)
     proc, url = _start(fmu_path, "--opcua")
+    mproc, murl = _start(fmu_path)
     try:
-        for mode in ("poll", "subscribe"):
-            with open_link(f"{url}?mode={mode}", rig) as link:
-                _cycles(link, 50)
-                rows.append((f"OpcUaLink, {mode}", _cycles(link, n)))
-                if mode == "poll":
-                    rates["OPC UA (poll)"] = _rates(link, dig_s)
+        # The OPC UA and the Modbus cycle in turns (blocks of 25), so the ratio is of one load.
+        with open_link(f"{url}?mode=poll", rig) as link, open_link(murl, rig) as mlink:
+            fns = {"OpcUaLink, poll": cycle_of(link), "ModbusTcpLink (same run, in turns)": cycle_of(mlink)}
+            _interleaved(fns, 50, None)
+            rows += list(_interleaved(fns, n, None).items())
+            rates["OPC UA (poll)"] = _rates(link, dig_s)
+            rates["Modbus TCP (same run)"] = {PERIODS_S[0]: _paced(mlink, PERIODS_S[0], dig_s)}
+        with open_link(f"{url}?mode=subscribe", rig) as link:
+            _cycles(link, 50)
+            rows.append(("OpcUaLink, subscribe", _cycles(link, n)))
         raw, raw_paced = _raw_asyncua("opc.tcp" + url[len("opcua"):], rig, n // 2, n_paced=200 if quick else 500)
     finally:
         scan_lines["OPC UA"] = (_stop(proc).strip().splitlines() or [""])[-1]
-
-    proc, murl = _start(fmu_path)
-    try:
-        with open_link(murl, rig) as link:
-            _cycles(link, 50)
-            rows.append(("ModbusTcpLink (same run)", _cycles(link, n)))
-            rates["Modbus TCP (same run)"] = {PERIODS_S[0]: _paced(link, PERIODS_S[0], dig_s)}
-    finally:
-        scan_lines["Modbus"] = (_stop(proc).strip().splitlines() or [""])[-1]
+        scan_lines["Modbus"] = (_stop(mproc).strip().splitlines() or [""])[-1]
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
 
     med = {name: float(np.median(t)) for name, t in rows}
@@ -171,8 +176,9 @@ def run(quick: bool = False) -> str:
         f"{n} back-to-back cycles per row; a cycle = `write()` (one Write of setpoints, control word and heartbeat) "
         f"+ `heartbeat()` (rides in the write) + `read()` (poll: one Read of the 8 feedback and "
         f"{len(rig.opcua.extra_feedback)} extra nodes; subscribe: the latest data-change values, no request), "
-        f"against `hil emulate-plc --opcua` in its own process (FMU plant, 10 ms scan). Load average at the end: "
-        f"{load} on {os.cpu_count()} cores.",
+        f"against `hil emulate-plc --opcua` in its own process (FMU plant, 10 ms scan). The poll row and the "
+        f"Modbus row (`ModbusTcpLink` against `hil emulate-plc`, running beside it) take turns in blocks of 25 "
+        f"cycles; the subscribe row follows. Load average at the end: {load} on {os.cpu_count()} cores.",
         "",
         "| client | cycle median (ms) | cycle p99 (ms) | median share of a 10 ms PLC cycle |",
         "|---|---|---|---|",
@@ -180,10 +186,10 @@ def run(quick: bool = False) -> str:
     for name, t in rows:
         m50, p99 = _stats_ms(t)
         out.append(f"| {name} | {m50:.3f} | {p99:.3f} | {m50 / (PLC_CYCLE_S * 1e3) * 100:.1f} % |")
-    ratio = med["OpcUaLink, poll"] / med["ModbusTcpLink (same run)"]
+    ratio = med["OpcUaLink, poll"] / med["ModbusTcpLink (same run, in turns)"]
     verdict = "meets" if poll_ms <= TARGET_MEDIAN_MS else "misses"
     out += ["", f"The OPC UA poll cycle takes **{ratio:.2f}×** the Modbus TCP cycle measured in this run "
-            f"({poll_ms:.3f} ms against {med['ModbusTcpLink (same run)'] * 1e3:.3f} ms); it {verdict} the 2 ms "
+            f"({poll_ms:.3f} ms against {med['ModbusTcpLink (same run, in turns)'] * 1e3:.3f} ms); it {verdict} the 2 ms "
             f"target. The subscribe cycle takes {med['OpcUaLink, subscribe'] / med['OpcUaLink, poll']:.2f}× the "
             "poll cycle (one request instead of two)."]
     out += ["", "### Driving asyncua from a synchronous runner (the link's choice)", "",

@@ -198,7 +198,8 @@ class OpcUaLink(Link):
             raise LinkError(f"link {url!r}: login as {username!r} needs the password in the environment "
                             f"variable ${opcua.password_env} (opcua.password_env)")
         path = parts.path or "/"
-        endpoint = f"opc.tcp://{parts.hostname}:{port}{path}"
+        host = f"[{parts.hostname}]" if ":" in parts.hostname else parts.hostname  # IPv6 literal
+        endpoint = f"opc.tcp://{host}:{port}{path}"
         return cls(url, rig, endpoint=endpoint, opcua=opcua, username=username, password=password,
                    timeout_s=timeout_s)
 
