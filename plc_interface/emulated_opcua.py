@@ -16,6 +16,7 @@ exception 3.
 
 Security: the endpoints offered are chosen by `security` ("None", "Sign", "SignAndEncrypt";
 Basic256Sha256), with a self-signed server certificate made in `cert_dir` on first use. With
+`trust_dir` only the client certificates in that folder are accepted (otherwise any). With
 `users` given ({name: password}) anonymous sessions are refused and a wrong password gets
 BadUserAccessDenied.
 
@@ -55,9 +56,10 @@ def quiet_asyncua() -> None:
     """asyncua logs every connection and a few harmless warnings (no signing policy, revised
     session timeout); the link and the emulator report what matters in their own words."""
     levels = {"asyncua": logging.ERROR,
-              # a refused login or write is logged at ERROR with the service fault; the emulator
+              # a refused login, write or certificate is logged at ERROR with a traceback; the emulator
               # says it once in its own words (_PasswordUsers, the write guard)
-              "asyncua.server.uaprocessor": logging.CRITICAL, "asyncua.server.internal_session": logging.CRITICAL}
+              "asyncua.server.uaprocessor": logging.CRITICAL, "asyncua.server.internal_session": logging.CRITICAL,
+              "asyncuagds.validate": logging.CRITICAL}
     for name, level in levels.items():
         lg = logging.getLogger(name)
         if lg.level == logging.NOTSET:
@@ -98,7 +100,8 @@ class EmulatedOpcUaPLC:
     def __init__(self, rig: Rig, plant_factory: Callable[[], Any], *, host: str = "127.0.0.1", port: int = 0,
                  cycle_s: float | None = None, plant_fault_mask: int = 0,
                  security: Sequence[str] = ("None",), cert_dir: str | Path | None = None,
-                 users: Mapping[str, str] | None = None, clock: Callable[[], float] = time.monotonic):
+                 trust_dir: str | Path | None = None, users: Mapping[str, str] | None = None,
+                 clock: Callable[[], float] = time.monotonic):
         bad = [m for m in security if m not in SECURITY_MODES]
         if bad or not security:
             raise EmulatedPlcError(f"OPC UA security mode(s) {bad or '(none)'}: use {', '.join(SECURITY_MODES)}")
@@ -107,6 +110,9 @@ class EmulatedOpcUaPLC:
         self.cycle_s = cycle_s if cycle_s is not None else rig.plc.cycle_s
         self.security = tuple(security)
         self.cert_dir = Path(cert_dir) if cert_dir else None
+        self.trust_dir = Path(trust_dir) if trust_dir else None
+        if self.trust_dir is not None and not self.trust_dir.is_dir():
+            raise EmulatedPlcError(f"OPC UA trust folder {self.trust_dir}: not a folder")
         self.users = dict(users or {})
         self._plant_factory = plant_factory
         self._host = host
@@ -251,6 +257,8 @@ class EmulatedOpcUaPLC:
             server.set_identity_tokens([ua.UserNameIdentityToken])
         if any(m != "None" for m in self.security):
             await self._load_certificate(server)
+            if self.trust_dir is not None:
+                await self._trust_only(server)
         await self._build_nodes(server)
         return server
 
@@ -272,6 +280,30 @@ class EmulatedOpcUaPLC:
         await server.load_certificate(str(cert))
         await server.load_private_key(str(key))
         self.server_certificate = cert
+
+    async def _trust_only(self, server) -> None:
+        """Accept only client certificates found in trust_dir (DER or PEM files), as a PLC whose
+        certificate manager holds the bench's certificate."""
+        from asyncua.crypto.truststore import TrustStore
+        from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
+
+        if not any(p.suffix.lower() in (".der", ".pem") for p in self.trust_dir.iterdir()):
+            raise EmulatedPlcError(f"OPC UA trust folder {self.trust_dir}: no certificate (.der, .pem) in it; "
+                                   "put the bench's certificate there")
+        store = TrustStore([self.trust_dir], [])
+        await store.load()
+        options = CertificateValidatorOptions.TRUSTED_VALIDATION | CertificateValidatorOptions.PEER_CLIENT
+        check = CertificateValidator(options, store)
+
+        async def validate(cert, app_description):
+            try:
+                return await check(cert, app_description)
+            except Exception:
+                log.warning("refused an OPC UA client certificate (%s): not in %s", cert.subject.rfc4514_string(),
+                            self.trust_dir)
+                raise
+
+        server.set_certificate_validator(validate)
 
     async def _build_nodes(self, server) -> None:
         from asyncua import ua

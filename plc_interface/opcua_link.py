@@ -151,6 +151,7 @@ class OpcUaLink(Link):
         self._subscription = None
         self._lost: str | None = None
         self._wrote_since_heartbeat = False
+        self._cert_path = ""
         self.absent_extras: list[str] = []
 
     @property
@@ -309,6 +310,9 @@ class OpcUaLink(Link):
                 hint = f"check opcua.username and ${self.map.password_env}" if self.username else \
                     "the server wants a user name (opcua://USER@host or opcua.username)"
                 raise LoginRefused(f"{self.device}: {who} refused ({_status_name(exc.code)}); {hint}") from None
+            if exc.code == ua.StatusCodes.BadCertificateUntrusted:
+                raise LinkError(f"{self.device}: the server does not trust the bench's certificate "
+                                f"(BadCertificateUntrusted): trust {self._cert_path} on the PLC") from None
             raise LinkError(f"{self.device}: cannot connect: {_status_name(exc.code)}") from None
         except ua.UaError as exc:
             await _quiet_disconnect(client)
@@ -335,6 +339,7 @@ class OpcUaLink(Link):
                                                 {"commonName": "shovel-hil bench"})
             log.info("OPC UA client certificate %s (trust it on the PLC)", cert_p)
             cert, key = str(cert_p), str(key_p)
+        self._cert_path = cert
         for option, path in (("certificate", cert), ("private_key", key), ("server_certificate", m.server_certificate)):
             if path and not Path(path).is_file():
                 raise LinkError(f"{self.device}: opcua.{option} {path}: no such file")

@@ -193,16 +193,33 @@ def test_login_refused_with_a_wrong_password_and_accepted_with_the_right_one(fmu
         secured.stop()
 
 
-def test_sign_and_encrypt_with_basic256sha256(fmu_path, tmp_path, monkeypatch):
+def test_sign_and_encrypt_with_basic256sha256_and_a_trust_list(fmu_path, tmp_path, monkeypatch):
+    from asyncua.crypto.cert_gen import setup_self_signed_certificate
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))  # where the bench's certificate is made
-    secured = start_plc(fmu_path, security=["SignAndEncrypt"], cert_dir=tmp_path / "server")
+    trust = tmp_path / "trusted"
+    trust.mkdir()
+    asyncio.run(setup_self_signed_certificate(tmp_path / "other_key.pem", trust / "other.der", "urn:someone:else",
+                                              "localhost", [ExtendedKeyUsageOID.CLIENT_AUTH], {"commonName": "x"}))
+    secured = start_plc(fmu_path, security=["SignAndEncrypt"], cert_dir=tmp_path / "server", trust_dir=trust)
     try:
-        with open_link(f"{secured.url}?security=SignAndEncrypt", RIG) as link:
+        url = f"{secured.url}?security=SignAndEncrypt"
+        with pytest.raises(LinkError, match=r"does not trust the bench's certificate \(BadCertificateUntrusted\): "
+                                             r"trust .*client_cert.der on the PLC"):
+            open_link(url, RIG).open()
+    finally:
+        secured.stop()
+    bench_cert = tmp_path / "data" / "shovel-hil" / "opcua" / "client_cert.der"
+    assert bench_cert.is_file()
+    (trust / "bench.der").write_bytes(bench_cert.read_bytes())  # what a commissioning engineer does on the PLC
+    secured = start_plc(fmu_path, security=["SignAndEncrypt"], cert_dir=tmp_path / "server", trust_dir=trust)
+    try:
+        url = f"{secured.url}?security=SignAndEncrypt"
+        with open_link(url, RIG) as link:
             fb = run_until(link, Setpoints(0.0, 0.0, CTRL_ENABLE), lambda fb: fb.status_word & STATUS_READY)
             assert fb.fault_code == 0
-        assert (tmp_path / "data" / "shovel-hil" / "opcua" / "client_cert.der").is_file()
-        pinned = f"{secured.url}?security=SignAndEncrypt&server_cert={secured.server_certificate}"
-        with open_link(pinned, RIG) as link:
+        with open_link(f"{url}&server_cert={secured.server_certificate}", RIG) as link:  # pinned
             assert link.read().status_word & STATUS_READY
         with pytest.raises(LinkError, match=r"offers no endpoint with security None"):
             open_link(secured.url, RIG).open()

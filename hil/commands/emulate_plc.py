@@ -1,6 +1,6 @@
 """`hil emulate-plc [--port 5020] [--rig FILE] [--rtu /dev/ttyX] [--surface surface.json]
 [--start-y Y --start-z Z]`: serve the register map on 127.0.0.1 in front of the FMU plant.
-`hil emulate-plc --opcua [--port 4840] [--security None,SignAndEncrypt] [--user NAME]` serves
+`hil emulate-plc --opcua [--port 4840] [--security None,SignAndEncrypt] [--trust-dir DIR] [--user NAME]` serves
 the rig's [opcua] node map over OPC UA instead (the same PLC logic; docs/opcua.md).
 
 Prints the address it serves and runs until SIGINT or SIGTERM, then stops cleanly (plant
@@ -43,6 +43,8 @@ def register(sub) -> None:
     p.add_argument("--security", default="None", metavar="MODES",
                    help="OPC UA endpoints offered, comma-separated: None, Sign, SignAndEncrypt (default None)")
     p.add_argument("--cert-dir", metavar="DIR", help="OPC UA: where the server certificate is kept (made on first use)")
+    p.add_argument("--trust-dir", metavar="DIR", help="OPC UA: accept only the client certificates in DIR "
+                   "(default: any)")
     p.add_argument("--user", metavar="NAME", help="OPC UA: refuse anonymous sessions; this user's password is "
                    "read from $HIL_OPCUA_PASSWORD (opcua.password_env)")
     p.set_defaults(func=_run)
@@ -98,7 +100,7 @@ def _opcua_plc(args, rig, factory, cycle_s, fault_mask):
     return EmulatedOpcUaPLC(rig, factory, host=args.host, port=4840 if args.port is None else args.port,
                             cycle_s=cycle_s, plant_fault_mask=fault_mask,
                             security=[m.strip() for m in args.security.split(",") if m.strip()],
-                            cert_dir=args.cert_dir, users=users)
+                            cert_dir=args.cert_dir, trust_dir=args.trust_dir, users=users)
 
 
 def _run(args) -> int:
