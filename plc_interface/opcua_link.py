@@ -152,6 +152,7 @@ class OpcUaLink(Link):
         self._lost: str | None = None
         self._wrote_since_heartbeat = False
         self._cert_path = ""
+        self.publishing_interval_ms: float | None = None  # subscribe mode: as the server revised it
         self.absent_extras: list[str] = []
 
     @property
@@ -441,6 +442,11 @@ class OpcUaLink(Link):
 
         interval_ms = self.map.publishing_interval_s * 1000.0
         self._subscription = await self.client.create_subscription(interval_ms, Handler())
+        revised_ms = float(self._subscription.parameters.RequestedPublishingInterval)  # the server's answer
+        if revised_ms > interval_ms * 1.01:
+            log.warning("%s: the server publishes every %g ms, not the %g ms asked for "
+                        "(opcua.publishing_interval_s): feedback is up to that old", self.device, revised_ms, interval_ms)
+        self.publishing_interval_ms = revised_ms
         nodes = [self.client.get_node(n) for n in self._read_ids]
         handles = await self._subscription.subscribe_data_change(nodes, queuesize=1, sampling_interval=interval_ms)
         for node, h in zip(self._read, handles if isinstance(handles, list) else [handles]):

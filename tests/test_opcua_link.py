@@ -103,6 +103,8 @@ def test_setpoints_reach_the_plant_and_feedback_comes_back(plc, mode):
         assert plc.last_scan.hoist_output_mA == pytest.approx(8.0)
         assert 0 <= link._heartbeat - fb.heartbeat_echo <= 3  # echoed within a scan or two
         assert link.last_write_rtt_s > 0
+        if mode == "subscribe":
+            assert link.publishing_interval_ms == pytest.approx(RIG.opcua.publishing_interval_s * 1e3)
     # The link's stop() on exit: the range's zero and the stop bit.
     run_until_stopped = time.monotonic() + 3
     while plc.last_scan.state.value != "stopped":
