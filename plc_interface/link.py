@@ -144,12 +144,15 @@ def register_link(scheme: str):
     return deco
 
 
-def _load_builtin_links() -> None:
-    # Imported lazily so that `import plc_interface.link` needs none of pymodbus, can, fmpy.
+def _load_builtin_links(scheme: str | None = None) -> None:
+    # Imported lazily so that `import plc_interface.link` needs none of pymodbus, can, fmpy;
+    # asyncua (about 1 s to import) only when an opcua: URL is opened or the schemes are listed.
     import importlib
 
-    for mod in ("plc_interface.modbus_link", "plc_interface.canopen_link", "plc_interface.fmu_link",
-                "plc_interface.opcua_link"):
+    mods = ["plc_interface.modbus_link", "plc_interface.canopen_link", "plc_interface.fmu_link"]
+    if scheme in (None, "opcua"):
+        mods.append("plc_interface.opcua_link")
+    for mod in mods:
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:
@@ -164,9 +167,10 @@ def link_schemes() -> list[str]:
 
 def open_link(url: str, rig: Rig, **kwargs) -> Link:
     """Build (not yet open) the link for `url`. Unknown schemes raise LinkError listing the known ones."""
-    _load_builtin_links()
     scheme = urlsplit(url).scheme if "://" in url else url.split(":", 1)[0]
+    _load_builtin_links(scheme)
     cls = _REGISTRY.get(scheme)
     if cls is None:
+        _load_builtin_links()  # list every known scheme in the message
         raise LinkError(f"link {url!r}: unknown scheme {scheme!r}; known: {', '.join(sorted(_REGISTRY))}")
     return cls.from_url(url, rig, **kwargs)
