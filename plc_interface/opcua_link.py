@@ -50,9 +50,9 @@ from asyncua.crypto import security_policies
 
 from plc_interface.emulated_opcua import mA_to_setpoint, quiet_asyncua
 from plc_interface.link import (
-    CTRL_STOP,
     Feedback,
     Link,
+    LinkContext,
     LinkError,
     LinkLost,
     LinkTimeout,
@@ -132,9 +132,8 @@ class OpcUaLink(Link):
 
     def __init__(self, url: str, rig: Rig, *, endpoint: str, opcua: OpcUaMap, username: str,
                  password: str | None, timeout_s: float):
-        super().__init__()
+        super().__init__(rig)
         self.url = url
-        self.rig = rig
         self.map = opcua
         self.endpoint = endpoint
         self.username = username
@@ -161,18 +160,19 @@ class OpcUaLink(Link):
 
     # -- URL ------------------------------------------------------------------------------------
     @classmethod
-    def from_url(cls, url: str, rig: Rig, **_plan) -> OpcUaLink:
-        # Plan keywords (surface=, start_yz_m=) are for in-process plants; a PLC does not take them.
-        parts = urlsplit(url)
+    def from_url(cls, url: str, ctx: LinkContext) -> OpcUaLink:
+        # The context's plant fields (surface, start pose) are for in-process plants; a PLC has its own.
+        rig = ctx.rig
+        try:
+            parts = urlsplit(url)
+            port = parts.port or DEFAULT_PORT
+        except ValueError as exc:  # a port that is not a number, an unclosed "[" of an IPv6 host
+            raise LinkError(f"link {url!r}: not a valid URL ({exc})") from None
         if not parts.hostname:
             raise LinkError(f"link {url!r}: no host (opcua://HOST:4840)")
         if parts.password is not None:
             raise LinkError(f"link {url!r}: no password in the URL (it is recorded with the run); "
                             f"put it in the environment variable ${rig.opcua.password_env}")
-        try:
-            port = parts.port or DEFAULT_PORT
-        except ValueError:
-            raise LinkError(f"link {url!r}: bad port") from None
         q = dict(parse_qsl(parts.query, keep_blank_values=True))
         timeout_text = q.pop("timeout", rig.plc.timeout_s)
         try:
@@ -264,6 +264,7 @@ class OpcUaLink(Link):
             return
         self._start_loop()
         self._lost = None
+        self.notices, self.absent_extras = [], []  # what this open finds
         try:
             self._run(self._connect(), "connecting", timeout_s=self.timeout_s + 10.0)
             self._run(self._resolve(), "resolving the node map", timeout_s=self.timeout_s + 5.0)
@@ -391,8 +392,9 @@ class OpcUaLink(Link):
                                 "not a number (Boolean, integer, Float or Double)")
             nodes[key] = _Node(key, ref, nodeid, vtype)
         if self.absent_extras:
-            log.warning("%s: extra feedback %s not served; left out of this run", self.device,
-                        ", ".join(self.absent_extras))
+            self.notices.append(f"{self.device}: extra feedback {', '.join(self.absent_extras)} not served "
+                                "(opcua.extra_feedback); reading the core nodes only")
+            log.warning("%s", self.notices[-1])
         self._write = [nodes[k] for k in WRITE_NODES]
         self._read = [nodes[k] for k in READ_NODES] + [nodes[k] for k in m.extra_feedback if k in nodes]
         self._read_ids = [n.nodeid for n in self._read]
@@ -536,11 +538,6 @@ class OpcUaLink(Link):
         words = {k: int(num(k)) if math.isfinite(num(k)) else 0 for k in READ_WORDS}
         extra = {n.key: num(n.key) for n in self._read[len(READ_NODES):]}
         return Feedback(**measured, **words, extra=extra)
-
-    def stop(self) -> None:
-        """Zero the setpoints (the range's zero: 4 mA with 4-20 mA) and set the stop bit."""
-        z = self.rig.signal.zero_mA
-        self.write(Setpoints(z, z, CTRL_STOP))
 
 
 _WRITE_HINTS = {

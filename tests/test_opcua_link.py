@@ -46,6 +46,7 @@ from plc_interface.regmap import SetpointOutOfRange
 RIG = load_rig()
 RUN = CTRL_ENABLE | CTRL_RUN
 NS = RIG.opcua.namespace_uri
+HOIST_FS_RPM = RIG.signal.hoist_full_scale_rpm
 
 
 def start_plc(fmu_path, rig=RIG, **kw):
@@ -96,9 +97,9 @@ def test_link_check_reads_the_emulated_plc_over_opcua(plc, capsys):
 @pytest.mark.parametrize("mode", ["poll", "subscribe"])
 def test_setpoints_reach_the_plant_and_feedback_comes_back(plc, mode):
     with open_link(f"{plc.url}?mode={mode}", RIG) as link:
-        target = 8.0 / 20.0 * 1460.0
+        target = 8.0 / 20.0 * HOIST_FS_RPM
         fb = run_until(link, Setpoints(8.0, 4.0, RUN), lambda fb: abs(fb.hoist_speed_rpm - target) < 0.02 * target
-                       and fb.crowd_speed_rpm > 0.9 * 4.0 / 20.0 * 1430.0)
+                       and fb.crowd_speed_rpm > 0.9 * 4.0 / 20.0 * RIG.signal.crowd_full_scale_rpm)
         assert fb.status_word == STATUS_READY | STATUS_RUNNING and fb.fault_code == 0
         assert plc.last_scan.hoist_output_mA == pytest.approx(8.0)
         assert 0 <= link._heartbeat - fb.heartbeat_echo <= 3  # echoed within a scan or two
@@ -249,7 +250,7 @@ def test_a_plain_asyncua_client_reads_and_writes_the_emulated_plc(plc):
                      ua.Variant(RUN, ua.VariantType.UInt16), ua.Variant(k + 1, ua.VariantType.UInt16)])
                 status, speed, echo = await c.read_values(
                     [node["status_word"], node["hoist_speed_rpm"], node["heartbeat_echo"]])
-                if status & STATUS_RUNNING and speed > 0.9 * 730.0:
+                if status & STATUS_RUNNING and speed > 0.9 * HOIST_FS_RPM / 2:
                     break
                 await asyncio.sleep(0.01)
             await c.write_values([node["control_word"]], [ua.Variant(0, ua.VariantType.UInt16)])
@@ -257,7 +258,7 @@ def test_a_plain_asyncua_client_reads_and_writes_the_emulated_plc(plc):
 
     names, status, speed, echo, k = asyncio.run(peer())
     assert {"hoist_setpoint", "control_word", "heartbeat", "hoist_speed_rpm", "status_word", "teeth_y_m"} <= names
-    assert status & STATUS_RUNNING and speed > 0.9 * 730.0  # 10 mA of 20 -> half the hoist's 1460 rpm
+    assert status & STATUS_RUNNING and speed > 0.9 * HOIST_FS_RPM / 2  # 10 mA of 20 -> half the hoist's full scale
     assert 0 <= k + 1 - echo <= 3
 
 
@@ -304,7 +305,7 @@ class MinimalPlc:
                                     for k in ("hoist_sp", "crowd_sp", "cw", "hb")]
                 self.written.append((hsp, csp, cw, hb))
                 counter += 1
-                for name, value in (("hoist_v", hsp / 27648 * 1460.0), ("crowd_v", csp / 27648 * 1430.0),
+                for name, value in (("hoist_v", hsp / 27648 * 1460.0), ("crowd_v", csp / 27648 * 1430.0),  # its own scaling
                                     ("status", STATUS_READY | (STATUS_RUNNING if cw & CTRL_RUN else 0)),
                                     ("hb_echo", hb), ("counter", counter)):
                     await server.write_attribute_value(n[name].nodeid, ua.DataValue(ua.Variant(value, types[name])))
