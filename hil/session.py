@@ -93,7 +93,7 @@ def _plan_json_context(path: Path):
 
     try:
         doc = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:
         raise ScenarioError(f"{path}: cannot read plan: {exc}") from None
     if "plans" in doc:
         doc = next((e for e in doc["plans"] if e.get("method") == doc.get("exported")), doc["plans"][0])
@@ -170,8 +170,13 @@ def run_metadata(scenario: Scenario, link_url: str, planned: Planned, fmu_path: 
 
 
 def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | None = None,
-                progress: bool = True, planned: Planned | None = None) -> SessionResult:
-    """Run `scenario` and write everything to `out_dir`; `planned` skips planning."""
+                progress: bool = True, planned: Planned | None = None,
+                plant_fmu: Path | None = None, live=None, plotly_js: str = "directory") -> SessionResult:
+    """Run `scenario` and write everything to `out_dir`; `planned` skips planning. `plant_fmu`:
+    the FMU behind the link when the caller knows it (the demo's emulated PLC runs it), recorded
+    as `fmu_sha256`; an `fmu:` link records the FMU it loads. `live`: a `logs.live.LiveView`
+    that streams every recorded message to Foxglove as the run goes. `plotly_js`: where the
+    interactive report finds plotly (a campaign shares one copy among its cases)."""
     from logs.compare import compare_run
     from logs.reader import read_recording
     from logs.recorder import Recorder, profile_csv
@@ -189,15 +194,16 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
     if planned.start_yz_m is not None:
         kwargs.setdefault("start_yz_m", planned.start_yz_m)
     kwargs.setdefault("cycle_s", scenario.cycle_s)  # an in-process plant steps at the runner's cycle
-    fmu_path = None
+    fmu_path = plant_fmu
     if scenario.link.startswith("fmu"):
         from fmu.plant import ensure_fmu
 
-        fmu_path = ensure_fmu()
+        named = scenario.link.split(":", 1)[1].removeprefix("//")  # fmu:PATH runs that FMU
+        fmu_path = Path(named) if named else ensure_fmu()
     link = open_link(scenario.link, rig, **kwargs)
     recording = out / "run.mcap"
     meta = run_metadata(scenario, scenario.link, planned, fmu_path)
-    with Recorder(recording, meta) as rec:
+    with Recorder(recording, meta, live=live) as rec:
         rec.attach("rig.toml", rig.to_toml().encode(), "application/toml")
         rec.attach("scenario.toml", scenario.text.encode(), "application/toml")
         if plan_json is not None:
@@ -224,7 +230,7 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
             link.close()
     recorded = read_recording(recording)
     comparison = compare_run(recorded, scenario.limits)
-    report: dict = dict(write_report(recorded, comparison, out))
+    report: dict = dict(write_report(recorded, comparison, out, plotly_js=plotly_js))
     report["comparison"] = comparison
     passed = comparison.passed if result.outcome == FINISHED else None
     return SessionResult(result, out, recording, plan_json, report, passed)

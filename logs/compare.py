@@ -38,9 +38,10 @@ class Metric:
     name: str
     value: float | None
     unit: str
-    limit: float | None = None  # upper bound (every limit here bounds from above)
+    limit: float | None = None  # upper bound, or the required value when `bound` is "equal"
     passed: bool | None = None  # None: no limit, or the recording lacks the data
     note: str = ""
+    bound: str = "max"  # "max": value <= limit; "equal": value must be the limit (a yes/no check)
 
     @property
     def checked(self) -> bool:
@@ -51,6 +52,11 @@ class Metric:
         if self.limit is None:
             return "-"
         return {True: "PASS", False: "FAIL", None: "N/A"}[self.passed]
+
+    def limit_text(self) -> str:
+        if self.limit is None:
+            return ""
+        return f"{'=' if self.bound == 'equal' else '≤'} {self.limit:g}"
 
     def value_text(self) -> str:
         if self.value is None or (isinstance(self.value, float) and not math.isfinite(self.value)):
@@ -90,8 +96,8 @@ class RunComparison:
             "truncated": self.truncated,
             "notes": list(self.notes),
             "metrics": [
-                {"name": m.name, "value": _finite(m.value), "unit": m.unit, "limit": m.limit, "status": m.status,
-                 "passed": m.passed, "note": m.note}
+                {"name": m.name, "value": _finite(m.value), "unit": m.unit, "limit": m.limit, "bound": m.bound,
+                 "status": m.status, "passed": m.passed, "note": m.note}
                 for m in self.metrics
             ],
         }
@@ -119,13 +125,19 @@ def align(t_plan: np.ndarray, y_plan: np.ndarray, t_act: np.ndarray, y_act: np.n
     linearly interpolated onto them. Non-finite samples are dropped."""
     t_plan, y_plan = np.asarray(t_plan, float), np.asarray(y_plan, float)
     t_act, y_act = np.asarray(t_act, float), np.asarray(y_act, float)
+    # Copies only where needed: on an hour at 1 kHz each copy is 29 MB.
     ok_p = np.isfinite(t_plan) & np.isfinite(y_plan)
-    t_plan, y_plan = t_plan[ok_p], y_plan[ok_p]
+    if not ok_p.all():
+        t_plan, y_plan = t_plan[ok_p], y_plan[ok_p]
+    del ok_p
     if len(t_plan) < 2:
         return np.empty(0), np.empty(0), np.empty(0)
-    order = np.argsort(t_plan, kind="stable")
-    t_plan, y_plan = t_plan[order], y_plan[order]
+    if np.any(t_plan[1:] < t_plan[:-1]):
+        order = np.argsort(t_plan, kind="stable")
+        t_plan, y_plan = t_plan[order], y_plan[order]
     ok = np.isfinite(t_act) & np.isfinite(y_act) & (t_act >= t_plan[0]) & (t_act <= t_plan[-1])
+    if ok.all():
+        return t_act, np.interp(t_act, t_plan, y_plan), y_act
     t = t_act[ok]
     return t, np.interp(t, t_plan, y_plan), y_act[ok]
 
@@ -144,6 +156,11 @@ def r_squared(planned: np.ndarray, actual: np.ndarray) -> float:
     return 1.0 - float(np.sum((actual - planned) ** 2)) / ss_tot
 
 
+# Share of the actual's variance the best shifted plan must explain for its shift to count as
+# a lag (a correlation of 0.71); below it the lag is not measured (N/A), not guessed.
+MIN_LAG_FIT_R2 = 0.5
+
+
 def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: float = 2.0) -> float:
     """Delay of `actual` behind `planned` (s, positive = actual later) by cross-correlation,
     searched within ±max_lag_s (at most a quarter of the run)
@@ -153,7 +170,9 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     the largest lag at both ends and slid over the actual one (zero padding would bias the peak
     towards zero lag for signals that do not start and end at zero, such as forces); the
     correlation at each lag gives the residual of the best fit actual ≈ gain·planned + offset,
-    and the lag with the smallest residual wins (robust to a gain error of the drive)."""
+    and the lag with the smallest residual wins (robust to a gain error of the drive).
+    NaN (not measured) when the best lag lies on the window's edge or the shifted plan explains
+    less than MIN_LAG_FIT_R2 of the actual's variance."""
     if len(t) < 8:
         return math.nan
     dt = float(np.median(np.diff(t)))
@@ -170,19 +189,27 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     if m < 4 or norm_p == 0.0:
         return math.nan
     # Σ a[j+i]·core[i] for j = 0..2k (lag j - k); the mean of a cancels because Σcore = 0.
-    num = sps.correlate(a, core, mode="valid", method="auto")
-    c1 = np.concatenate([[0.0], np.cumsum(a)])
-    c2 = np.concatenate([[0.0], np.cumsum(a * a)])
-    j = np.arange(2 * k + 1)
-    s1 = c1[j + m] - c1[j]
-    s2 = c2[j + m] - c2[j]
+    num = _sliding_dot(a, core)
+    # Σ a and Σ a² over each window a[j : j+m], j = 0..2k: the first window's sum, then what
+    # enters and leaves as it slides (O(k) memory instead of two cumulative sums of the run).
+    lags = 2 * k + 1
+    enter, leave = a[m : m + lags - 1], a[: lags - 1]
+    s1 = np.concatenate([[a[:m].sum()], enter - leave]).cumsum()
+    s2 = np.concatenate([[np.dot(a[:m], a[:m])], enter * enter - leave * leave]).cumsum()
     # Residual of the best affine fit a ≈ g·core + b over each window, with g > 0. Its noise
     # part is the same at every lag; maximising the Pearson r instead would favour windows
     # that hold more signal variance.
     resid = (s2 - s1 * s1 / m) - num * num / (norm_p * norm_p)
     score = np.where(num > 0, -resid, -np.inf)
     i = int(np.argmax(score))
-    if not np.isfinite(score[i]):
+    if not np.isfinite(score[i]) or i in (0, len(score) - 1):
+        # Best at the edge of the search window: no peak was found inside it (a signal that
+        # barely moves, or a delay beyond the window). That is no measurement, not a lag.
+        return math.nan
+    ss_tot = s2[i] - s1[i] * s1[i] / m
+    if not ss_tot > 0 or num[i] * num[i] / (norm_p * norm_p * ss_tot) < MIN_LAG_FIT_R2:
+        # The shifted plan explains too little of the actual (noise around a still signal):
+        # the peak is the noise's, not a delay.
         return math.nan
     frac = 0.0
     if 0 < i < len(score) - 1 and np.isfinite(score[i - 1]) and np.isfinite(score[i + 1]):
@@ -191,6 +218,23 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
         if den < 0:
             frac = 0.5 * (y0 - y2) / den
     return float((i - k + frac) * dt)
+
+
+CORRELATE_BLOCK = 1 << 16
+
+
+def _sliding_dot(a: np.ndarray, core: np.ndarray) -> np.ndarray:
+    """Σ_i a[j+i]·core[i] for j = 0 .. len(a) - len(core): the "valid" correlation, computed over
+    blocks of `core` so that an hour at 1 kHz does not need FFTs the length of the run (the
+    block sums are the same sum, regrouped)."""
+    lags = len(a) - len(core) + 1
+    if len(core) <= 4 * CORRELATE_BLOCK:
+        return sps.correlate(a, core, mode="valid", method="auto")
+    num = np.zeros(lags)
+    for b0 in range(0, len(core), CORRELATE_BLOCK):
+        block = core[b0 : b0 + CORRELATE_BLOCK]
+        num += sps.correlate(a[b0 : b0 + len(block) + lags - 1], block, mode="valid", method="fft")
+    return num
 
 
 @dataclass(frozen=True)
@@ -247,7 +291,7 @@ def nominal_volume_m3(rec: Recording) -> float | None:
         if name.endswith(".toml"):
             try:
                 v = _float(tomllib.loads(data.decode()).get("limits", {}).get("V_n_m3"))
-            except (tomllib.TOMLDecodeError, UnicodeDecodeError, AttributeError):
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError, AttributeError, RecursionError):
                 continue
             if v:
                 return v
@@ -450,7 +494,11 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
         metrics.append(_check(f"{sig}.rmse_pct", st.rmse_pct, "%", limits.speed_rmse_pct_max if speed else limits.force_rmse_pct_max,
                               "RMSE in % of the planned peak"))
         metrics.append(_check(f"{sig}.max_error", st.max_error, unit, None))
-        lag_note = f"{st.lag_s / cyc:.2f} cycles of {cyc * 1e3:g} ms" if cyc and math.isfinite(st.lag_s) else ""
+        if math.isfinite(st.lag_s):
+            lag_note = f"{st.lag_s / cyc:.2f} cycles of {cyc * 1e3:g} ms" if cyc else ""
+        else:
+            lag_note = (f"no correlation peak within ±{min(max_lag_s, st.samples * (cyc or 0) / 4):.3g} s "
+                        "(the signal barely moves, or the delay is beyond the window)") if st.samples else ""
         metrics.append(_check(f"{sig}.lag_s", st.lag_s, "s", limits.speed_lag_s_max if speed else None, lag_note, absolute=True))
         metrics.append(_check(f"{sig}.r2", st.r2, "", None))
 
@@ -506,9 +554,13 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
     kinds = sorted({str(e.get("kind")) for e in rec.events if e.get("level") == "error"})
     metrics.append(_check("events.errors", float(n_err), "events", limits.error_events_max, ", ".join(kinds)))
     # A run cut off by a crash did not do what it was asked, whatever its partial metrics say.
-    metrics.append(Metric("recording.complete", 0.0 if rec.truncated else 1.0, "", 1.0, not rec.truncated,
-                          rec.cut_reason if rec.truncated else ""))
-    if rec.truncated:
+    # A damaged file (a chunk failed its CRC) lost data in the middle: its metrics are not the run's.
+    intact = not rec.truncated and not rec.damage
+    why = "; ".join(x for x in (rec.cut_reason if rec.truncated else "", rec.damage_line()) if x)
+    metrics.append(Metric("recording.complete", 1.0 if intact else 0.0, "", 1.0, intact,
+                          why or "1 = the recording ends with its summary and footer, every CRC holds",
+                          bound="equal"))
+    if not intact:
         notes.append(rec.status_line())
     if not fb:
         notes.append("no /feedback messages: nothing to compare")
@@ -536,7 +588,7 @@ def _attached_rig(rec: Recording) -> dict:
         if name.endswith(".toml") and name.startswith("rig"):
             try:
                 return tomllib.loads(data.decode())
-            except (tomllib.TOMLDecodeError, UnicodeDecodeError):
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError):
                 return {}
     return {}
 
@@ -577,6 +629,6 @@ def summarise_runs(recs: list[Recording]) -> list[RunSummary]:
                 t, p, a = align(ref["t_s"], ref[name], fb["t_s"], fb[name])
                 rm[name] = rmse(p, a)
         out.append(RunSummary(rec.label, _meta_float(rec, "J"), j_act, vol, ff, t_f,
-                              e_a / J_PER_KWH / vol if e_a is not None and vol else None, rm, rec.truncated,
+                              e_a / J_PER_KWH / vol if e_a is not None and vol else None, rm, not rec.intact,
                               rec.metadata.get("plant_set", "")))
     return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -13,6 +14,7 @@ from logs.compare import align, compare_run, lag_s, r_squared, rmse, signal_stat
 from logs.junit import write_junit
 from logs.limits import Comparison
 from logs.reader import read_recording
+from logs.report import run_span_s
 from logs.synthetic import Response, record_synthetic_run, synthetic_profile
 
 LIMITS = Comparison(speed_rmse_pct_max=5.0, force_rmse_pct_max=8.0, speed_lag_s_max=0.3, fill_factor_error_max=0.05,
@@ -37,6 +39,25 @@ def test_lag_finds_a_known_delay_with_gain_offset_and_noise():
     # Actual ahead of the plan gives a negative lag.
     assert lag_s(t, planned, np.interp(t + 0.2, t, planned)) == pytest.approx(-0.2, abs=1e-3)
     assert math.isnan(lag_s(t, np.full_like(t, 3.0), planned))  # a flat plan has no lag
+
+
+def test_a_lag_at_the_edge_of_the_search_window_is_no_measurement():
+    t = np.arange(0.0, 12.0, 0.01)
+    planned = 1200 * np.sin(np.pi * t / 12) ** 2
+    # A delay beyond the ±1 s window: the best score sits on the window's edge.
+    late = np.interp(t - 1.6, t, planned, left=0.0)
+    assert math.isnan(lag_s(t, planned, late, max_lag_s=1.0))
+    assert lag_s(t, planned, late, max_lag_s=2.0) == pytest.approx(1.6, abs=0.01)  # inside a wider one
+
+
+def test_a_signal_that_barely_moves_reports_lag_not_evaluated_not_failed(tmp_path):
+    """A run whose crowd hardly moved (cut off early, say): its lag is N/A, not a FAIL at the
+    window's edge."""
+    rec = _run(tmp_path, "still", speed_gain=0.0, speed_noise_rpm=2.0)
+    for sig in ("hoist_speed", "crowd_speed"):
+        lag = compare_run(rec, LIMITS)[f"{sig}.lag_s"]
+        assert lag.passed is None and lag.status == "N/A", lag
+        assert "no correlation peak" in lag.note
 
 
 def test_rmse_r2_and_alignment_on_the_run_clock():
@@ -128,7 +149,8 @@ def test_missing_data_is_not_evaluated_rather_than_passed(tmp_path, good):
 
 def test_junit_xml_names_the_failures(tmp_path, good):
     bad = _run(tmp_path, "bad", speed_gain=0.8, late_cycles=(10, 50, 90))
-    path = write_junit([compare_run(good, LIMITS), compare_run(bad, LIMITS)], tmp_path / "junit.xml")
+    path = write_junit([compare_run(good, LIMITS), compare_run(bad, LIMITS)], tmp_path / "junit.xml",
+                       [run_span_s(good), run_span_s(bad)])
     root = ET.parse(path).getroot()
     assert root.tag == "testsuites" and root.get("failures") == "3" and root.get("tests") == "24"
     suites = root.findall("testsuite")
@@ -136,9 +158,66 @@ def test_junit_xml_names_the_failures(tmp_path, good):
     failed = {c.get("name") for c in suites[1].findall("testcase") if c.find("failure") is not None}
     assert failed == {"hoist_speed.rmse_pct", "crowd_speed.rmse_pct", "timing.overruns_pct"}
     msg = suites[1].find("testcase[@name='timing.overruns_pct']/failure").get("message")
-    assert "limit 0.5" in msg
-    props = {p.get("name") for p in suites[0].find("properties")}
-    assert "hoist_speed.rmse" in props  # unlimited metrics travel as properties
+    assert "limit ≤ 0.5" in msg
+    props = {p.get("name"): p.get("value") for p in suites[0].find("properties")}
+    assert "hoist_speed.rmse.value" in props  # unlimited metrics travel as properties
+    assert props["timing.overruns_pct.limit"] == "≤ 0.5" and props["timing.overruns_pct.status"] == "PASS"
+    # A passing case says what it measured, not only "passed".
+    ok = suites[0].find("testcase[@name='timing.overruns_pct']")
+    assert ok.find("failure") is None and "timing.overruns_pct = " in ok.find("system-out").text
+    assert "limit ≤ 0.5: PASS" in ok.find("system-out").text
+    assert float(ok.get("time")) > 0  # the recorded span the case judged
+    assert junit10_problems(ET.parse(path)) == []
+
+
+# The Jenkins junit-10 schema (xunit-plugin), as rules: allowed attributes (required ones first
+# in each tuple's first set), allowed children. Written from the schema's text.
+_JUNIT10 = {
+    "testsuites": ({"name", "time", "tests", "failures", "errors"}, set(), {"testsuite"}),
+    "testsuite": ({"name", "tests", "failures", "errors", "group", "time", "skipped", "timestamp", "hostname", "id",
+                   "package", "file", "log", "url"}, {"name", "tests", "failures", "errors"},
+                  {"testsuite", "properties", "testcase", "system-out", "system-err"}),
+    "properties": (set(), set(), {"property"}),
+    "property": ({"name", "value"}, {"name", "value"}, set()),
+    "testcase": ({"name", "time", "classname", "group"}, {"name"},
+                 {"skipped", "error", "failure", "system-out", "system-err", "rerunFailure", "rerunError",
+                  "flakyFailure", "flakyError"}),
+    "failure": ({"type", "message"}, set(), set()),
+    "error": ({"type", "message"}, set(), set()),
+    "skipped": ({"type", "message"}, set(), set()),
+    "system-out": (set(), set(), set()),
+    "system-err": (set(), set(), set()),
+}
+_SUREFIRE_TIME = re.compile(r"^(([0-9]{0,3},)*[0-9]{3}|[0-9]{0,3})*(\.[0-9]*)?$")
+
+
+def junit10_problems(tree: ET.ElementTree) -> list[str]:
+    problems = []
+
+    def walk(el, parent_children):
+        if el.tag not in _JUNIT10 or (parent_children is not None and el.tag not in parent_children):
+            problems.append(f"<{el.tag}> not allowed here")
+            return
+        allowed, required, children = _JUNIT10[el.tag]
+        problems.extend(f"<{el.tag}> has no attribute {a!r}" for a in sorted(set(el.attrib) - allowed))
+        problems.extend(f"<{el.tag}> lacks {a!r}" for a in sorted(required - set(el.attrib)))
+        if el.tag in ("testsuites", "testsuite") and "time" in el.attrib and not _SUREFIRE_TIME.match(el.get("time")):
+            problems.append(f"<{el.tag}> time {el.get('time')!r}")
+        for child in el:
+            walk(child, children)
+
+    root = tree.getroot()
+    if root.tag != "testsuites":
+        problems.append(f"root is <{root.tag}>")
+    walk(root, None)
+    return problems
+
+
+def test_the_junit10_check_finds_what_the_schema_forbids():
+    root = ET.fromstring('<testsuites skipped="1"><testsuite name="a" tests="1" failures="0">'
+                         '<testcase name="x"><properties/></testcase></testsuite></testsuites>')
+    assert junit10_problems(ET.ElementTree(root)) == [
+        "<testsuites> has no attribute 'skipped'", "<testsuite> lacks 'errors'", "<properties> not allowed here"]
 
 
 def test_summary_of_several_runs_against_the_first(tmp_path, good):
@@ -219,3 +298,22 @@ def test_objective_of_an_actual_run_by_eq_17_with_the_rig_bounds():
     expected = 0.4 * (13.2 - 8) / 8 + 0.3 * abs(1 - 0.1452 / 0.16) / 2 + 0.3 * 0.1061 / 0.03
     assert J == pytest.approx(expected)
     assert objective_J(13.2, 0.1452, E_J, {}) is None  # no rig attached: not computable
+
+
+def test_lag_of_a_long_run_is_found_by_the_blockwise_correlation():
+    # 320 000 samples: the correlation runs over blocks of the plan (bounded memory for an
+    # hour at 1 kHz); the blocks must add up to the same correlation and the same lag.
+    from logs.compare import CORRELATE_BLOCK, _sliding_dot, lag_s
+
+    rng = np.random.default_rng(5)
+    n, dt, delay = 320_000, 0.001, 7
+    t = np.arange(n) * dt
+    planned = np.sin(2 * np.pi * t / 40.0) + 0.3 * np.sin(2 * np.pi * t / 3.1)
+    actual = np.concatenate([np.full(delay, planned[0]), planned[:-delay]]) + rng.normal(0, 0.01, n)
+    core = planned[2000 : n - 2000] - planned[2000 : n - 2000].mean()
+    assert len(core) > 4 * CORRELATE_BLOCK
+    import scipy.signal as sps
+
+    np.testing.assert_allclose(_sliding_dot(actual, core), sps.correlate(actual, core, mode="valid"), rtol=1e-9,
+                               atol=1e-6)
+    assert lag_s(t, planned, actual) == pytest.approx(delay * dt, abs=0.2 * dt)

@@ -1,7 +1,12 @@
 """`hil emulate-plc [--port 5020] [--rig FILE] [--rtu /dev/ttyX] [--surface surface.json]
-[--start-y Y --start-z Z]`: serve the register map on 127.0.0.1 in front of the FMU plant.
-`hil emulate-plc --opcua [--port 4840] [--security None,SignAndEncrypt] [--trust-dir DIR] [--user NAME]` serves
-the rig's [opcua] node map over OPC UA instead (the same PLC logic; docs/opcua.md).
+[--start-y Y --start-z Z] [--host ADDR --allow NET ...]`: serve the register map on 127.0.0.1 in
+front of the FMU plant.
+`hil emulate-plc --opcua [--port 4840] [--security None,SignAndEncrypt] [--trust-dir DIR] [--user NAME]`
+serves the rig's [opcua] node map over OPC UA instead (the same PLC logic; docs/opcua.md).
+
+Another --host needs --allow (the client addresses or networks that may connect) and prints a
+warning: Modbus has no authentication (docs/security.md). One client controls at a time unless
+--shared-control; --max-connections and --idle-timeout bound what clients can hold open.
 
 Prints the address it serves and runs until SIGINT or SIGTERM, then stops cleanly (plant
 closed, port released). The plan's surface and start pose come from `--surface`/`--start-y/-z`
@@ -28,7 +33,15 @@ class EmulateArgsError(UserError, ValueError):
 def register(sub) -> None:
     p = sub.add_parser("emulate-plc", help="serve the register map over Modbus TCP (and RTU) in front of the FMU plant")
     p.add_argument("--port", type=int, help="TCP port on 127.0.0.1 (default 5020, with --opcua 4840; 0 = a free port)")
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; any other needs --allow)")
+    p.add_argument("--allow", metavar="NET", action="append", default=None,
+                   help="client address or network allowed to connect, e.g. 10.0.3.7 or 10.0.3.0/24 "
+                        "(repeatable; default: anyone who reaches a loopback port)")
+    p.add_argument("--max-connections", type=int, default=4, help="clients connected at once (default 4)")
+    p.add_argument("--idle-timeout", type=float, default=60.0, metavar="S",
+                   help="close a connection silent for S seconds (default 60)")
+    p.add_argument("--shared-control", action="store_true",
+                   help="let every client write (default: the first writer controls, others read only)")
     p.add_argument("--rig", metavar="FILE", help="rig file (default: the embedded rig)")
     p.add_argument("--rtu", metavar="TTY", help="also serve Modbus RTU on this serial port or pty")
     p.add_argument("--baud", type=int, default=19200, help="RTU baud rate (default 19200)")
@@ -55,8 +68,8 @@ def _read_json(path: str, what: str) -> dict:
         return json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise EmulateArgsError(f"{what} {path}: not found") from None
-    except (OSError, ValueError) as exc:
-        raise EmulateArgsError(f"{what} {path}: cannot read: {exc}") from None
+    except (OSError, ValueError, RecursionError) as exc:
+        raise EmulateArgsError(f"{what} {path}: cannot read: {exc or 'nested too deeply'}") from None
 
 
 def plan_inputs(args):
@@ -88,22 +101,30 @@ def _opcua_plc(args, rig, factory, cycle_s, fault_mask):
     import os
 
     from plc_interface.emulated_opcua import EmulatedOpcUaPLC
+    from plc_interface.emulated_plc import is_loopback
 
     if args.rtu:
         raise EmulateArgsError("--rtu is Modbus RTU: it does not go with --opcua")
+    if args.allow or args.shared_control:
+        raise EmulateArgsError("--allow and --shared-control are Modbus options; OPC UA uses --user and --security")
     users = None
     if args.user:
         password = os.environ.get(rig.opcua.password_env)
         if not password:
             raise EmulateArgsError(f"--user {args.user}: put the password in ${rig.opcua.password_env}")
         users = {args.user: password}
+    security = [m.strip() for m in args.security.split(",") if m.strip()]
+    if not is_loopback(args.host) and (users is None or "None" in security):
+        print(f"WARNING: serving OPC UA on {args.host} with {'no login' if users is None else 'an unencrypted endpoint'}: "
+              "anyone who reaches it can move the plant; give --user and --security SignAndEncrypt "
+              "(docs/opcua.md, docs/security.md).", file=sys.stderr, flush=True)
     return EmulatedOpcUaPLC(rig, factory, host=args.host, port=4840 if args.port is None else args.port,
-                            cycle_s=cycle_s, plant_fault_mask=fault_mask,
-                            security=[m.strip() for m in args.security.split(",") if m.strip()],
+                            cycle_s=cycle_s, plant_fault_mask=fault_mask, security=security,
                             cert_dir=args.cert_dir, trust_dir=args.trust_dir, users=users)
 
 
 def _run(args) -> int:
+    from plc_interface.emulated_plc import EmulatedPLC, is_loopback
     from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
 
     rig = load_rig(args.rig)
@@ -113,11 +134,16 @@ def _run(args) -> int:
     if args.opcua:
         plc = _opcua_plc(args, rig, factory, cycle_s, fmu_fault_mask())
     else:
-        from plc_interface.emulated_plc import EmulatedPLC
-
         plc = EmulatedPLC(rig, factory, host=args.host, port=5020 if args.port is None else args.port,
                           rtu_port=args.rtu, rtu_baudrate=args.baud, rtu_parity=args.parity, cycle_s=cycle_s,
-                          plant_fault_mask=fmu_fault_mask())
+                          plant_fault_mask=fmu_fault_mask(), allow=args.allow,
+                          max_connections=args.max_connections, idle_timeout_s=args.idle_timeout,
+                          shared_control=args.shared_control)
+    if not args.opcua and not is_loopback(args.host):
+        print(f"WARNING: serving an unauthenticated Modbus server on {args.host}; clients allowed: "
+              f"{', '.join(map(str, plc.allow))}. Anyone who can reach it from those addresses can "
+              "move the plant: keep the bench on its own network segment (docs/security.md).",
+              file=sys.stderr, flush=True)
     done = threading.Event()
 
     def on_signal(signum, _frame):
