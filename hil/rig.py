@@ -36,6 +36,7 @@ from planner.params import (
     Structure,
     SurfaceParams,
 )
+from plc_interface.opcua_map import OpcUaMap
 from plc_interface.registers import Plc, RegisterMap
 
 DEFAULT_NAME = "default_rig.toml"
@@ -59,6 +60,7 @@ class Rig(Section):
     signal: Signal
     plc: Plc
     registers: RegisterMap
+    opcua: OpcUaMap
     fmu: FmuParams
     comparison: Comparison
     plant: PlantParams = PlantParams()

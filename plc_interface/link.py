@@ -267,6 +267,7 @@ LINKS: dict[str, str] = {
     "modbus-rtu": "plc_interface.modbus_link",
     "canopen": "plc_interface.canopen_link",
     "fmu": "plc_interface.fmu_link",
+    "opcua": "plc_interface.opcua_link",
 }
 
 _REGISTRY: dict[str, type[Link]] = {}  # filled by @register_link as modules are imported

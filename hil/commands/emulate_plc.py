@@ -1,6 +1,8 @@
 """`hil emulate-plc [--port 5020] [--rig FILE] [--rtu /dev/ttyX] [--surface surface.json]
 [--start-y Y --start-z Z] [--host ADDR --allow NET ...]`: serve the register map on 127.0.0.1 in
 front of the FMU plant.
+`hil emulate-plc --opcua [--port 4840] [--security None,SignAndEncrypt] [--trust-dir DIR] [--user NAME]`
+serves the rig's [opcua] node map over OPC UA instead (the same PLC logic; docs/opcua.md).
 
 Another --host needs --allow (the client addresses or networks that may connect) and prints a
 warning: Modbus has no authentication (docs/security.md). One client controls at a time unless
@@ -13,6 +15,7 @@ or `--plan DIR/plan.json`; without them the plant uses the sample pile's default
 
 from __future__ import annotations
 
+import gc
 import json
 import signal
 import sys
@@ -29,7 +32,7 @@ class EmulateArgsError(UserError, ValueError):
 
 def register(sub) -> None:
     p = sub.add_parser("emulate-plc", help="serve the register map over Modbus TCP (and RTU) in front of the FMU plant")
-    p.add_argument("--port", type=int, default=5020, help="TCP port on 127.0.0.1 (default 5020; 0 = a free port)")
+    p.add_argument("--port", type=int, help="TCP port on 127.0.0.1 (default 5020, with --opcua 4840; 0 = a free port)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; any other needs --allow)")
     p.add_argument("--allow", metavar="NET", action="append", default=None,
                    help="client address or network allowed to connect, e.g. 10.0.3.7 or 10.0.3.0/24 "
@@ -49,6 +52,14 @@ def register(sub) -> None:
     p.add_argument("--start-z", type=float, help="start pose of the teeth, z (m)")
     p.add_argument("--fmu", metavar="FMU", help="plant FMU (default: the project's, built if needed)")
     p.add_argument("--cycle-ms", type=float, help="scan cycle in ms (default: the rig's plc.cycle_s)")
+    p.add_argument("--opcua", action="store_true", help="serve the [opcua] node map over OPC UA instead of Modbus")
+    p.add_argument("--security", default="None", metavar="MODES",
+                   help="OPC UA endpoints offered, comma-separated: None, Sign, SignAndEncrypt (default None)")
+    p.add_argument("--cert-dir", metavar="DIR", help="OPC UA: where the server certificate is kept (made on first use)")
+    p.add_argument("--trust-dir", metavar="DIR", help="OPC UA: accept only the client certificates in DIR "
+                   "(default: any)")
+    p.add_argument("--user", metavar="NAME", help="OPC UA: refuse anonymous sessions; this user's password is "
+                   "read from $HIL_OPCUA_PASSWORD (opcua.password_env)")
     p.set_defaults(func=_run)
 
 
@@ -86,6 +97,32 @@ def plan_inputs(args):
     return surface, start
 
 
+def _opcua_plc(args, rig, factory, cycle_s, fault_mask):
+    import os
+
+    from plc_interface.emulated_opcua import EmulatedOpcUaPLC
+    from plc_interface.emulated_plc import is_loopback
+
+    if args.rtu:
+        raise EmulateArgsError("--rtu is Modbus RTU: it does not go with --opcua")
+    if args.allow or args.shared_control:
+        raise EmulateArgsError("--allow and --shared-control are Modbus options; OPC UA uses --user and --security")
+    users = None
+    if args.user:
+        password = os.environ.get(rig.opcua.password_env)
+        if not password:
+            raise EmulateArgsError(f"--user {args.user}: put the password in ${rig.opcua.password_env}")
+        users = {args.user: password}
+    security = [m.strip() for m in args.security.split(",") if m.strip()]
+    if not is_loopback(args.host) and (users is None or "None" in security):
+        print(f"WARNING: serving OPC UA on {args.host} with {'no login' if users is None else 'an unencrypted endpoint'}: "
+              "anyone who reaches it can move the plant; give --user and --security SignAndEncrypt "
+              "(docs/opcua.md, docs/security.md).", file=sys.stderr, flush=True)
+    return EmulatedOpcUaPLC(rig, factory, host=args.host, port=4840 if args.port is None else args.port,
+                            cycle_s=cycle_s, plant_fault_mask=fault_mask, security=security,
+                            cert_dir=args.cert_dir, trust_dir=args.trust_dir, users=users)
+
+
 def _run(args) -> int:
     from plc_interface.emulated_plc import EmulatedPLC, is_loopback
     from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
@@ -94,12 +131,15 @@ def _run(args) -> int:
     surface, start = plan_inputs(args)
     cycle_s = args.cycle_ms / 1000.0 if args.cycle_ms else None
     factory = fmu_plant_factory(rig, args.fmu, surface, start, step_s=cycle_s)  # one plant step per scan
-    plc = EmulatedPLC(rig, factory, host=args.host, port=args.port, rtu_port=args.rtu,
-                      rtu_baudrate=args.baud, rtu_parity=args.parity, cycle_s=cycle_s,
-                      plant_fault_mask=fmu_fault_mask(), allow=args.allow,
-                      max_connections=args.max_connections, idle_timeout_s=args.idle_timeout,
-                      shared_control=args.shared_control)
-    if not is_loopback(args.host):
+    if args.opcua:
+        plc = _opcua_plc(args, rig, factory, cycle_s, fmu_fault_mask())
+    else:
+        plc = EmulatedPLC(rig, factory, host=args.host, port=5020 if args.port is None else args.port,
+                          rtu_port=args.rtu, rtu_baudrate=args.baud, rtu_parity=args.parity, cycle_s=cycle_s,
+                          plant_fault_mask=fmu_fault_mask(), allow=args.allow,
+                          max_connections=args.max_connections, idle_timeout_s=args.idle_timeout,
+                          shared_control=args.shared_control)
+    if not args.opcua and not is_loopback(args.host):
         print(f"WARNING: serving an unauthenticated Modbus server on {args.host}; clients allowed: "
               f"{', '.join(map(str, plc.allow))}. Anyone who can reach it from those addresses can "
               "move the plant: keep the bench on its own network segment (docs/security.md).",
@@ -112,7 +152,15 @@ def _run(args) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         plc.start()
+        # This process is the PLC: its long-lived objects (asyncua's address space is ~10^5 of
+        # them) are frozen out of the garbage collector, whose full passes over them stalled the
+        # OPC UA server for 0.5 s on a loaded machine.
+        gc.collect()
+        gc.freeze()
         rtu = f" and Modbus RTU on {args.rtu} ({args.baud} {args.parity}81)" if args.rtu else ""
+        if args.opcua:
+            login = f", login as {args.user}" if args.user else ", anonymous"
+            rtu = f" (endpoint {plc.endpoint}, security {'/'.join(plc.security)}{login})"
         print(f"emulated PLC serving {plc.url}{rtu}; scan {plc.cycle_s * 1e3:g} ms, "
               f"watchdog {rig.plc.watchdog_s * 1e3:g} ms; SIGINT/SIGTERM stops", flush=True)
         while not done.is_set():
