@@ -24,6 +24,7 @@ COMMANDS = [
     "emulate_plc",
     "emulate_drives",
     "link",
+    "identify",
 ]
 
 
