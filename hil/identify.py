@@ -58,6 +58,7 @@ MAIN_SIGNALS = set(DEFAULT_SIGNALS)  # top-level /feedback fields; the rest are 
 BOUND_FACTOR = 4.0  # bounds: start / 4 .. start * 4
 CI_REL_MAX = 0.10  # a 95 % interval wider than +-10 % is reported as poorly determined
 CORR_MAX = 0.95  # |correlation| above this: the data determine a combination, not each
+RHO_MODEL_ERROR = 0.8  # residuals this serially correlated are model error, not measurement noise
 Z95 = 1.959963984540054
 
 
@@ -349,7 +350,12 @@ class FitResult:
 
     @property
     def warnings(self) -> list[str]:
-        return [f"{e.key}: {w}" for e in self.estimates for w in e.warnings]
+        out = [f"{e.key}: {w}" for e in self.estimates for w in e.warnings]
+        if self.autocorrelation > RHO_MODEL_ERROR:
+            out.append(f"the residuals left are not noise (lag-1 autocorrelation {self.autocorrelation:.2f}): the "
+                       "plant differs from the recording in something not fitted, so the estimates may be biased "
+                       "beyond their intervals")
+        return out
 
     @property
     def values(self) -> dict[str, float]:

@@ -1,0 +1,98 @@
+"""Plant identification (`hil identify`): six parameters fitted to one 14 s recording.
+
+The recording is made the way a bench makes one: the planned PTP dig of the sample pile through
+the runner and the `fmu:` link (as fast as possible), against a plant whose parameters differ
+from the rig's by 20-40 % and that adds sensor noise. The fit starts from the default rig."""
+
+from __future__ import annotations
+
+import os
+import statistics
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+# rig key -> (FMU parameter, the machine's value); the rig says 20, 20 rad/s, 40 kPa, 0.3, 364 kg, 1600 kg/m3
+MACHINE = {
+    "drives.hoist.speed_loop_bandwidth_rad_s": ("hoist_speed_loop_bandwidth_rad_s", 26.0),
+    "drives.crowd.speed_loop_bandwidth_rad_s": ("crowd_speed_loop_bandwidth_rad_s", 14.0),
+    "material.K1_Pa": ("K1_Pa", 52000.0),
+    "material.psi": ("psi", 0.22),
+    "structure.m_0_kg": ("m_0_kg", 290.0),
+    "material.density_kg_m3": ("density_kg_m3", 2100.0),
+}
+NOISE = {"sensor_noise_rpm": 1.0, "sensor_noise_N": 30.0}
+TARGET_S = 30.0
+
+
+def _record(out: Path, fmu_path: Path) -> Path:
+    from fmu.plant import ShovelPlant
+    from hil.scenario import load_scenario
+    from hil.session import make_plan, run_session
+
+    scenario = replace(load_scenario(None), realtime=False, duration_s=14.0)
+    planned = make_plan(scenario, out / "plan")
+    params = {name: value for name, value in MACHINE.values()} | NOISE
+
+    def machine():
+        return ShovelPlant(fmu_path, scenario.rig, surface=planned.surface, start_yz_m=planned.start_yz_m,
+                           step_s=scenario.cycle_s, parameters=params)
+
+    result = run_session(scenario, out / "run", planned=planned, progress=False,
+                         link_kwargs={"plant_factory": machine})
+    if result.run.outcome != "finished":
+        raise RuntimeError(f"recording failed: {result.run.message}")
+    return result.recording
+
+
+def run(quick: bool = False) -> str:
+    from fmu.build import build_fmu
+    from hil.identify import identify, load_replay
+    from hil.rig import load_rig
+
+    reps = 1 if quick else 3
+    load_before = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        fmu_path = build_fmu(Path(tmp) / "fmu")
+        recording = _record(Path(tmp), fmu_path)
+        replay = load_replay(recording)
+        times, results = [], []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            res = identify([replay], load_rig(), list(MACHINE), fmu_path=fmu_path, progress=False)
+            times.append(time.perf_counter() - t0)
+            results.append(res)
+    load_after = os.getloadavg()[0]
+    res = results[times.index(statistics.median_low(times))]
+    median = statistics.median(times)
+    per_run_ms = 1e3 * median / res.evaluations
+    lines = [
+        "## Plant identification (`hil identify`)",
+        "",
+        f"Six parameters fitted to one {replay.cycles * replay.cycle_s:.1f} s recording ({replay.cycles} cycles of "
+        f"{replay.cycle_s * 1e3:g} ms; the PTP dig of the sample pile through the runner and the `fmu:` link) of a "
+        "plant whose parameters differ from the rig's by 20-40 % and that adds sensor noise "
+        f"({NOISE['sensor_noise_rpm']:g} rpm, {NOISE['sensor_noise_N']:g} N). The fit starts from the default rig; "
+        "residuals on both speeds and both forces. "
+        f"{reps} fit(s); load average {load_before:.1f} before / {load_after:.1f} after on 2 cores.",
+        "",
+        "| fit time (median) | plant runs | per run | target | |",
+        "|---|---|---|---|---|",
+        f"| {median:.1f} s | {res.evaluations} | {per_run_ms:.0f} ms | <= {TARGET_S:g} s | "
+        f"{'met' if median <= TARGET_S else 'NOT met'} |",
+        "",
+        "| parameter | rig (start) | machine | identified | error | 95 % CI |",
+        "|---|---|---|---|---|---|",
+    ]
+    for e in res.estimates:
+        true = MACHINE[e.key][1]
+        lines.append(f"| `{e.key}` | {e.start:.4g} | {true:.4g} | {e.value:.4g} | {100 * (e.value / true - 1):+.2f} % | "
+                     f"{e.ci_low:.4g} .. {e.ci_high:.4g} |")
+    lines += ["", "| signal | RMSE before | after | % of peak before | after |", "|---|---|---|---|---|"]
+    for b, a in zip(res.before, res.after):
+        lines.append(f"| {b.signal} | {b.rmse:.4g} | {a.rmse:.4g} | {b.nrmse_pct:.2f} % | {a.nrmse_pct:.2f} % |")
+    worst = max(abs(e.value / MACHINE[e.key][1] - 1) for e in res.estimates)
+    lines += ["", f"Largest parameter error {100 * worst:.2f} %; warnings: {'; '.join(res.warnings) or 'none'}. "
+              f"The fit's own cost: {res.cost_start:.4g} -> {res.cost:.4g} ({res.message})."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,158 @@
+"""Plant identification (`hil identify`): a run is recorded through the real runner and the `fmu:`
+link (fast mode, as `hil run --fast`) against a plant whose parameters differ from the rig's and
+are hidden from the fit; the fit starts from the default rig, must find them, and its rig
+fragment must reproduce the recording when the run is repeated with `--rig`."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from hil.identify import IdentifyError, identify, load_replay, simulate
+from hil.rig import load_rig
+from hil.scenario import load_scenario
+from hil.session import make_plan, run_session
+from logs.reader import read_recording
+
+HIL = [sys.executable, "-m", "hil"]
+BW_H = "drives.hoist.speed_loop_bandwidth_rad_s"
+BW_C = "drives.crowd.speed_loop_bandwidth_rad_s"
+K1 = "material.K1_Pa"
+# The machine: +35 % and -35 % on the two speed loops, +30 % on the cutting resistance, and
+# sensor noise on both speeds and forces (the rig says 20, 20 rad/s, 40 kPa and no noise).
+HIDDEN = {BW_H: ("hoist_speed_loop_bandwidth_rad_s", 27.0), BW_C: ("crowd_speed_loop_bandwidth_rad_s", 13.0),
+          K1: ("K1_Pa", 52000.0)}
+NOISE = {"sensor_noise_rpm": 1.0, "sensor_noise_N": 30.0}
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    scenario = replace(load_scenario(None), realtime=False)
+    return scenario, make_plan(scenario, tmp_path_factory.mktemp("plan"))
+
+
+def record(scenario, planned, out, fmu_path, parameters=None):
+    """One recorded run through the runner and the fmu: link; `parameters` override the plant's
+    FMU parameters behind the rig's back (the machine differs from its rig file)."""
+    from fmu.plant import ShovelPlant
+
+    def machine():
+        return ShovelPlant(fmu_path, scenario.rig, surface=planned.surface, start_yz_m=planned.start_yz_m,
+                           step_s=scenario.cycle_s, parameters=parameters)
+
+    result = run_session(scenario, out, planned=planned, progress=False, link_kwargs={"plant_factory": machine})
+    assert result.run.outcome == "finished", result.run.message
+    return result.recording
+
+
+def speed_nrmse_pct(a, b) -> dict[str, float]:
+    """RMSE of b's motor speeds against a's, % of a's peak (the recordings share their cycles)."""
+    fa, fb = read_recording(a).feedback, read_recording(b).feedback
+    out = {}
+    for s in ("hoist_speed_rpm", "crowd_speed_rpm"):
+        n = min(len(fa[s]), len(fb[s]))
+        out[s] = 100 * float(np.sqrt(np.mean((fa[s][:n] - fb[s][:n]) ** 2)) / np.max(np.abs(fa[s][:n])))
+    return out
+
+
+@pytest.fixture(scope="module")
+def machine_run(planned, fmu_path, tmp_path_factory):
+    scenario, plan = planned
+    hidden = {name: value for name, value in HIDDEN.values()} | NOISE
+    return record(scenario, plan, tmp_path_factory.mktemp("machine"), fmu_path, hidden)
+
+
+def test_replay_of_a_recording_reproduces_it_exactly(planned, fmu_path, tmp_path):
+    """The replay (setpoints through the codec and PLC logic, the safe start's enable scan in
+    front) feeds the plant exactly what the fmu: link fed it."""
+    scenario, plan = planned
+    rec = record(scenario, plan, tmp_path, fmu_path)
+    replay = load_replay(rec)
+    assert replay.skip == 1 and replay.cycles == read_recording(rec).count("/feedback")
+    sim = simulate(replay, load_rig(), fmu_path=fmu_path)
+    for s, y in sim.items():
+        assert np.array_equal(y, replay.measured[s]), s
+    # ... and a plant that differs does not: the comparison can fail
+    other = simulate(replay, load_rig(), {"K1_Pa": 52000.0}, fmu_path=fmu_path)
+    assert np.max(np.abs(other["hoist_force_N"] - replay.measured["hoist_force_N"])) > 500.0
+
+
+def test_identifies_hidden_parameters_and_the_fragment_reproduces_the_run(planned, machine_run, fmu_path, tmp_path):
+    scenario, plan = planned
+    res = identify([machine_run], load_rig(), list(HIDDEN), fmu_path=fmu_path, progress=False)
+    for e in res.estimates:
+        true = HIDDEN[e.key][1]
+        assert abs(e.value / true - 1) < 0.10, (e.key, e.value, true)
+        assert e.ci_low < e.value < e.ci_high and e.ci_rel < 0.10, (e.key, e.ci_low, e.ci_high)
+        assert not e.warnings, e.warnings
+    assert all(a.rmse < b.rmse for a, b in zip(res.after, res.before)), (res.before, res.after)
+
+    fragment = tmp_path / "identified.toml"
+    fragment.write_text(res.fragment())
+    rig = load_rig(fragment)  # what `--rig` does
+    assert rig.drives.hoist.speed_loop_bandwidth_rad_s == pytest.approx(res.values[BW_H], rel=1e-5)
+    rerun = record(replace(scenario, rig=rig), plan, tmp_path / "rerun", fmu_path)
+    err = speed_nrmse_pct(machine_run, rerun)
+    assert max(err.values()) < 1.0, err
+
+    # The failing case: the rig the fit started from does not reproduce the machine's run.
+    start = record(scenario, plan, tmp_path / "start", fmu_path)
+    err_start = speed_nrmse_pct(machine_run, start)
+    assert err_start["crowd_speed_rpm"] > 1.0, err_start
+    assert err_start["crowd_speed_rpm"] > 3 * err["crowd_speed_rpm"]
+
+
+def test_parameters_the_data_cannot_separate_are_reported_as_such(machine_run, fmu_path):
+    """The speed loop's gains scale with the inertia (K_p = J w_c): a dig's speeds and forces
+    fix their product, not each. The fit says so instead of returning two confident numbers."""
+    res = identify([machine_run], load_rig(), [BW_H, "drives.hoist.inertia_kgm2"], fmu_path=fmu_path,
+                   progress=False)
+    assert abs(res.correlation[0, 1]) > 0.95
+    for e in res.estimates:
+        assert any("correlated with" in w for w in e.warnings), e.warnings
+        assert e.ci_rel > 0.10, (e.key, e.ci_rel)
+
+
+def test_cli_prints_intervals_and_writes_a_fragment_rig_check_accepts(machine_run, tmp_path):
+    out = tmp_path / "k1.toml"
+    p = subprocess.run(HIL + ["identify", str(machine_run), "--params", "K1_Pa", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "95 % confidence interval" in p.stdout and "material.K1_Pa" in p.stdout
+    assert "before" in p.stdout and "after" in p.stdout and "s^2 (J^T J)^-1" in p.stdout
+    text = out.read_text()
+    assert "[material]\nK1_Pa = " in text
+    k1 = load_rig(out).material.K1_Pa
+    assert 45000.0 < k1 < 56000.0  # from 40 kPa towards the machine's 52 kPa (K1 alone absorbs the loops' error)
+    assert "WARNING: the residuals left are not noise" in p.stdout  # ... and the fit says something is missing
+    check = subprocess.run(HIL + ["rig", "check", str(out)], capture_output=True, text=True, timeout=60)
+    assert check.returncode == 0, check.stdout + check.stderr
+
+
+def test_errors_name_the_file_and_the_valid_parameters(machine_run, tmp_path, fmu_path):
+    text = tmp_path / "notes.txt"
+    text.write_text("not a recording\n")
+    with pytest.raises(IdentifyError, match=r"notes\.txt: not an MCAP file"):
+        identify([text], load_rig(), fmu_path=fmu_path, progress=False)
+
+    from logs.recorder import Recorder
+
+    empty = tmp_path / "empty.mcap"
+    with Recorder(empty, {"project": "shovel-hil"}) as rec:
+        rec.event(1, "start", "nothing streamed")
+    with pytest.raises(IdentifyError, match=r"empty\.mcap: no setpoints recorded"):
+        identify([empty], load_rig(), fmu_path=fmu_path, progress=False)
+
+    with pytest.raises(IdentifyError, match=r"unknown parameter 'hoist_mass'; identifiable: .*material\.K1_Pa"):
+        identify([machine_run], load_rig(), ["hoist_mass"], fmu_path=fmu_path, progress=False)
+    with pytest.raises(IdentifyError, match=r"run\.mcap: signal 'hoist_current_A' not recorded; recorded: .*"):
+        identify([machine_run], load_rig(), signals=["hoist_current_A"], fmu_path=fmu_path, progress=False)
+
+    p = subprocess.run(HIL + ["identify", str(text), "--out", str(tmp_path / "x.toml")], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 2 and "notes.txt" in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "x.toml").exists()
