@@ -13,27 +13,35 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-# rig key -> (FMU parameter, the machine's value); the rig says 20, 20 rad/s, 40 kPa, 0.3, 364 kg, 1600 kg/m3
-MACHINE = {
-    "drives.hoist.speed_loop_bandwidth_rad_s": ("hoist_speed_loop_bandwidth_rad_s", 26.0),
-    "drives.crowd.speed_loop_bandwidth_rad_s": ("crowd_speed_loop_bandwidth_rad_s", 14.0),
-    "material.K1_Pa": ("K1_Pa", 52000.0),
-    "material.psi": ("psi", 0.22),
-    "structure.m_0_kg": ("m_0_kg", 290.0),
-    "material.density_kg_m3": ("density_kg_m3", 2100.0),
+# rig key -> the machine's value as a factor of the rig's (20-40 % off)
+FACTORS = {
+    "drives.hoist.speed_loop_bandwidth_rad_s": 1.30,
+    "drives.crowd.speed_loop_bandwidth_rad_s": 0.70,
+    "material.K1_Pa": 1.30,
+    "material.psi": 0.73,
+    "structure.m_0_kg": 0.80,
+    "material.density_kg_m3": 1.31,
 }
 NOISE = {"sensor_noise_rpm": 1.0, "sensor_noise_N": 30.0}
 TARGET_S = 30.0
 
 
+def machine_values(rig) -> dict[str, float]:
+    from hil.identify import _get
+
+    return {key: f * float(_get(rig.toml_dict(), key)) for key, f in FACTORS.items()}
+
+
 def _record(out: Path, fmu_path: Path) -> Path:
     from fmu.plant import ShovelPlant
+    from hil.identify import identifiable_keys
     from hil.scenario import load_scenario
     from hil.session import make_plan, run_session
 
     scenario = replace(load_scenario(None), realtime=False, duration_s=14.0)
     planned = make_plan(scenario, out / "plan")
-    params = {name: value for name, value in MACHINE.values()} | NOISE
+    names = identifiable_keys(scenario.rig)
+    params = {names[key]: value for key, value in machine_values(scenario.rig).items()} | NOISE
 
     def machine():
         return ShovelPlant(fmu_path, scenario.rig, surface=planned.surface, start_yz_m=planned.start_yz_m,
@@ -60,11 +68,12 @@ def run(quick: bool = False) -> str:
         times, results = [], []
         for _ in range(reps):
             t0 = time.perf_counter()
-            res = identify([replay], load_rig(), list(MACHINE), fmu_path=fmu_path, progress=False)
+            res = identify([replay], load_rig(), list(FACTORS), fmu_path=fmu_path, progress=False)
             times.append(time.perf_counter() - t0)
             results.append(res)
     load_after = os.getloadavg()[0]
     res = results[times.index(statistics.median_low(times))]
+    machine = machine_values(load_rig())
     median = statistics.median(times)
     per_run_ms = 1e3 * median / res.evaluations
     lines = [
@@ -86,13 +95,13 @@ def run(quick: bool = False) -> str:
         "|---|---|---|---|---|---|",
     ]
     for e in res.estimates:
-        true = MACHINE[e.key][1]
+        true = machine[e.key]
         lines.append(f"| `{e.key}` | {e.start:.4g} | {true:.4g} | {e.value:.4g} | {100 * (e.value / true - 1):+.2f} % | "
                      f"{e.ci_low:.4g} .. {e.ci_high:.4g} |")
     lines += ["", "| signal | RMSE before | after | % of peak before | after |", "|---|---|---|---|---|"]
     for b, a in zip(res.before, res.after):
         lines.append(f"| {b.signal} | {b.rmse:.4g} | {a.rmse:.4g} | {b.nrmse_pct:.2f} % | {a.nrmse_pct:.2f} % |")
-    worst = max(abs(e.value / MACHINE[e.key][1] - 1) for e in res.estimates)
+    worst = max(abs(e.value / machine[e.key] - 1) for e in res.estimates)
     lines += ["", f"Largest parameter error {100 * worst:.2f} %; warnings: {'; '.join(res.warnings) or 'none'}. "
               f"The fit's own cost: {res.cost_start:.4g} -> {res.cost:.4g} ({res.message})."]
     return "\n".join(lines) + "\n"

@@ -41,10 +41,12 @@ log = logging.getLogger(__name__)
 # rig does not have (an older or newer plant) are left out at run time, see identifiable_keys().
 CANDIDATE_KEYS: tuple[str, ...] = tuple(
     [f"drives.{d}.{k}" for d in ("hoist", "crowd") for k in (
-        "inertia_kgm2", "speed_loop_bandwidth_rad_s", "efficiency", "current_lag_s", "analog_filter_s",
-        "ramp_rpm_s",
+        "inertia_kgm2", "speed_loop_bandwidth_rad_s", "efficiency", "backdriven_efficiency",
+        "coulomb_friction_Nm", "viscous_friction_Nms", "current_lag_s", "analog_filter_s", "ramp_rpm_s",
     )]
-    + ["material.K1_Pa", "material.psi", "material.density_kg_m3", "structure.m_0_kg", "structure.m_h_kg"]
+    + ["material.K1_Pa", "material.psi", "material.density_kg_m3", "structure.m_0_kg", "structure.m_h_kg",
+       "plant.fill_efficiency", "plant.resistance_depth_exponent", "plant.resistance_inertia_factor",
+       "signal.analog_output_delay_s"]
 )
 # What a dig's speeds and forces determine one by one (docs/identify.md): the stiffness of each
 # speed loop, the resistance law and the loaded mass.
@@ -291,12 +293,13 @@ def _quiet(rig: Rig) -> dict[str, float]:
 
 
 def simulate(replay: Replay, rig: Rig, values: dict[str, float] | None = None, *, fmu_path=None,
-             signals: Sequence[str] = DEFAULT_SIGNALS) -> dict[str, np.ndarray]:
+             signals: Sequence[str] = DEFAULT_SIGNALS, noise: bool = False) -> dict[str, np.ndarray]:
     """Replay the recorded inputs through the plant with `rig` and FMU parameter overrides
-    `values`; the signals per recorded cycle (noise off)."""
+    `values`; the signals per recorded cycle. The rig's measurement noise is off unless `noise`
+    (which reproduces a recording of the same plant bit for bit, seeded noise included)."""
     from fmu.plant import ShovelPlant, ensure_fmu
 
-    params = {**_quiet(rig), **(values or {})}
+    params = {**({} if noise else _quiet(rig)), **(values or {})}
     with ShovelPlant(fmu_path or ensure_fmu(), rig, surface=replay.surface, start_yz_m=replay.start_yz_m,
                      step_s=replay.cycle_s, parameters=params) as plant:
         out = plant.run(replay.hoist_mA, replay.crowd_mA, replay.enable, names=tuple(signals))
@@ -369,10 +372,10 @@ class FitResult:
         from hil.rig import load_rig as _load
 
         data: dict = {}
-        default, base = _load().toml_dict(), self.rig.toml_dict()
+        default, base = _flat(_load().toml_dict()), _flat(self.rig.toml_dict())
         carried = []
-        for key, value in _flat(base).items():
-            if _flat(default).get(key) != value and not key.startswith("registers"):
+        for key, value in base.items():
+            if default.get(key) != value:
                 _set(data, key, value)
                 carried.append(key)
         for e in self.estimates:

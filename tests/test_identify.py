@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hil.identify import IdentifyError, identify, load_replay, simulate
+from hil.identify import IdentifyError, identifiable_keys, identify, load_replay, simulate
 from hil.rig import load_rig
 from hil.scenario import load_scenario
 from hil.session import make_plan, run_session
@@ -22,11 +22,18 @@ HIL = [sys.executable, "-m", "hil"]
 BW_H = "drives.hoist.speed_loop_bandwidth_rad_s"
 BW_C = "drives.crowd.speed_loop_bandwidth_rad_s"
 K1 = "material.K1_Pa"
-# The machine: +35 % and -35 % on the two speed loops, +30 % on the cutting resistance, and
-# sensor noise on both speeds and forces (the rig says 20, 20 rad/s, 40 kPa and no noise).
-HIDDEN = {BW_H: ("hoist_speed_loop_bandwidth_rad_s", 27.0), BW_C: ("crowd_speed_loop_bandwidth_rad_s", 13.0),
-          K1: ("K1_Pa", 52000.0)}
+# The machine: +35 % and -35 % on the two speed loops and +30 % on the cutting resistance
+# against the rig, and sensor noise on both speeds and forces.
+FACTORS = {BW_H: 1.35, BW_C: 0.65, K1: 1.30}
 NOISE = {"sensor_noise_rpm": 1.0, "sensor_noise_N": 30.0}
+
+
+def machine_values(rig=None) -> dict[str, float]:
+    """rig key -> the machine's value."""
+    from hil.identify import _get
+
+    data = (rig or load_rig()).toml_dict()
+    return {key: f * float(_get(data, key)) for key, f in FACTORS.items()}
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +69,9 @@ def speed_nrmse_pct(a, b) -> dict[str, float]:
 @pytest.fixture(scope="module")
 def machine_run(planned, fmu_path, tmp_path_factory):
     scenario, plan = planned
-    hidden = {name: value for name, value in HIDDEN.values()} | NOISE
+    rig = scenario.rig
+    names = identifiable_keys(rig)
+    hidden = {names[key]: value for key, value in machine_values(rig).items()} | NOISE
     return record(scenario, plan, tmp_path_factory.mktemp("machine"), fmu_path, hidden)
 
 
@@ -73,19 +82,20 @@ def test_replay_of_a_recording_reproduces_it_exactly(planned, fmu_path, tmp_path
     rec = record(scenario, plan, tmp_path, fmu_path)
     replay = load_replay(rec)
     assert replay.skip == 1 and replay.cycles == read_recording(rec).count("/feedback")
-    sim = simulate(replay, load_rig(), fmu_path=fmu_path)
+    sim = simulate(replay, load_rig(), fmu_path=fmu_path, noise=True)
     for s, y in sim.items():
         assert np.array_equal(y, replay.measured[s]), s
     # ... and a plant that differs does not: the comparison can fail
-    other = simulate(replay, load_rig(), {"K1_Pa": 52000.0}, fmu_path=fmu_path)
+    other = simulate(replay, load_rig(), {"K1_Pa": 1.3 * load_rig().material.K1_Pa}, fmu_path=fmu_path, noise=True)
     assert np.max(np.abs(other["hoist_force_N"] - replay.measured["hoist_force_N"])) > 500.0
 
 
 def test_identifies_hidden_parameters_and_the_fragment_reproduces_the_run(planned, machine_run, fmu_path, tmp_path):
     scenario, plan = planned
-    res = identify([machine_run], load_rig(), list(HIDDEN), fmu_path=fmu_path, progress=False)
+    res = identify([machine_run], load_rig(), list(FACTORS), fmu_path=fmu_path, progress=False)
+    machine = machine_values()
     for e in res.estimates:
-        true = HIDDEN[e.key][1]
+        true = machine[e.key]
         assert abs(e.value / true - 1) < 0.10, (e.key, e.value, true)
         assert e.ci_low < e.value < e.ci_high and e.ci_rel < 0.10, (e.key, e.ci_low, e.ci_high)
         assert not e.warnings, e.warnings
@@ -127,7 +137,8 @@ def test_cli_prints_intervals_and_writes_a_fragment_rig_check_accepts(machine_ru
     text = out.read_text()
     assert "[material]\nK1_Pa = " in text
     k1 = load_rig(out).material.K1_Pa
-    assert 45000.0 < k1 < 56000.0  # from 40 kPa towards the machine's 52 kPa (K1 alone absorbs the loops' error)
+    start, true = load_rig().material.K1_Pa, machine_values()[K1]
+    assert abs(k1 - true) < 0.5 * abs(start - true)  # towards the machine's K1 (it alone absorbs the loops' error)
     assert "WARNING: the residuals left are not noise" in p.stdout  # ... and the fit says something is missing
     check = subprocess.run(HIL + ["rig", "check", str(out)], capture_output=True, text=True, timeout=60)
     assert check.returncode == 0, check.stdout + check.stderr
