@@ -60,6 +60,7 @@ MAIN_SIGNALS = set(DEFAULT_SIGNALS)  # top-level /feedback fields; the rest are 
 BOUND_FACTOR = 4.0  # bounds: start / 4 .. start * 4
 CI_REL_MAX = 0.10  # a 95 % interval wider than +-10 % is reported as poorly determined
 CORR_MAX = 0.95  # |correlation| above this: the data determine a combination, not each
+MAX_DELAY_CYCLES = 3  # transport delays tried between the replayed plant and the recorded feedback
 RHO_MODEL_ERROR = 0.8  # residuals this serially correlated are model error, not measurement noise
 Z95 = 1.959963984540054
 
@@ -72,23 +73,62 @@ class IdentifyError(UserError, ValueError):
 
 @dataclass
 class Replay:
-    """One recorded run as the plant saw it: its inputs per step and the measured signals."""
+    """One recorded run as the plant saw it: what the PLC handed the inverters each recorded
+    cycle, how many PLC scans (plant steps) each cycle spanned, and the measured signals.
+
+    A lock-step `fmu:` run steps the plant once per cycle. A PLC on its own clock does not: its
+    cycle counter (recorded in /feedback) says how many scans ran between two reads of the
+    bench — none when the bench read twice within one scan, two when the bench fell behind."""
 
     path: Path
     rig: Rig | None  # the rig the run was recorded with (its rig.toml attachment)
     surface: object | None  # planner.surface.Surface of the plan, None: no pile
     start_yz_m: tuple[float, float] | None
     cycle_s: float
-    hoist_mA: np.ndarray  # plant inputs, one per plant step (the enable cycles first)
+    hoist_mA: np.ndarray  # the PLC's analog outputs per recorded cycle
     crowd_mA: np.ndarray
-    enable: np.ndarray
-    skip: int  # plant steps before the first recorded cycle
+    enable: np.ndarray  # drives enabled per recorded cycle
+    skip: int  # enable scans of the safe start before the first recorded cycle (zero setpoints)
+    scans: np.ndarray  # plant steps per recorded cycle (1 each for a lock-step run)
     measured: dict[str, np.ndarray]  # signal -> value per recorded cycle
     truncated: bool = False
+    zero_mA: float = 0.0
 
     @property
     def cycles(self) -> int:
-        return len(self.hoist_mA) - self.skip
+        return len(self.hoist_mA)
+
+    @property
+    def lockstep(self) -> bool:
+        return bool(np.all(self.scans == 1))
+
+    def plant_inputs(self, delay: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(hoist_mA, crowd_mA, enable) per plant step, and the step whose outputs each recorded
+        cycle read. `delay`: the scans of cycle k ran on the setpoints of cycle k - delay (a
+        link's transport delay in cycles; the cycles before the first get zero, enabled)."""
+        k = np.arange(self.cycles) - delay
+        src = np.clip(k, 0, None)
+        h = np.where(k >= 0, self.hoist_mA[src], self.zero_mA)
+        c = np.where(k >= 0, self.crowd_mA[src], self.zero_mA)
+        en = np.where(k >= 0, self.enable[src], True)
+        z = np.full(self.skip, self.zero_mA)
+        hs = np.concatenate([z, np.repeat(h, self.scans)])
+        cs = np.concatenate([z, np.repeat(c, self.scans)])
+        es = np.concatenate([np.ones(self.skip, bool), np.repeat(en, self.scans)])
+        index = self.skip + np.cumsum(self.scans) - 1
+        return hs, cs, es, np.maximum(index, 0)
+
+
+def _scans_per_cycle(counter: np.ndarray | None, n: int) -> np.ndarray:
+    """Plant steps per recorded cycle from the PLC's 16-bit cycle counter; one each when the
+    counter is missing or does not look like a running scan counter."""
+    ones = np.ones(n, dtype=np.int64)
+    if counter is None or len(counter) < n or not np.all(np.isfinite(counter[:n])):
+        return ones
+    d = np.mod(np.diff(counter[:n].astype(np.int64)), 65536)
+    if n < 2 or not 0.5 <= d.mean() <= 2.0 or d.max() > 100:
+        return ones
+    return np.concatenate([[1], d])
 
 
 class _InputTap:
@@ -188,13 +228,15 @@ def load_replay(path: str | Path, signals: Sequence[str] = DEFAULT_SIGNALS) -> R
 
     for k in range(skip):
         scan(Setpoints(z, z, CTRL_ENABLE), k + 1)
+    del tap.inputs[:]
     hb = sp.get("heartbeat", np.arange(n) + skip + 1)
     cw = sp["control_word"]
     for k in range(n):
         scan(Setpoints(float(sp["hoist_setpoint_mA"][k]), float(sp["crowd_setpoint_mA"][k]), int(cw[k])), int(hb[k]))
     arr = np.asarray([(h, c, float(e)) for h, c, e in tap.inputs])
-    return Replay(path, rig, surface, start, cycle_s, arr[:, 0], arr[:, 1], arr[:, 2] > 0.5, skip, measured,
-                  rec.truncated)
+    scans = _scans_per_cycle(fb.get("cycle_counter"), n)
+    return Replay(path, rig, surface, start, cycle_s, arr[:, 0], arr[:, 1], arr[:, 2] > 0.5, skip, scans, measured,
+                  rec.truncated, z)
 
 
 # -- the parameters ------------------------------------------------------------------------------
@@ -293,17 +335,19 @@ def _quiet(rig: Rig) -> dict[str, float]:
 
 
 def simulate(replay: Replay, rig: Rig, values: dict[str, float] | None = None, *, fmu_path=None,
-             signals: Sequence[str] = DEFAULT_SIGNALS, noise: bool = False) -> dict[str, np.ndarray]:
+             signals: Sequence[str] = DEFAULT_SIGNALS, noise: bool = False, delay: int = 0) -> dict[str, np.ndarray]:
     """Replay the recorded inputs through the plant with `rig` and FMU parameter overrides
     `values`; the signals per recorded cycle. The rig's measurement noise is off unless `noise`
-    (which reproduces a recording of the same plant bit for bit, seeded noise included)."""
+    (which reproduces a recording of the same plant bit for bit, seeded noise included).
+    `delay`: transport delay in cycles (Replay.plant_inputs)."""
     from fmu.plant import ShovelPlant, ensure_fmu
 
     params = {**({} if noise else _quiet(rig)), **(values or {})}
+    h, c, en, index = replay.plant_inputs(delay)
     with ShovelPlant(fmu_path or ensure_fmu(), rig, surface=replay.surface, start_yz_m=replay.start_yz_m,
                      step_s=replay.cycle_s, parameters=params) as plant:
-        out = plant.run(replay.hoist_mA, replay.crowd_mA, replay.enable, names=tuple(signals))
-    return {s: out[s][replay.skip:] for s in signals}
+        out = plant.run(h, c, en, names=tuple(signals))
+    return {s: out[s][index] for s in signals}
 
 
 # -- the fit -------------------------------------------------------------------------------------
@@ -350,6 +394,7 @@ class FitResult:
     rig: Rig  # the rig the fit started from
     recordings: list[Path]
     signals: tuple[str, ...]
+    delays: list[int]  # per recording: cycles the setpoints reached the plant late
 
     @property
     def warnings(self) -> list[str]:
@@ -382,7 +427,8 @@ class FitResult:
             _set(data, e.key, float(f"{e.value:.6g}"))
         lines = [f"# Plant parameters identified by `hil identify` from {', '.join(str(p) for p in self.recordings)}",
                  f"# starting rig: {self.rig.source}; signals fitted: {', '.join(self.signals)}",
-                 f"# {self.evaluations} plant runs in {self.time_s:.1f} s; {self.message}"]
+                 f"# setpoints replayed {', '.join(map(str, self.delays))} cycle(s) late; "
+                 f"{self.evaluations} plant runs in {self.time_s:.1f} s; {self.message}"]
         for e in self.estimates:
             lines.append(f"# {e.key} = {e.value:.6g} (95 % CI {e.ci_low:.4g} .. {e.ci_high:.4g}; start {e.start:.6g})"
                          + ("" if not e.warnings else "  WARNING: " + "; ".join(e.warnings)))
@@ -406,6 +452,7 @@ def _flat(data: dict, prefix: str = "") -> dict:
 
 def tracking_errors(replays: Sequence[Replay], simulated: Sequence[dict[str, np.ndarray]],
                     signals: Sequence[str]) -> list[TrackingError]:
+    """RMSE of the model against the recordings per signal, and in % of the recorded peak."""
     out = []
     for s in signals:
         meas = np.concatenate([r.measured[s] for r in replays])
@@ -438,12 +485,15 @@ class _Progress:
 
 def identify(recordings: Sequence[str | Path | Replay], rig: Rig | None = None, params: Sequence[str] | None = None,
              *, fmu_path=None, signals: Sequence[str] = DEFAULT_SIGNALS, max_evaluations: int = 400,
-             progress: bool = True, on_evaluation: Callable[[int, float], None] | None = None) -> FitResult:
+             delay_cycles: int | None = None, progress: bool = True,
+             on_evaluation: Callable[[int, float], None] | None = None) -> FitResult:
     """Fit `params` (rig keys or FMU names; None: DEFAULT_KEYS) of the plant to `recordings`.
 
     `rig` is the starting point and supplies every other parameter (None: the rig attached to
-    the first recording, else the embedded default). Returns the estimates with 95 % confidence
-    intervals, the correlation of the estimates and the tracking error before and after."""
+    the first recording, else the embedded default). `delay_cycles`: how many cycles the recorded
+    feedback lags the replayed plant (None: chosen per recording, 0..MAX_DELAY_CYCLES, by the
+    smallest residual at the start). Returns the estimates with 95 % confidence intervals, the
+    correlation of the estimates and the tracking error before and after."""
     from scipy.optimize import least_squares
 
     from fmu.plant import PlantError, ensure_fmu
@@ -475,19 +525,38 @@ def identify(recordings: Sequence[str | Path | Replay], rig: Rig | None = None, 
     def values_of(x):
         return {p.fmu_name: p.start * math.exp(float(xi)) for p, xi in zip(plist, x)}
 
-    def run_all(x):
-        return [simulate(r, rig, values_of(x), fmu_path=fmu_path, signals=signals) for r in replays]
+    def run_all(x, delays):
+        return [simulate(r, rig, values_of(x), fmu_path=fmu_path, signals=signals, delay=d)
+                for r, d in zip(replays, delays)]
+
+    def replay_cost(r, y):
+        return sum(float(np.sum(((y[s] - r.measured[s]) / scale[s]) ** 2)) for s in signals)
 
     evaluations = 0
     best = math.inf
     bar = _Progress() if progress else None
+    if delay_cycles is None:
+        # The link's transport delay in whole cycles: a lock-step fmu: recording answers in the
+        # same cycle (0), a PLC on its own clock later. Chosen per recording at the start values.
+        delays = []
+        for r in replays:
+            if r.lockstep:
+                delays.append(0)
+                continue
+            costs = [replay_cost(r, run_all(x0, [d])[0]) for d in range(MAX_DELAY_CYCLES + 1)]
+            evaluations += len(costs)
+            delays.append(int(np.argmin(costs)))
+    else:
+        delays = [int(delay_cycles)] * len(replays)
+    sims0 = run_all(x0, delays)
+    evaluations += 1
     m = sum(r.cycles for r in replays) * len(signals)
 
     def residuals(x):
         nonlocal evaluations, best
         evaluations += 1
         try:
-            sims = run_all(x)
+            sims = run_all(x, delays)
         except PlantError as exc:  # a corner of the box the FMU refuses: a large, finite residual
             log.debug("plant refused %s: %s", values_of(x), exc)
             return np.full(m, 10.0 / math.sqrt(m / len(signals)))
@@ -500,20 +569,19 @@ def identify(recordings: Sequence[str | Path | Replay], rig: Rig | None = None, 
             on_evaluation(evaluations, cost)
         return res
 
+    before = tracking_errors(replays, sims0, signals)
+    cost_start = sum(replay_cost(r, y) for r, y in zip(replays, sims0))
     try:
-        r0 = residuals(x0)
-        before = tracking_errors(replays, run_all(x0), signals)
-        evaluations += 1
         sol = least_squares(residuals, x0, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
                             xtol=1e-6, ftol=1e-10, gtol=1e-10, max_nfev=max_evaluations)
     finally:
         if bar is not None:
             bar.close()
-    after = tracking_errors(replays, run_all(sol.x), signals)
+    after = tracking_errors(replays, run_all(sol.x, delays), signals)
     evaluations += 1
     estimates, corr, rho = _confidence(plist, sol)
-    return FitResult(estimates, before, after, corr, evaluations, time.perf_counter() - t0, float(r0 @ r0),
-                     float(2 * sol.cost), rho, sol.message, rig, [r.path for r in replays], signals)
+    return FitResult(estimates, before, after, corr, evaluations, time.perf_counter() - t0, cost_start,
+                     float(2 * sol.cost), rho, sol.message, rig, [r.path for r in replays], signals, delays)
 
 
 def _confidence(plist: list[Parameter], sol) -> tuple[list[Estimate], np.ndarray, float]:

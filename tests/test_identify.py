@@ -167,3 +167,61 @@ def test_errors_name_the_file_and_the_valid_parameters(machine_run, tmp_path, fm
                        text=True, timeout=120)
     assert p.returncode == 2 and "notes.txt" in p.stderr and "Traceback" not in p.stderr
     assert not (tmp_path / "x.toml").exists()
+
+
+@pytest.fixture(scope="module")
+def realtime_machine_run(planned, tmp_path_factory):
+    """A real-time run through the emulated PLC over Modbus TCP (its own process, its own scan
+    clock) whose plant is the machine; the bench's rig is the default."""
+    from hil.commands.demo import free_port, start_emulated_plc, stop_process
+
+    scenario, plan = planned
+    out = tmp_path_factory.mktemp("realtime")
+    machine = machine_values(scenario.rig)
+    (out / "machine.toml").write_text(
+        f"[drives.hoist]\nspeed_loop_bandwidth_rad_s = {machine[BW_H]!r}\n"
+        f"[drives.crowd]\nspeed_loop_bandwidth_rad_s = {machine[BW_C]!r}\n[material]\nK1_Pa = {machine[K1]!r}\n")
+    for attempt in range(2):  # a real-time run on a shared 2-core machine may trip the PLC watchdog once
+        port = free_port()
+        proc, log_file = start_emulated_plc(out, out / "machine.toml", plan.surface, plan.start_yz_m, port)
+        try:
+            bench = replace(scenario, link=f"modbus-tcp://127.0.0.1:{port}", realtime=True, duration_s=6.0)
+            result = run_session(bench, out / f"run{attempt}", planned=plan, progress=False)
+        finally:
+            stop_process(proc)
+            log_file.close()
+        if result.run.outcome == "finished":
+            break
+    assert result.run.outcome == "finished", result.run.message
+    return result.recording, out / "machine.toml"
+
+
+def test_a_real_time_plc_run_is_replayed_on_the_plcs_scan_clock(realtime_machine_run, fmu_path):
+    """The emulated PLC scans on its own clock: some bench cycles see no new scan, some two. The
+    replay steps the plant once per PLC scan (its cycle counter) and so reproduces the run with
+    the machine's parameters; one step per bench cycle does not do as well."""
+    recording, machine_rig = realtime_machine_run
+    replay = load_replay(recording)
+    assert replay.scans.sum() > 0.8 * replay.cycles
+    rig = load_rig(machine_rig)
+    best = min(max(t.nrmse_pct for t in _errors(replay, rig, fmu_path, d)) for d in range(3))
+    assert best < 0.5, best
+    lockstep = replace(replay, scans=np.ones_like(replay.scans))
+    if not replay.lockstep:  # the PLC slipped against the bench (a loaded machine, as usual)
+        naive = min(max(t.nrmse_pct for t in _errors(lockstep, rig, fmu_path, d)) for d in range(3))
+        assert naive > best, (naive, best)
+
+
+def _errors(replay, rig, fmu_path, delay):
+    from hil.identify import tracking_errors
+
+    return tracking_errors([replay], [simulate(replay, rig, fmu_path=fmu_path, delay=delay)], list(replay.measured))
+
+
+def test_identifies_from_a_real_time_plc_run(realtime_machine_run, fmu_path):
+    recording, _ = realtime_machine_run
+    res = identify([recording], load_rig(), [BW_C, K1], fmu_path=fmu_path, progress=False)
+    machine = machine_values()
+    for e in res.estimates:
+        assert abs(e.value / machine[e.key] - 1) < 0.10, (e.key, e.value, machine[e.key])
+    assert 0 <= res.delays[0] <= 3

@@ -20,6 +20,9 @@ def register(sub) -> None:
     p.add_argument("--signals", metavar="NAMES",
                    help="comma-separated recorded signals to fit (default: hoist/crowd speed and force; e.g. "
                    "add hoist_torque_Nm,crowd_torque_Nm where the recording has them)")
+    p.add_argument("--delay-cycles", type=int, metavar="N",
+                   help="cycles the setpoints reach the plant late (default: 0 for a lock-step fmu: run, else "
+                   "chosen per recording in 0-3)")
     p.add_argument("--max-evaluations", type=int, default=400, metavar="N", help="plant runs at most (default 400)")
     p.set_defaults(func=_identify)
 
@@ -47,17 +50,23 @@ def print_result(res, stream=None) -> None:
     for b, a in zip(res.before, res.after):
         print(f"  {b.signal:18} before {_num(b.rmse):>8} ({b.nrmse_pct:5.2f} %)   after {_num(a.rmse):>8} "
               f"({a.nrmse_pct:5.2f} %)", file=stream)
+    delays = ", ".join(f"{p.name} {d}" for p, d in zip(res.recordings, res.delays))
+    print(f"alignment: setpoints replayed late by (cycles) {delays}; plant steps from the PLC's cycle counter",
+          file=stream)
     print(f"fit: {res.evaluations} plant runs in {res.time_s:.1f} s; {res.message}", file=stream)
 
 
 def _identify(args) -> int:
-    from hil.identify import DEFAULT_SIGNALS, identify
+    from hil.identify import DEFAULT_SIGNALS, IdentifyError, identify
     from hil.rig import load_rig
 
     rig = load_rig(args.rig) if args.rig else None
     params = [n.strip() for n in args.params.split(",") if n.strip()] if args.params else None
     signals = [n.strip() for n in args.signals.split(",") if n.strip()] if args.signals else DEFAULT_SIGNALS
-    res = identify(args.recordings, rig, params, signals=signals, max_evaluations=args.max_evaluations)
+    if args.delay_cycles is not None and not 0 <= args.delay_cycles <= 100:
+        raise IdentifyError(f"--delay-cycles {args.delay_cycles}: must lie in 0..100")
+    res = identify(args.recordings, rig, params, signals=signals, max_evaluations=args.max_evaluations,
+                   delay_cycles=args.delay_cycles)
     print(f"identify: {len(res.recordings)} recording(s), starting rig {res.rig.source}", file=sys.stdout)
     print_result(res)
     out = Path(args.out)
