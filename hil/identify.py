@@ -326,19 +326,25 @@ def resolve_parameters(rig: Rig, names: Sequence[str] | None) -> list[Parameter]
 
 # -- the model -----------------------------------------------------------------------------------
 
+# Effects of the measurement alone, not of the plant's motion: off in the model, so the fit
+# compares the recorded (noisy, quantised) signals with the exact ones. A quantised output is a
+# staircase in the parameters, which a finite-difference Jacobian cannot follow.
+MEASUREMENT_ONLY = ("sensor_noise_rpm", "sensor_noise_N", "hoist_encoder_ppr", "crowd_encoder_ppr")
+
+
 def _quiet(rig: Rig) -> dict[str, float]:
-    """FMU parameters that switch off the plant's own measurement noise: the fit compares the
-    recorded (noisy) signals with the noise-free model."""
+    """FMU parameters that switch off the measurement's own effects (MEASUREMENT_ONLY)."""
     from fmu.variables import parameter_values
 
-    return {n: 0.0 for n, v in parameter_values(rig).items() if "noise" in n and isinstance(v, float)}
+    have = parameter_values(rig)
+    return {n: type(have[n])(0) for n in MEASUREMENT_ONLY if n in have}
 
 
 def simulate(replay: Replay, rig: Rig, values: dict[str, float] | None = None, *, fmu_path=None,
              signals: Sequence[str] = DEFAULT_SIGNALS, noise: bool = False, delay: int = 0) -> dict[str, np.ndarray]:
     """Replay the recorded inputs through the plant with `rig` and FMU parameter overrides
-    `values`; the signals per recorded cycle. The rig's measurement noise is off unless `noise`
-    (which reproduces a recording of the same plant bit for bit, seeded noise included).
+    `values`; the signals per recorded cycle. The measurement's noise and quantisation are off
+    unless `noise` (which reproduces a recording of the same plant bit for bit).
     `delay`: transport delay in cycles (Replay.plant_inputs)."""
     from fmu.plant import ShovelPlant, ensure_fmu
 
