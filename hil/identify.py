@@ -88,11 +88,12 @@ class Replay:
     hoist_mA: np.ndarray  # the PLC's analog outputs per recorded cycle
     crowd_mA: np.ndarray
     enable: np.ndarray  # drives enabled per recorded cycle
-    skip: int  # enable scans of the safe start before the first recorded cycle (zero setpoints)
+    skip: int  # scans of the safe start before the first recorded cycle (zero setpoints)
     scans: np.ndarray  # plant steps per recorded cycle (1 each for a lock-step run)
     measured: dict[str, np.ndarray]  # signal -> value per recorded cycle
     truncated: bool = False
     zero_mA: float = 0.0
+    pre_enable: np.ndarray | None = None  # drives enabled in each of the `skip` scans (None: all)
 
     @property
     def cycles(self) -> int:
@@ -114,7 +115,8 @@ class Replay:
         z = np.full(self.skip, self.zero_mA)
         hs = np.concatenate([z, np.repeat(h, self.scans)])
         cs = np.concatenate([z, np.repeat(c, self.scans)])
-        es = np.concatenate([np.ones(self.skip, bool), np.repeat(en, self.scans)])
+        pre = np.ones(self.skip, bool) if self.pre_enable is None else np.asarray(self.pre_enable, bool)
+        es = np.concatenate([pre, np.repeat(en, self.scans)])
         index = self.skip + np.cumsum(self.scans) - 1
         return hs, cs, es, np.maximum(index, 0)
 
@@ -175,7 +177,7 @@ def load_replay(path: str | Path, signals: Sequence[str] = DEFAULT_SIGNALS) -> R
     """Read a recording into a Replay. Raises IdentifyError (naming the file) for a file that is
     not a recording, holds no setpoints or feedback, or lacks a requested signal."""
     from logs.reader import RecordingError, read_recording
-    from plc_interface.link import CTRL_ENABLE, Setpoints
+    from plc_interface.link import CTRL_ENABLE, CTRL_STOP, Setpoints
     from plc_interface.plc_logic import PlcLogic
     from plc_interface.regmap import RegisterCodec
 
@@ -226,8 +228,12 @@ def load_replay(path: str | Path, signals: Sequence[str] = DEFAULT_SIGNALS) -> R
         logic.scan(command, hb, scans * cycle_s)
         scans += 1
 
+    # The runner's safe start: one status read (a scan with the link's initial stop command,
+    # drives disabled), then the enable scans at zero setpoints until the PLC reports ready.
+    scan(Setpoints(z, z, CTRL_STOP), 0)
     for k in range(skip):
         scan(Setpoints(z, z, CTRL_ENABLE), k + 1)
+    pre_enable = np.asarray([e for _h, _c, e in tap.inputs], dtype=bool)
     del tap.inputs[:]
     hb = sp.get("heartbeat", np.arange(n) + skip + 1)
     cw = sp["control_word"]
@@ -235,8 +241,8 @@ def load_replay(path: str | Path, signals: Sequence[str] = DEFAULT_SIGNALS) -> R
         scan(Setpoints(float(sp["hoist_setpoint_mA"][k]), float(sp["crowd_setpoint_mA"][k]), int(cw[k])), int(hb[k]))
     arr = np.asarray([(h, c, float(e)) for h, c, e in tap.inputs])
     scans = _scans_per_cycle(fb.get("cycle_counter"), n)
-    return Replay(path, rig, surface, start, cycle_s, arr[:, 0], arr[:, 1], arr[:, 2] > 0.5, skip, scans, measured,
-                  rec.truncated, z)
+    return Replay(path, rig, surface, start, cycle_s, arr[:, 0], arr[:, 1], arr[:, 2] > 0.5, len(pre_enable), scans,
+                  measured, rec.truncated, z, pre_enable)
 
 
 # -- the parameters ------------------------------------------------------------------------------
@@ -541,19 +547,23 @@ def identify(recordings: Sequence[str | Path | Replay], rig: Rig | None = None, 
     evaluations = 0
     best = math.inf
     bar = _Progress() if progress else None
-    if delay_cycles is None:
-        # The link's transport delay in whole cycles: a lock-step fmu: recording answers in the
-        # same cycle (0), a PLC on its own clock later. Chosen per recording at the start values.
-        delays = []
+    def choose_delays(x):
+        """The link's transport delay in whole cycles, per recording: a lock-step fmu: recording
+        answers in the same cycle (0), a PLC on its own clock later."""
+        nonlocal evaluations
+        if delay_cycles is not None:
+            return [int(delay_cycles)] * len(replays)
+        out = []
         for r in replays:
             if r.lockstep:
-                delays.append(0)
+                out.append(0)
                 continue
-            costs = [replay_cost(r, run_all(x0, [d])[0]) for d in range(MAX_DELAY_CYCLES + 1)]
+            costs = [replay_cost(r, run_all(x, [d])[0]) for d in range(MAX_DELAY_CYCLES + 1)]
             evaluations += len(costs)
-            delays.append(int(np.argmin(costs)))
-    else:
-        delays = [int(delay_cycles)] * len(replays)
+            out.append(int(np.argmin(costs)))
+        return out
+
+    delays = choose_delays(x0)
     sims0 = run_all(x0, delays)
     evaluations += 1
     m = sum(r.cycles for r in replays) * len(signals)
@@ -577,9 +587,18 @@ def identify(recordings: Sequence[str | Path | Replay], rig: Rig | None = None, 
 
     before = tracking_errors(replays, sims0, signals)
     cost_start = sum(replay_cost(r, y) for r, y in zip(replays, sims0))
+    x = x0
     try:
-        sol = least_squares(residuals, x0, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
-                            xtol=1e-6, ftol=1e-10, gtol=1e-10, max_nfev=max_evaluations)
+        # The delay that fits best at the start values may not at the solution (a wrong loop
+        # bandwidth looks like a timing error): refit until the delay no longer changes.
+        for _ in range(3):
+            sol = least_squares(residuals, x, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
+                                xtol=1e-6, ftol=1e-10, gtol=1e-10, max_nfev=max_evaluations)
+            x = sol.x
+            again = choose_delays(x)
+            if again == delays:
+                break
+            delays = again
     finally:
         if bar is not None:
             bar.close()

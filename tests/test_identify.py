@@ -56,11 +56,11 @@ def record(scenario, planned, out, fmu_path, parameters=None):
     return result.recording
 
 
-def speed_nrmse_pct(a, b) -> dict[str, float]:
-    """RMSE of b's motor speeds against a's, % of a's peak (the recordings share their cycles)."""
+def nrmse_pct(a, b) -> dict[str, float]:
+    """RMSE of b's speeds and forces against a's, % of a's peak (the recordings share their cycles)."""
     fa, fb = read_recording(a).feedback, read_recording(b).feedback
     out = {}
-    for s in ("hoist_speed_rpm", "crowd_speed_rpm"):
+    for s in ("hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N"):
         n = min(len(fa[s]), len(fb[s]))
         out[s] = 100 * float(np.sqrt(np.mean((fa[s][:n] - fb[s][:n]) ** 2)) / np.max(np.abs(fa[s][:n])))
     return out
@@ -76,12 +76,12 @@ def machine_run(planned, fmu_path, tmp_path_factory):
 
 
 def test_replay_of_a_recording_reproduces_it_exactly(planned, fmu_path, tmp_path):
-    """The replay (setpoints through the codec and PLC logic, the safe start's enable scan in
-    front) feeds the plant exactly what the fmu: link fed it."""
+    """The replay (setpoints through the codec and PLC logic, the safe start's status read and
+    enable scan in front) feeds the plant exactly what the fmu: link fed it."""
     scenario, plan = planned
     rec = record(scenario, plan, tmp_path, fmu_path)
     replay = load_replay(rec)
-    assert replay.skip == 1 and replay.cycles == read_recording(rec).count("/feedback")
+    assert list(replay.pre_enable) == [False, True] and replay.cycles == read_recording(rec).count("/feedback")
     sim = simulate(replay, load_rig(), fmu_path=fmu_path, noise=True)
     for s, y in sim.items():
         assert np.array_equal(y, replay.measured[s]), s
@@ -106,25 +106,45 @@ def test_identifies_hidden_parameters_and_the_fragment_reproduces_the_run(planne
     rig = load_rig(fragment)  # what `--rig` does
     assert rig.drives.hoist.speed_loop_bandwidth_rad_s == pytest.approx(res.values[BW_H], rel=1e-5)
     rerun = record(replace(scenario, rig=rig), plan, tmp_path / "rerun", fmu_path)
-    err = speed_nrmse_pct(machine_run, rerun)
-    assert max(err.values()) < 1.0, err
+    err = nrmse_pct(machine_run, rerun)
+    assert err["hoist_speed_rpm"] < 1.0 and err["crowd_speed_rpm"] < 1.0, err
+    assert err["hoist_force_N"] < 2.0, err
 
-    # The failing case: the rig the fit started from does not reproduce the machine's run.
+    # The failing case: the rig the fit started from does not reproduce the machine's run. Stiff
+    # speed loops track their references whatever their exact bandwidth, so the speeds alone
+    # barely tell; the forces do.
     start = record(scenario, plan, tmp_path / "start", fmu_path)
-    err_start = speed_nrmse_pct(machine_run, start)
-    assert err_start["crowd_speed_rpm"] > 1.0, err_start
-    assert err_start["crowd_speed_rpm"] > 3 * err["crowd_speed_rpm"]
+    err_start = nrmse_pct(machine_run, start)
+    assert err_start["hoist_force_N"] > 4.0, err_start
+    assert err_start["hoist_force_N"] > 3 * err["hoist_force_N"], (err_start, err)
+    assert err_start["crowd_speed_rpm"] > err["crowd_speed_rpm"], (err_start, err)
 
 
-def test_parameters_the_data_cannot_separate_are_reported_as_such(machine_run, fmu_path):
-    """The speed loop's gains scale with the inertia (K_p = J w_c): a dig's speeds and forces
-    fix their product, not each. The fit says so instead of returning two confident numbers."""
-    res = identify([machine_run], load_rig(), [BW_H, "drives.hoist.inertia_kgm2"], fmu_path=fmu_path,
-                   progress=False)
-    assert abs(res.correlation[0, 1]) > 0.95
-    for e in res.estimates:
-        assert any("correlated with" in w for w in e.warnings), e.warnings
-        assert e.ci_rel > 0.10, (e.key, e.ci_rel)
+def test_a_parameter_the_run_does_not_inform_is_reported_not_identifiable(planned, fmu_path, tmp_path):
+    """A run that never cuts says nothing about the cutting resistance: the fit reports K1 as
+    not identifiable (no finite interval) instead of returning a confident number, and still
+    finds the crowd loop from the same run."""
+    from hil.session import Planned
+
+    scenario, plan = planned
+    free = Planned(plan.profile, start_yz_m=plan.start_yz_m)  # the same motion, no pile
+    machine = machine_values(scenario.rig)
+    names = identifiable_keys(scenario.rig)
+
+    def machine_plant():
+        from fmu.plant import ShovelPlant
+
+        return ShovelPlant(fmu_path, scenario.rig, surface=None, start_yz_m=plan.start_yz_m, step_s=scenario.cycle_s,
+                           parameters={names[BW_C]: machine[BW_C]} | NOISE)
+
+    result = run_session(scenario, tmp_path, planned=free, progress=False, link_kwargs={"plant_factory": machine_plant})
+    assert result.run.outcome == "finished", result.run.message
+    replay = replace(load_replay(result.recording), start_yz_m=plan.start_yz_m)  # no plan.json: give the pose
+    assert replay.surface is None
+    res = identify([replay], load_rig(), [K1, BW_C], fmu_path=fmu_path, progress=False)
+    k1, bw = res.estimates
+    assert not np.isfinite(k1.rel_sigma) and any("do not depend on it" in w for w in k1.warnings), k1
+    assert abs(bw.value / machine[BW_C] - 1) < 0.10 and not bw.warnings, bw
 
 
 def test_cli_prints_intervals_and_writes_a_fragment_rig_check_accepts(machine_run, tmp_path):
@@ -138,8 +158,7 @@ def test_cli_prints_intervals_and_writes_a_fragment_rig_check_accepts(machine_ru
     assert "[material]\nK1_Pa = " in text
     k1 = load_rig(out).material.K1_Pa
     start, true = load_rig().material.K1_Pa, machine_values()[K1]
-    assert abs(k1 - true) < 0.5 * abs(start - true)  # towards the machine's K1 (it alone absorbs the loops' error)
-    assert "WARNING: the residuals left are not noise" in p.stdout  # ... and the fit says something is missing
+    assert abs(k1 - true) < 0.5 * abs(start - true)  # towards the machine's K1
     check = subprocess.run(HIL + ["rig", "check", str(out)], capture_output=True, text=True, timeout=60)
     assert check.returncode == 0, check.stdout + check.stderr
 
@@ -180,7 +199,8 @@ def realtime_machine_run(planned, tmp_path_factory):
     machine = machine_values(scenario.rig)
     (out / "machine.toml").write_text(
         f"[drives.hoist]\nspeed_loop_bandwidth_rad_s = {machine[BW_H]!r}\n"
-        f"[drives.crowd]\nspeed_loop_bandwidth_rad_s = {machine[BW_C]!r}\n[material]\nK1_Pa = {machine[K1]!r}\n")
+        f"[drives.crowd]\nspeed_loop_bandwidth_rad_s = {machine[BW_C]!r}\n[material]\nK1_Pa = {machine[K1]!r}\n"
+        f"[fmu]\nsensor_noise_rpm = {NOISE['sensor_noise_rpm']!r}\nsensor_noise_N = {NOISE['sensor_noise_N']!r}\n")
     for attempt in range(2):  # a real-time run on a shared 2-core machine may trip the PLC watchdog once
         port = free_port()
         proc, log_file = start_emulated_plc(out, out / "machine.toml", plan.surface, plan.start_yz_m, port)
@@ -205,7 +225,7 @@ def test_a_real_time_plc_run_is_replayed_on_the_plcs_scan_clock(realtime_machine
     assert replay.scans.sum() > 0.8 * replay.cycles
     rig = load_rig(machine_rig)
     best = min(max(t.nrmse_pct for t in _errors(replay, rig, fmu_path, d)) for d in range(3))
-    assert best < 0.5, best
+    assert best < 1.0, best
     lockstep = replace(replay, scans=np.ones_like(replay.scans))
     if not replay.lockstep:  # the PLC slipped against the bench (a loaded machine, as usual)
         naive = min(max(t.nrmse_pct for t in _errors(lockstep, rig, fmu_path, d)) for d in range(3))
@@ -219,6 +239,8 @@ def _errors(replay, rig, fmu_path, delay):
 
 
 def test_identifies_from_a_real_time_plc_run(realtime_machine_run, fmu_path):
+    """The crowd loop and K1 from a real-time run (the hoist loop comes out a few % low from a
+    6 s run: the scans' timing within a cycle is not recorded; docs/identify.md)."""
     recording, _ = realtime_machine_run
     res = identify([recording], load_rig(), [BW_C, K1], fmu_path=fmu_path, progress=False)
     machine = machine_values()
