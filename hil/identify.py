@@ -45,9 +45,8 @@ CANDIDATE_KEYS: tuple[str, ...] = tuple(
         "coulomb_friction_Nm", "viscous_friction_Nms", "current_lag_s", "analog_filter_s", "ramp_rpm_s",
     )]
     + ["material.K1_Pa", "material.psi", "material.density_kg_m3", "structure.m_0_kg", "structure.m_h_kg",
-       "plant.fill_efficiency", "plant.resistance_depth_exponent", "plant.resistance_inertia_factor",
-       "signal.analog_output_delay_s"]
-)
+       "plant.fill_efficiency", "plant.resistance_depth_exponent", "plant.resistance_inertia_factor"]
+)  # not signal.analog_output_delay_s: the plant rounds it to whole internal steps, a staircase
 # What a dig's speeds and forces determine one by one (docs/identify.md): the stiffness of each
 # speed loop, the resistance law and the loaded mass.
 DEFAULT_KEYS: tuple[str, ...] = (
