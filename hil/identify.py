@@ -406,10 +406,13 @@ class FitResult:
     recordings: list[Path]
     signals: tuple[str, ...]
     delays: list[int]  # per recording: cycles the setpoints reached the plant late
+    converged: bool = True
 
     @property
     def warnings(self) -> list[str]:
         out = [f"{e.key}: {w}" for e in self.estimates for w in e.warnings]
+        if not self.converged:
+            out.append("the fit stopped at its budget of plant runs before converging (--max-evaluations)")
         if self.autocorrelation > RHO_MODEL_ERROR:
             out.append(f"the residuals left are not noise (lag-1 autocorrelation {self.autocorrelation:.2f}): the "
                        "plant differs from the recording in something not fitted, so the estimates may be biased "
@@ -591,8 +594,10 @@ def identify(recordings: Sequence[str | Path | Replay], rig: Rig | None = None, 
         # The delay that fits best at the start values may not at the solution (a wrong loop
         # bandwidth looks like a timing error): refit until the delay no longer changes.
         for _ in range(3):
+            # scipy counts the steps, not the Jacobian's p runs per step: budget in plant runs
             sol = least_squares(residuals, x, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
-                                xtol=1e-6, ftol=1e-10, gtol=1e-10, max_nfev=max_evaluations)
+                                xtol=1e-6, ftol=1e-10, gtol=1e-10,
+                                max_nfev=max(2, max_evaluations // (len(plist) + 1)))
             x = sol.x
             again = choose_delays(x)
             if again == delays:
@@ -605,7 +610,8 @@ def identify(recordings: Sequence[str | Path | Replay], rig: Rig | None = None, 
     evaluations += 1
     estimates, corr, rho = _confidence(plist, sol)
     return FitResult(estimates, before, after, corr, evaluations, time.perf_counter() - t0, cost_start,
-                     float(2 * sol.cost), rho, sol.message, rig, [r.path for r in replays], signals, delays)
+                     float(2 * sol.cost), rho, sol.message, rig, [r.path for r in replays], signals, delays,
+                     converged=sol.status > 0)
 
 
 def _confidence(plist: list[Parameter], sol) -> tuple[list[Estimate], np.ndarray, float]:

@@ -147,11 +147,13 @@ def test_a_parameter_the_run_does_not_inform_is_reported_not_identifiable(planne
     assert abs(bw.value / machine[BW_C] - 1) < 0.10 and not bw.warnings, bw
 
 
-def test_cli_prints_intervals_and_writes_a_fragment_rig_check_accepts(machine_run, tmp_path):
+def test_cli_prints_intervals_and_writes_a_fragment_rig_check_accepts(machine_run, realtime_machine_run, tmp_path):
+    """Two recordings of the same machine, one lock-step and one real-time, fitted together."""
     out = tmp_path / "k1.toml"
-    p = subprocess.run(HIL + ["identify", str(machine_run), "--params", "K1_Pa", "--out", str(out)],
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(HIL + ["identify", str(machine_run), str(realtime_machine_run[0]), "--params", "K1_Pa",
+                              "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
+    assert "2 recording(s)" in p.stdout and "alignment: setpoints replayed late by (cycles) run.mcap 0, run.mcap" in p.stdout
     assert "95 % confidence interval" in p.stdout and "material.K1_Pa" in p.stdout
     assert "before" in p.stdout and "after" in p.stdout and "s^2 (J^T J)^-1" in p.stdout
     text = out.read_text()

@@ -23,7 +23,7 @@ def register(sub) -> None:
     p.add_argument("--delay-cycles", type=int, metavar="N",
                    help="cycles the setpoints reach the plant late (default: 0 for a lock-step fmu: run, else "
                    "chosen per recording in 0-3)")
-    p.add_argument("--max-evaluations", type=int, default=400, metavar="N", help="plant runs at most (default 400)")
+    p.add_argument("--max-evaluations", type=int, default=400, metavar="N", help="budget of plant runs for the fit, about (parameters + 1) a step (default 400)")
     p.set_defaults(func=_identify)
 
 
