@@ -560,7 +560,8 @@ def identify(recordings: Sequence[str | Path | Replay], rig: Rig | None = None, 
             if r.lockstep:
                 out.append(0)
                 continue
-            costs = [replay_cost(r, run_all(x, [d])[0]) for d in range(MAX_DELAY_CYCLES + 1)]
+            costs = [replay_cost(r, simulate(r, rig, values_of(x), fmu_path=fmu_path, signals=signals, delay=d))
+                     for d in range(MAX_DELAY_CYCLES + 1)]
             evaluations += len(costs)
             out.append(int(np.argmin(costs)))
         return out
