@@ -51,9 +51,17 @@ def record(scenario, planned, out, fmu_path, parameters=None):
         return ShovelPlant(fmu_path, scenario.rig, surface=planned.surface, start_yz_m=planned.start_yz_m,
                            step_s=scenario.cycle_s, parameters=parameters)
 
-    result = run_session(scenario, out, planned=planned, progress=False, link_kwargs={"plant_factory": machine})
+    result = run_without_report(scenario, out, planned=planned, link_kwargs={"plant_factory": machine})
     assert result.run.outcome == "finished", result.run.message
     return result.recording
+
+
+def run_without_report(scenario, out, **kwargs):
+    """run_session as `hil run` does it, without the report's figures (the recording is what
+    these tests need; the report costs more than the run)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("logs.report.write_report", lambda recording, comparison, out_dir: {})
+        return run_session(scenario, out, progress=False, **kwargs)
 
 
 def nrmse_pct(a, b) -> dict[str, float]:
@@ -137,7 +145,7 @@ def test_a_parameter_the_run_does_not_inform_is_reported_not_identifiable(planne
         return ShovelPlant(fmu_path, scenario.rig, surface=None, start_yz_m=plan.start_yz_m, step_s=scenario.cycle_s,
                            parameters={names[BW_C]: machine[BW_C]} | NOISE)
 
-    result = run_session(scenario, tmp_path, planned=free, progress=False, link_kwargs={"plant_factory": machine_plant})
+    result = run_without_report(scenario, tmp_path, planned=free, link_kwargs={"plant_factory": machine_plant})
     assert result.run.outcome == "finished", result.run.message
     replay = replace(load_replay(result.recording), start_yz_m=plan.start_yz_m)  # no plan.json: give the pose
     assert replay.surface is None
@@ -208,7 +216,7 @@ def realtime_machine_run(planned, tmp_path_factory):
         proc, log_file = start_emulated_plc(out, out / "machine.toml", plan.surface, plan.start_yz_m, port)
         try:
             bench = replace(scenario, link=f"modbus-tcp://127.0.0.1:{port}", realtime=True, duration_s=6.0)
-            result = run_session(bench, out / f"run{attempt}", planned=plan, progress=False)
+            result = run_without_report(bench, out / f"run{attempt}", planned=plan)
         finally:
             stop_process(proc)
             log_file.close()
