@@ -3,7 +3,8 @@
 A recording holds what the bench sent each cycle (/setpoint) and what came back (/feedback).
 `load_replay()` turns it into the plant's input sequence — the recorded setpoints through the
 register codec and the PLC's scan logic, as the `fmu:` link hands them to the inverters, with
-the enable cycles of the runner's safe start in front — and the measured signals per cycle.
+the scans of the runner's safe start in front, one plant step per PLC scan (the PLC's cycle
+counter; one per cycle for the lock-step `fmu:` link) — and the measured signals per cycle.
 `identify()` then replays those inputs through the batch `fmu.plant.ShovelPlant.run()` and fits
 the chosen rig keys by bounded nonlinear least squares (scipy.optimize.least_squares, trust
 region reflective) on the residuals of speeds and forces, each signal scaled by its recorded
