@@ -84,7 +84,8 @@ def run(quick: bool = False) -> str:
         "plant whose parameters differ from the rig's by 20-40 % and that adds sensor noise "
         f"({NOISE['sensor_noise_rpm']:g} rpm, {NOISE['sensor_noise_N']:g} N). The fit starts from the default rig; "
         "residuals on both speeds and both forces. "
-        f"{reps} fit(s); load average {load_before:.1f} before / {load_after:.1f} after on 2 cores.",
+        f"{reps} fit(s) ({', '.join(f'{t:.1f}' for t in times)} s); load average {load_before:.1f} before / "
+        f"{load_after:.1f} after on 2 cores.",
         "",
         "| fit time (median) | plant runs | per run | target | |",
         "|---|---|---|---|---|",
