@@ -236,10 +236,27 @@ def test_a_real_time_plc_run_is_replayed_on_the_plcs_scan_clock(realtime_machine
     rig = load_rig(machine_rig)
     best = min(max(t.nrmse_pct for t in _errors(replay, rig, fmu_path, d)) for d in range(3))
     assert best < 1.0, best
-    lockstep = replace(replay, scans=np.ones_like(replay.scans))
-    if not replay.lockstep:  # the PLC slipped against the bench (a loaded machine, as usual)
+    if abs(int(replay.scans.sum()) - replay.cycles) >= 5:  # the PLC fell behind the bench (a loaded machine)
+        lockstep = replace(replay, scans=np.ones_like(replay.scans))
         naive = min(max(t.nrmse_pct for t in _errors(lockstep, rig, fmu_path, d)) for d in range(3))
         assert naive > best, (naive, best)
+
+
+def test_plant_inputs_follow_the_scans_and_the_delay():
+    """Cycle k's setpoint drives scans[k] plant steps (none, one or two), `delay` cycles late; each
+    recorded sample reads the plant after the last scan before it."""
+    from hil.identify import Replay
+
+    r = Replay(path=None, rig=None, surface=None, start_yz_m=None, cycle_s=0.01,
+               hoist_mA=np.array([5.0, 6.0, 7.0, 8.0]), crowd_mA=np.array([1.0, 2.0, 3.0, 4.0]),
+               enable=np.array([True, True, True, False]), skip=2, scans=np.array([1, 0, 2, 1]), measured={},
+               pre_enable=np.array([False, True]))
+    h, c, en, index = r.plant_inputs()
+    assert h.tolist() == [0, 0, 5, 7, 7, 8] and c.tolist() == [0, 0, 1, 3, 3, 4]
+    assert en.tolist() == [False, True, True, True, True, False]
+    assert index.tolist() == [2, 2, 4, 5]  # cycle 1 saw no new scan: it reads what cycle 0 read
+    h, _, en, _ = r.plant_inputs(delay=1)
+    assert h.tolist() == [0, 0, 0, 6, 6, 7] and en.tolist() == [False, True, True, True, True, True]
 
 
 def _errors(replay, rig, fmu_path, delay):
