@@ -274,3 +274,20 @@ def test_identifies_from_a_real_time_plc_run(realtime_machine_run, fmu_path):
     for e in res.estimates:
         assert abs(e.value / machine[e.key] - 1) < 0.10, (e.key, e.value, machine[e.key])
     assert 0 <= res.delays[0] <= 3
+
+
+def test_the_fragment_carries_what_the_starting_rig_changed(machine_run, fmu_path, tmp_path):
+    """A bench's own rig (here a stricter comparison limit) plus the identified keys: the fragment
+    alone, loaded with --rig, is that rig with the identified values."""
+    bench = tmp_path / "bench.toml"
+    bench.write_text("[comparison]\nspeed_rmse_pct_max = 7.5\n")
+    res = identify([machine_run], load_rig(bench), [K1], fmu_path=fmu_path, progress=False, max_evaluations=8)
+    fragment = tmp_path / "machine.toml"
+    fragment.write_text(res.fragment())
+    rig = load_rig(fragment)
+    assert rig.comparison.speed_rmse_pct_max == 7.5
+    assert rig.material.K1_Pa == pytest.approx(res.values[K1], rel=1e-5) and rig.material.K1_Pa != load_rig().material.K1_Pa
+    assert "carried over from the starting rig" in fragment.read_text()
+    default = load_rig().toml_dict()
+    changed = {k for k in rig.toml_dict() if rig.toml_dict()[k] != default[k]}
+    assert changed == {"comparison", "material"}
