@@ -26,13 +26,25 @@ NOISE = {"sensor_noise_rpm": 1.0, "sensor_noise_N": 30.0}
 TARGET_S = 30.0
 
 
-def machine_values(rig) -> dict[str, float]:
+# A second machine for the drive trains: inertias, loops and gear friction, at the rig's own
+# sensor noise (only where the plant has friction).
+DRIVE_FACTORS = {
+    "drives.hoist.speed_loop_bandwidth_rad_s": 1.30,
+    "drives.crowd.speed_loop_bandwidth_rad_s": 0.70,
+    "drives.hoist.inertia_kgm2": 1.30,
+    "drives.crowd.inertia_kgm2": 0.75,
+    "drives.hoist.coulomb_friction_Nm": 1.40,
+    "drives.crowd.coulomb_friction_Nm": 0.70,
+}
+
+
+def machine_values(rig, factors=None) -> dict[str, float]:
     from hil.identify import _get
 
-    return {key: f * float(_get(rig.toml_dict(), key)) for key, f in FACTORS.items()}
+    return {key: f * float(_get(rig.toml_dict(), key)) for key, f in (factors or FACTORS).items()}
 
 
-def _record(out: Path, fmu_path: Path) -> Path:
+def _record(out: Path, fmu_path: Path, factors=None, noise=None) -> Path:
     from fmu.plant import ShovelPlant
     from hil.identify import identifiable_keys
     from hil.scenario import load_scenario
@@ -41,7 +53,8 @@ def _record(out: Path, fmu_path: Path) -> Path:
     scenario = replace(load_scenario(None), realtime=False, duration_s=14.0)
     planned = make_plan(scenario, out / "plan")
     names = identifiable_keys(scenario.rig)
-    params = {names[key]: value for key, value in machine_values(scenario.rig).items()} | NOISE
+    params = {names[key]: value for key, value in machine_values(scenario.rig, factors).items()}
+    params |= NOISE if noise is None else noise
 
     def machine():
         return ShovelPlant(fmu_path, scenario.rig, surface=planned.surface, start_yz_m=planned.start_yz_m,
@@ -56,7 +69,7 @@ def _record(out: Path, fmu_path: Path) -> Path:
 
 def run(quick: bool = False) -> str:
     from fmu.build import build_fmu
-    from hil.identify import identify, load_replay
+    from hil.identify import identifiable_keys, identify, load_replay
     from hil.rig import load_rig
 
     reps = 1 if quick else 3
@@ -71,6 +84,13 @@ def run(quick: bool = False) -> str:
             res = identify([replay], load_rig(), list(FACTORS), fmu_path=fmu_path, progress=False)
             times.append(time.perf_counter() - t0)
             results.append(res)
+        drive = None
+        rig = load_rig()
+        if all(k in identifiable_keys(rig) for k in DRIVE_FACTORS):
+            drec = _record(Path(tmp) / "drive", fmu_path, DRIVE_FACTORS, noise={})
+            t0 = time.perf_counter()
+            dres = identify([drec], rig, list(DRIVE_FACTORS), fmu_path=fmu_path, progress=False)
+            drive = (dres, time.perf_counter() - t0, rig)
     load_after = os.getloadavg()[0]
     res = results[times.index(statistics.median_low(times))]
     machine = machine_values(load_rig())
@@ -105,4 +125,17 @@ def run(quick: bool = False) -> str:
     worst = max(abs(e.value / machine[e.key] - 1) for e in res.estimates)
     lines += ["", f"Largest parameter error {100 * worst:.2f} %; warnings: {'; '.join(res.warnings) or 'none'}. "
               f"The fit's own cost: {res.cost_start:.4g} -> {res.cost:.4g} ({res.message})."]
+    if drive is not None:
+        dres, dtime, rig = drive
+        dmachine = machine_values(rig, DRIVE_FACTORS)
+        lines += ["", "Drive trains (a second 14 s recording, a machine with other inertias, loops and gear "
+                  f"friction, at the rig's own sensor noise: {rig.fmu.sensor_noise_rpm:g} rpm, "
+                  f"{rig.fmu.sensor_noise_N:g} N; forces measured as `{rig.plant.force_measurement}`): "
+                  f"{dtime:.1f} s, {dres.evaluations} plant runs.", "",
+                  "| parameter | rig (start) | machine | identified | error | 95 % CI |", "|---|---|---|---|---|---|"]
+        for e in dres.estimates:
+            true = dmachine[e.key]
+            lines.append(f"| `{e.key}` | {e.start:.4g} | {true:.4g} | {e.value:.4g} | "
+                         f"{100 * (e.value / true - 1):+.2f} % | {e.ci_low:.4g} .. {e.ci_high:.4g} |")
+        lines.append(f"\nWarnings: {'; '.join(dres.warnings) or 'none'}.")
     return "\n".join(lines) + "\n"
