@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.errors import UserError
 from planner.profile import SetpointProfile
 from plc_interface.link import (
     CTRL_ENABLE,
@@ -162,6 +163,7 @@ class Runner:
         self.crowd_mA[np.isnan(self.crowd_mA)] = zero_mA
         self.zero_mA = zero_mA
         self.on_run_start = on_run_start  # called with the wall time (ns) of cycle 0
+        self._last_log_ns: int | None = None  # log time of the last cycle run
         self.progress = Progress(total) if progress else None
 
     # -- helpers ---------------------------------------------------------------------------------
@@ -173,9 +175,19 @@ class Runner:
             if remaining > SPIN_NS:
                 time.sleep((remaining - SPIN_NS) / 1e9)
 
-    def _event(self, kind: str, message: str, level: str = "info", t_s: float = 0.0) -> None:
-        getattr(log, "error" if level == "error" else "warning" if level == "warning" else "info")(message)
-        self.rec.event(self.wall_ns(), kind, message, level=level, t_s=t_s)
+    def _event(self, kind: str, message: str, level: str = "info", t_s: float = 0.0, echo: bool = True) -> None:
+        if echo:
+            getattr(log, "error" if level == "error" else "warning" if level == "warning" else "info")(message)
+        self.rec.event(self._event_ns(), kind, message, level=level, t_s=t_s)
+
+    def _event_ns(self) -> int:
+        """An event's log time on the run's clock: the wall clock before cycle 0 and in real
+        time; as fast as possible, the last cycle's log time (the run's clock runs ahead of
+        the wall clock there), so events sit among the cycles they belong to."""
+        last = self._last_log_ns
+        if last is None:
+            return self.wall_ns()
+        return max(self.wall_ns(), last) if self.realtime else last
 
     def _cycle_io(self, sp: Setpoints) -> tuple[int, Feedback]:
         return self.link.cycle(sp)
@@ -221,6 +233,7 @@ class Runner:
         overruns = 0
         done = 0
         outcome, message = FINISHED, "profile finished"
+        echo = True  # the outcome goes to the log too, unless the CLI prints it anyway
         rec = self.rec
         missed = 0
         worst = 0.0  # largest lateness so far, for the progress line
@@ -248,6 +261,7 @@ class Runner:
                 late = (start - sched) / 1e9 if self.realtime else 0.0
                 t_s = k * self.cycle_s
                 log_ns = wall0 + (start - t0 if self.realtime else k * period)
+                self._last_log_ns = log_ns
                 sp = Setpoints(float(self.hoist_mA[k]), float(self.crowd_mA[k]), CTRL_ENABLE | CTRL_RUN)
                 try:
                     hb, fb = self._cycle_io(sp)
@@ -297,6 +311,10 @@ class Runner:
             outcome, message = INTERRUPTED, "interrupted by the operator"
         except LinkError as exc:
             outcome, message = (ERROR, str(exc))
+        except UserError as exc:  # e.g. the recording cannot be written (disk full): its message says it
+            outcome, message = ERROR, str(exc)  # all and the CLI prints it once; -vv shows the traceback
+            echo = False
+            log.debug("run aborted", exc_info=True)
         except Exception as exc:  # the safe stop below must happen whatever went wrong
             outcome, message = ERROR, f"{type(exc).__name__}: {exc}"
             log.exception("run aborted")
@@ -307,5 +325,5 @@ class Runner:
             t_end = done * self.cycle_s
             self._safe_stop(t_end, outcome)
             level = "info" if outcome == FINISHED else "error"
-            self._event(outcome, message, level, t_end)
+            self._event(outcome, message, level, t_end, echo)
         return RunResult(outcome, message, done, overruns, lateness[:done], work[:done])
