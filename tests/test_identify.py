@@ -60,7 +60,7 @@ def run_without_report(scenario, out, **kwargs):
     """run_session as `hil run` does it, without the report's figures (the recording is what
     these tests need; the report costs more than the run)."""
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr("logs.report.write_report", lambda recording, comparison, out_dir: {})
+        mp.setattr("logs.report.write_report", lambda *args, **kwargs: {})
         return run_session(scenario, out, progress=False, **kwargs)
 
 
