@@ -27,6 +27,7 @@ COMMANDS = [
     "emulate_plc",
     "emulate_drives",
     "link",
+    "identify",
 ]
 
 
