@@ -11,7 +11,6 @@ from __future__ import annotations
 import datetime
 import getpass
 import hashlib
-import json
 import logging
 import platform
 import socket
@@ -88,21 +87,14 @@ class Planned:
 
 
 def _plan_json_context(path: Path):
-    """Surface and start pose from a plan.json written by `hil plan` (one plan or --method all)."""
-    from planner.surface import Surface
+    """Surface and start pose from a plan.json written by `hil plan` (either shape)."""
+    from planner.plan_json import PlanFileError, read_plan_json
 
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ScenarioError(f"{path}: cannot read plan: {exc}") from None
-    if "plans" in doc:
-        doc = next((e for e in doc["plans"] if e.get("method") == doc.get("exported")), doc["plans"][0])
-    try:
-        surface = Surface.from_dict(doc["surface"])
-        start = (float(doc["start"]["y_m"]), float(doc["start"]["z_m"]))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ScenarioError(f"{path}: no usable surface/start in the plan ({exc})") from None
-    return surface, start
+        pf = read_plan_json(path)
+    except PlanFileError as exc:
+        raise ScenarioError(str(exc)) from None
+    return pf.surface, pf.start_yz_m
 
 
 def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
@@ -118,6 +110,7 @@ def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
         return Planned(profile)
     from planner.cloud import load_sample_pile, read_cloud
     from planner.plan import plan_dig
+    from planner.plan_json import write_plan_json
 
     points = read_cloud(scenario.cloud) if scenario.cloud else load_sample_pile()
     t0 = time.perf_counter()
@@ -125,8 +118,7 @@ def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
     plan = plan_dig(points, scenario.rig, method=scenario.method, source=source)
     log.info("planned %s dig in %.3f s", scenario.method, time.perf_counter() - t0)
     out_dir.mkdir(parents=True, exist_ok=True)
-    plan_json = out_dir / "plan.json"
-    plan_json.write_text(json.dumps(plan.to_json_dict(), indent=2, allow_nan=False) + "\n")
+    plan_json = write_plan_json(out_dir / "plan.json", [plan])
     plan.profile.write_csv(out_dir / "setpoints.csv")
     return Planned(plan.profile, plan, plan_json, plan.surface, tuple(plan.start_yz_m))
 

@@ -16,13 +16,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.dynamics import DigState
-from planner.params import Limits
+from planner.export import crowd_speed_rpm
+from planner.params import Drive, Limits
 from planner.resistance import Section
 
 NAMES = tuple(f"C{i}" for i in range(1, 14))
 
 DESCRIPTION = {
-    "C1": "lowest point of the dipper bottom above ground (m)",
+    "C1": "lowest point of the dipper bottom above the ground line (m)",
     "C2": "clearance of the teeth above the pile at t_f (m)",
     "C3": "largest handle extension r_max (m)",
     "C4": "loaded volume V, at least fill_min * V_n (m^3)",
@@ -30,7 +31,7 @@ DESCRIPTION = {
     "C6": "largest rope speed v_r,max (m/s)",
     "C7": "largest handle speed r_dot,max (m/s)",
     "C8": "smallest rope speed v_r,min (m/s)",
-    "C9": "smallest handle speed r_dot,min (m/s)",
+    "C9": "smallest crowd motor speed i_c (r_dot / r_p + c_theta theta_dot) (rpm)",
     "C10": "largest hoist force |F_h|max (N)",
     "C11": "largest crowd force |F_c|max (N)",
     "C12": "largest hoist power |P_h|max (W)",
@@ -77,28 +78,44 @@ def describe_violations(constraints: dict[str, tuple[float, float]], names) -> s
     return "; ".join(parts)
 
 
-def limits_and_scales(limits: Limits) -> tuple[np.ndarray, np.ndarray]:
+def limits_and_scales(limits: Limits, crowd: Drive) -> tuple[np.ndarray, np.ndarray]:
     L = limits
     lim = np.array([0.0, L.h_e_m, L.r_a_m, L.fill_min * L.V_n_m3, L.fill_max * L.V_n_m3,
-                    L.v_ra_m_s, L.v_ha_m_s, L.v_r_min_m_s, L.r_dot_min_m_s, L.F_ha_N, L.F_ca_N,
+                    L.v_ra_m_s, L.v_ha_m_s, L.v_r_min_m_s, L.crowd_motor_min_rpm, L.F_ha_N, L.F_ca_N,
                     L.P_ha_W, L.P_ca_W])
-    # C1 and C2 are heights: scaled by the margin h_e (0.01 -> 1 mm when h_e = 0.1 m); C8/C9
-    # by the speed limits; the rest by their own limits.
+    # C1 and C2 are heights: scaled by the margin h_e (0.01 -> 1 mm when h_e = 0.1 m); C8 by the
+    # rope speed limit, C9 by the crowd motor speed at the handle speed limit; the rest by their
+    # own limits.
     h = L.h_e_m if L.h_e_m > 0 else 0.1
+    c9 = float(crowd_speed_rpm(L.v_ha_m_s, 0.0, crowd))
     scale = np.array([h, h, L.r_a_m, L.V_n_m3, L.V_n_m3, L.v_ra_m_s, L.v_ha_m_s, L.v_ra_m_s,
-                      L.v_ha_m_s, L.F_ha_N, L.F_ca_N, L.P_ha_W, L.P_ca_W])
+                      c9, L.F_ha_N, L.F_ca_N, L.P_ha_W, L.P_ca_W])
     return lim, scale
 
 
-def constraint_values(st: DigState, section: Section | None, dipper_bottom_offset_m: float) -> np.ndarray:
-    """The 13 constrained quantities of a dig (Eq. 19-25), in NAMES order."""
+def constraint_values(st: DigState, section: Section | None, dipper_bottom_offset_m: float,
+                      ground=None, crowd: Drive | None = None) -> np.ndarray:
+    """The 13 constrained quantities of a dig (Eq. 19-25), in NAMES order.
+
+    C9 is taken where the deadband and the unipolar reference act, on the crowd motor's speed
+    i_c (r_dot / r_p + c_theta theta_dot) (planner.export), not on r_dot: the pinion turns with
+    the handle's swing too, so a handle holding still while the dipper swings up still asks the
+    motor to turn. Without ``crowd`` (a model check) it falls back to r_dot in m/s.
+
+    ``ground`` = (y_toe, z_toe, slope) is the ground line the toe finder fitted in front of the
+    pile; C1 keeps the dipper bottom above it (above z = 0 without it). On tilted ground the toe
+    is not at z = 0, and C1 against z = 0 would forbid or allow digging into the floor."""
     y_end, z_end = st.y_m[-1], st.z_m[-1]
+    if ground is None:
+        floor = 0.0
+    else:
+        floor = ground[1] + ground[2] * (st.y_m - ground[0])
     h_mf = float(section.height_m(y_end)) if section is not None else 0.0
     v_r = st.rope.speed_m_s
     r_dot = st.joint.r_dot_m_s
     V = st.volume_m3[-1]
     return np.array([
-        np.min(st.z_m) - dipper_bottom_offset_m,
+        np.min(st.z_m - floor) - dipper_bottom_offset_m,
         z_end - h_mf,
         np.max(st.joint.r_m),
         V,
@@ -106,7 +123,7 @@ def constraint_values(st: DigState, section: Section | None, dipper_bottom_offse
         np.max(v_r),
         np.max(r_dot),
         np.min(v_r),
-        np.min(r_dot),
+        np.min(r_dot) if crowd is None else np.min(crowd_speed_rpm(r_dot, st.joint.theta_dot_rad_s, crowd)),
         np.max(np.abs(st.hoist_force_N)),
         np.max(np.abs(st.crowd_force_N)),
         np.max(np.abs(st.hoist_force_N * v_r)),

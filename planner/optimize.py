@@ -24,6 +24,8 @@ from planner.trajectory import Method, TeethPath
 
 log = logging.getLogger(__name__)
 
+XTOL_UNIT = 1e-4  # stop when COBYLA's steps in the unit box fall below this (scipy's rhoend)
+
 
 @dataclass(frozen=True)
 class Evaluation:
@@ -52,14 +54,15 @@ class DigProblem:
     """One dig: a method (its path family and box) on the shovel model and the pile section."""
 
     def __init__(self, method: Method, start_yz_m, geo: Geometry, section: Section | None, rig,
-                 samples: int | None = None):
+                 samples: int | None = None, ground=None):
         self.method = method
+        self.ground = ground  # (y_toe, z_toe, slope) of the ground line for C1, or None (z = 0)
         self.start = (float(start_yz_m[0]), float(start_yz_m[1]))
         self.geo = geo
         self.section = section
         self.rig = rig
         self.n = int(samples or rig.optimizer.samples)
-        self.limits, self.scales = limits_and_scales(rig.limits)
+        self.limits, self.scales = limits_and_scales(rig.limits, rig.drives.crowd)
         self.history_J: list[float] = []
         self.history_violation: list[float] = []
         self._last_u: bytes | None = None
@@ -73,7 +76,8 @@ class DigProblem:
                       rope_length=rope_length)
         obj = evaluate_objective(st, self.rig.limits.V_n_m3, self.rig.objective)
         cons = ConstraintSet(constraint_values(st, self.section,
-                                               self.geo.dipper_bottom_offset_m),
+                                               self.geo.dipper_bottom_offset_m, self.ground,
+                                               self.rig.drives.crowd),
                              self.limits, self.scales)
         return Evaluation(np.asarray(x, dtype=float), path, st, obj, cons)
 
@@ -104,16 +108,146 @@ class DigProblem:
         opt = self.rig.optimizer
         u0 = self.method.x0_unit if x0_unit is None else np.asarray(x0_unit, dtype=float)
         t0 = time.perf_counter()
-        res = minimize(self.objective, u0, method="COBYLA",
-                       constraints=[{"type": "ineq", "fun": self.ineq}],
-                       options={"maxiter": opt.max_evaluations, "catol": opt.constraint_tolerance,
-                                "rhobeg": opt.rhobeg})
+        if opt.backend == "nlopt":
+            u, message = self._solve_nlopt(u0)
+        else:
+            res = minimize(self.objective, u0, method="COBYLA",
+                           constraints=[{"type": "ineq", "fun": self.ineq}],
+                           options={"maxiter": opt.max_evaluations, "catol": opt.constraint_tolerance,
+                                    "rhobeg": opt.rhobeg})
+            u, message = np.clip(res.x, 0.0, 1.0), str(res.message)
         solve_time = time.perf_counter() - t0
-        u = np.clip(res.x, 0.0, 1.0)
         best = self.evaluate_x(self.method.decode(u))
         violated = best.constraints.violated(opt.constraint_tolerance)
-        log.info("%s: %d evaluations, J=%.4f, violated=%s (%s)", self.method.name, res.nfev,
-                 best.objective.J, violated, res.message)
+        log.info("%s: %d evaluations, J=%.4f, violated=%s (%s)", self.method.name,
+                 len(self.history_J), best.objective.J, violated, message)
         return Solution(self.method.name, best.x, best, int(len(self.history_J)),
                         np.asarray(self.history_J), np.asarray(self.history_violation),
-                        solve_time, not violated, violated, str(res.message))
+                        solve_time, not violated, violated, message)
+
+    def _solve_nlopt(self, u0) -> tuple[np.ndarray, str]:
+        """NLopt's COBYLA (Powell's algorithm in C, the bounds handled natively): the same method
+        as scipy's, whose pure-Python port (scipy >= 1.16) spends 90 % of a plan in its own
+        trust-region algebra. Returns the best point it evaluated: the feasible one of least J,
+        else the one of least violation (NLopt's final point is not always the best)."""
+        import nlopt
+
+        opt = self.rig.optimizer
+        n = u0.size
+        o = nlopt.opt(nlopt.LN_COBYLA, n)
+        o.set_lower_bounds(np.zeros(n))
+        o.set_upper_bounds(np.ones(n))
+        best = {"key": (2, np.inf), "u": np.clip(u0, 0.0, 1.0)}
+
+        def track(u):
+            J, g = self._eval_unit(u)
+            viol = float(max(0.0, np.max(g)))
+            key = (0, J) if viol <= opt.constraint_tolerance else (1, viol)
+            if key < best["key"]:
+                best["key"], best["u"] = key, np.array(u, dtype=float)
+            return J, g
+
+        o.set_min_objective(lambda u, grad: track(u)[0])
+        o.add_inequality_mconstraint(lambda result, u, grad: result.__setitem__(slice(None), track(u)[1]),
+                                     np.full(len(self.limits), 0.5 * opt.constraint_tolerance))
+        o.set_maxeval(opt.max_evaluations)
+        o.set_initial_step(np.full(n, opt.rhobeg))
+        o.set_xtol_abs(np.full(n, XTOL_UNIT))
+        try:
+            o.optimize(np.clip(u0, 0.0, 1.0))
+            message = {nlopt.MAXEVAL_REACHED: "evaluation budget reached", nlopt.XTOL_REACHED:
+                       "step below xtol", nlopt.FTOL_REACHED: "objective change below ftol"}.get(
+                           o.last_optimize_result(), f"nlopt result {o.last_optimize_result()}")
+        except nlopt.RoundoffLimited:
+            message = "round-off limited"
+        return best["u"], message
+
+
+# --- several starts ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StartResult:
+    """One COBYLA run of a multi-start: where it began and what it found."""
+
+    u0: np.ndarray  # start point in the unit box
+    x: np.ndarray  # its optimum (decision vector)
+    J: float
+    fill_factor: float
+    feasible: bool
+    violation: float  # largest scaled constraint violation at its optimum (0 when feasible)
+    evaluations: int
+    solve_time_s: float
+
+
+def start_points(x0_unit, n: int, seed: int) -> np.ndarray:
+    """n start points in the unit box: x0_unit first, then a seeded Latin hypercube (each variable's
+    range cut in n - 1 strata, one point in each), so the starts spread over the box and the same
+    seed gives the same starts."""
+    from scipy.stats import qmc
+
+    x0 = np.clip(np.asarray(x0_unit, dtype=float), 0.0, 1.0)
+    if n <= 1:
+        return x0[None, :]
+    lhs = qmc.LatinHypercube(d=x0.size, seed=np.random.default_rng([0xD16, int(seed)])).random(n - 1)
+    return np.vstack([x0, lhs])
+
+
+_WORKER_PROBLEM = None  # the problem factory a forked worker process inherits
+
+
+def _run_start(factory, u0):
+    problem = factory()
+    sol = problem.solve(u0)
+    return problem, sol
+
+
+def _worker_start(u0):
+    problem, sol = _run_start(_WORKER_PROBLEM, u0)
+    return sol.x, sol.evaluations, sol.history_J, sol.history_violation, sol.solve_time_s, sol.message
+
+
+def solve_multistart(factory, starts_unit: np.ndarray, workers: int = 1):
+    """COBYLA from each start (a fresh problem from `factory()` each, so histories do not mix);
+    returns (best problem, best Solution, [StartResult], [Solution] of every start in order). The best is the feasible start of least
+    J, or, if none is feasible, the start of least violation. workers > 1 runs the starts in
+    forked processes (the platform must have fork); the result is the same either way."""
+    results = []
+    if workers > 1 and len(starts_unit) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        global _WORKER_PROBLEM
+        _WORKER_PROBLEM = factory
+        try:
+            with ProcessPoolExecutor(min(workers, len(starts_unit)), mp_context=mp.get_context("fork")) as ex:
+                raw = list(ex.map(_worker_start, list(starts_unit)))
+        finally:
+            _WORKER_PROBLEM = None
+        for u0, (x, nfev, hj, hv, t, msg) in zip(starts_unit, raw):
+            problem = factory()
+            best = problem.evaluate_x(x)
+            tol = problem.rig.optimizer.constraint_tolerance
+            violated = best.constraints.violated(tol)
+            sol = Solution(problem.method.name, best.x, best, int(nfev), np.asarray(hj), np.asarray(hv),
+                           float(t), not violated, violated, msg)
+            results.append((u0, problem, sol))
+    else:
+        for u0 in starts_unit:
+            problem, sol = _run_start(factory, u0)
+            results.append((u0, problem, sol))
+    summary = []
+    for u0, problem, sol in results:
+        g = sol.best.constraints.scaled
+        summary.append(StartResult(np.asarray(u0), sol.x, float(sol.best.objective.J),
+                                   float(sol.best.objective.V_m3 / problem.rig.limits.V_n_m3),
+                                   sol.feasible, float(max(0.0, np.nanmax(g))) if np.all(np.isfinite(g)) else float("inf"),
+                                   sol.evaluations, sol.solve_time_s))
+
+    def rank(i):
+        s = summary[i]
+        return (0, s.J, i) if s.feasible else (1, s.violation, i)
+
+    i_best = min(range(len(results)), key=rank)
+    _, problem, sol = results[i_best]
+    return problem, sol, summary, [r[2] for r in results]

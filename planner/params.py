@@ -75,7 +75,7 @@ class Limits(Section):
     P_ha_W: Pos
     P_ca_W: Pos
     v_r_min_m_s: Annotated[float, Field(le=0)] = 0.0
-    r_dot_min_m_s: Annotated[float, Field(le=0)] = 0.0
+    crowd_motor_min_rpm: Annotated[float, Field(le=0)] = 0.0
 
     @model_validator(mode="after")
     def _fill(self):
@@ -84,8 +84,11 @@ class Limits(Section):
 
 
 class Bounds(Range):
-    """Table 3: bounds of the PTP decision vector [c_y6, c_z6, p_y(t_f), p_z(t_f), t_f]."""
+    """The search box: with preset "machine" (default) derived from the machine and the pile
+    (planner.search_box); with preset "paper", Table 3's bounds of the PTP decision vector
+    [c_y6, c_z6, p_y(t_f), p_z(t_f), t_f] below, searched from one start as the paper does."""
 
+    preset: Literal["machine", "paper"] = "machine"
     c_y6: tuple[float, float]
     c_z6: tuple[float, float]
     p_y_tf_m: tuple[float, float]
@@ -128,6 +131,10 @@ class Optimizer(Section):
     constraint_tolerance: Annotated[float, Field(gt=0, lt=1)]
     rhobeg: Annotated[float, Field(gt=0, le=1)]
     samples: Annotated[int, Field(ge=20, le=100000)]
+    starts: Annotated[int, Field(ge=1, le=256)] = 6
+    seed: Annotated[int, Field(ge=0)] = 0
+    workers: Annotated[int, Field(ge=1, le=64)] = 1
+    backend: Literal["nlopt", "scipy"] = "nlopt"
 
 
 class Material(Section):

@@ -21,7 +21,8 @@ the ground, is ``g + smax(smin(m(x) s, top(x, s), r_crest), 0, r_toe) + boulders
 * dust: a fraction of the rays return from the air in front of the surface (dust or rain).
 
 The truth is taken where the planner looks, in the dig plane x = dig_x_m: the toe (y, z) is where
-the face's tangent plane meets the ground (what `planner.start` estimates), ``crest_z_m`` the
+the tangent at the steepest point of the face meets the ground plane (boulders and the ground's
+ripple left out; `planner.start` estimates it from the points), ``crest_z_m`` the
 height of the crest line (face meets top) above z = 0, ``face_deg`` the face angle above the
 ground. The scanners are `planner.sample_pile`'s model (angular grid cast onto the height field,
 range noise growing with range, dropout with range), with the mounting pose, resolution and kept
@@ -196,11 +197,21 @@ def pile_height(x, y, spec: PileSpec):
 
 
 def truth_of(spec: PileSpec) -> PileTruth:
-    """The toe and crest in the dig plane (see the module docstring)."""
-    y_toe = spec.toe_y_m
+    """The toe and crest in the dig plane (see the module docstring).
+
+    The rounding of the crest and the toe moves the face off the line m s by a centimetre or two,
+    so the toe is taken on the surface itself, as a surveyor would: the tangent at the steepest
+    point of the face meets the ground plane. Boulders and the ground's ripple are left out: they
+    are what an estimate has to be robust to, not part of the toe."""
+    plain = dataclasses.replace(spec, boulders=(), ripple_m=0.0)
     m = math.tan(math.radians(spec.face_deg))
+    y = np.linspace(spec.toe_y_m - 0.5, spec.toe_y_m + spec.crest_h_m / m + 0.5, 4001)
+    h = pile_height(spec.dig_x_m, y, plain) - ground_m(spec.dig_x_m, y, plain)  # above the ground
+    i = int(np.argmax(np.gradient(h, y)))
+    m_s = float(np.gradient(h, y)[i])
+    y_toe = float(y[i] - h[i] / m_s)
     y_crest = y_toe + spec.crest_h_m / m
-    g_toe = float(ground_m(spec.dig_x_m, y_toe, spec))
+    g_toe = float(ground_m(spec.dig_x_m, y_toe, plain))
     g_crest = float(ground_m(spec.dig_x_m, y_crest, spec))
     return PileTruth(y_toe, g_toe, y_crest, spec.crest_h_m + g_crest, spec.face_deg, spec.dig_x_m)
 

@@ -8,6 +8,7 @@ grid (Fig. 12) and, as `plan.profile`, the setpoint table sampled at the PLC cyc
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -19,10 +20,11 @@ from planner.constraints import DESCRIPTION, NAMES, SENSE
 from planner.errors import UserError
 from planner.export import crowd_speed_rpm, hoist_speed_rpm, to_profile
 from planner.geometry import Geometry
-from planner.optimize import DigProblem, Solution
+from planner.optimize import DigProblem, Solution, StartResult, solve_multistart, start_points
 from planner.profile import SetpointProfile
 from planner.resistance import Section
-from planner.start import StartPose, start_pose
+from planner.search_box import NoDigInReach, SearchBox, paper_box, search_box
+from planner.start import StartPose, Toe, start_pose, toe_from_points, toe_from_section
 from planner.surface import Surface
 from planner.trajectory import METHOD_NAMES, initial_unit, make_method, tvp_accelerations
 
@@ -68,6 +70,9 @@ class Plan:
     singular_samples: int
     rig: object = field(repr=False)
     solver_message: str = ""
+    box: SearchBox | None = None
+    starts: tuple[StartResult, ...] = ()
+    reasons: tuple[str, ...] = ()  # why the dig is infeasible, in the machine's terms (empty if feasible)
 
     @property
     def start_yz_m(self) -> tuple[float, float]:
@@ -109,8 +114,54 @@ class Plan:
                       "distance_to_toe_m": self.start.distance_to_toe_m},
             "slack_rope_samples": self.slack_rope_samples, "singular_samples": self.singular_samples,
             "surface": self.surface.to_dict(), "surface_fit": fit,
+            "toe": _toe_dict(self.start.toe),
+            "search_box": self.box.to_dict() if self.box is not None else None,
+            "multistart": starts_summary(self.starts),
+            "infeasible_reasons": list(self.reasons),
             "history_J": [_finite(v) for v in self.history],
         }
+
+    def summary_line(self) -> str:
+        """One line for `hil plan`: outcome, figures, the starts' spread, the start pose."""
+        ok = "feasible" if self.feasible else "INFEASIBLE (" + ", ".join(self.violated) + ")"
+        spread = ""
+        ms = starts_summary(self.starts)
+        if ms and ms["count"] > 1:
+            spread = (f"; {ms['feasible']}/{ms['count']} starts feasible"
+                      + (f", J {ms['J']['min']:.4f}-{ms['J']['max']:.4f}, fill "
+                         f"{ms['fill_factor']['min']:.1%}-{ms['fill_factor']['max']:.1%}" if ms["feasible"] else ""))
+        toe = self.start.toe
+        toe_s = f", toe y = {toe.y_m:.3f} +- {toe.sigma_m:.3f} m from the {toe.source}" if toe is not None else ""
+        return (f"{self.method}: {ok}, J = {self.J:.4f}, V = {self.V_m3:.4f} m^3 (fill {self.fill_factor:.1%}), "
+                f"t_f = {self.t_f_s:.2f} s, E_per = {self.E_per_kWh_m3:.4f} kWh/m^3, {self.evaluations} "
+                f"evaluations in {self.solve_time_s:.3f} s{spread}, start y = {self.start.y_m:.3f} m, "
+                f"z = {self.start.z_m:.3f} m ({self.start.source}{toe_s})")
+
+
+def _toe_dict(toe: Toe | None) -> dict | None:
+    if toe is None:
+        return None
+    return {"y_m": toe.y_m, "z_m": toe.z_m, "sigma_m": toe.sigma_m, "ground_slope": toe.ground_slope,
+            "face_deg": toe.face_deg, "source": toe.source, "points": toe.points, "band_m": toe.band_m}
+
+
+def starts_summary(starts) -> dict | None:
+    """The spread of J and fill over the starts of a multi-start (plan.json "multistart")."""
+    if not starts:
+        return None
+    feas = [s for s in starts if s.feasible]
+
+    def spread(vals):
+        return {"min": float(np.min(vals)), "median": float(np.median(vals)), "max": float(np.max(vals))}
+
+    return {
+        "count": len(starts), "feasible": len(feas),
+        "J": spread([s.J for s in feas]) if feas else None,
+        "fill_factor": spread([s.fill_factor for s in feas]) if feas else None,
+        "runs": [{"J": _finite(s.J), "fill_factor": _finite(s.fill_factor), "feasible": s.feasible,
+                  "violation": _finite(s.violation), "evaluations": s.evaluations,
+                  "solve_time_s": s.solve_time_s} for s in starts],
+    }
 
 
 def _finite(v) -> float | None:
@@ -118,15 +169,52 @@ def _finite(v) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def crop_points(points, rig, source: str = "point cloud") -> np.ndarray:
+    """The cloud inside the rig's [surface] crop box (CloudError naming `source` if empty)."""
+    from planner.cloud import check_points, crop_to_rig
+
+    return crop_to_rig(check_points(points, source), rig.surface, source)
+
+
 def fit_points(points, rig, k: int | None = None, source: str = "point cloud"):
     """Crop a cloud to the rig's box and fit the PRS surface at order k (default rig.surface.default_k)."""
-    from planner.cloud import crop_to_rig
+    return _fit_cropped(crop_points(points, rig, source), rig, k, source)
+
+
+def _fit_cropped(P, rig, k, source):
     from planner.prs import fit_surface
 
-    P = crop_to_rig(np.asarray(points, dtype=float), rig.surface, source)
     # k = 0 is a wrong order for fit_surface to refuse, not "use the default"
     k = rig.surface.default_k if k is None else int(k)
     return fit_surface(P, k, holdout_fraction=rig.surface.holdout_fraction, source=source)
+
+
+@dataclass(frozen=True)
+class Pile:
+    """What the planner knows of the pile: the fitted surface (and its fit), the toe found in
+    the data, and the y extent of the data the surface may be trusted over."""
+
+    surface: Surface
+    fit: object | None
+    toe: Toe
+    y_support_m: tuple[float, float]
+
+
+def prepare_pile(points_or_surface, rig, k: int | None = None, source: str = "point cloud") -> Pile:
+    """Crop and fit a cloud and find its toe in the points (a Pile passes through). Given only a
+    Surface, the toe comes from its section over the surface's own support."""
+    if isinstance(points_or_surface, Pile):
+        return points_or_surface
+    if isinstance(points_or_surface, Surface):
+        surface = points_or_surface
+        support = (surface.y_c - surface.y_s, surface.y_c + surface.y_s)
+        toe = toe_from_section(Section.of(surface, rig.dig.plane_x_m), support)
+        return Pile(surface, None, toe, support)
+    P = crop_points(points_or_surface, rig, source)
+    fit = _fit_cropped(P, rig, k, source)
+    toe = toe_from_points(P, rig.dig.plane_x_m)
+    y = P[:, 1]
+    return Pile(fit.surface, fit, toe, (float(y.min()), float(y.max())))
 
 
 def reach_m(rig) -> float:
@@ -135,42 +223,78 @@ def reach_m(rig) -> float:
 
 
 def plan_dig(surface_or_points, rig, method: str = "ptp", start_yz_m=None, k: int | None = None,
-             *, check: bool = True, x0_unit=None, source: str = "point cloud") -> Plan:
-    """Plan a dig with `method` ("ptp", "tvp" or "ls") on a Surface, or on a point cloud (N x 3,
-    cropped and fitted at order k). The start is the toe of the pile unless `start_yz_m` (or rig
-    dig.start = "fixed") fixes it; a fixed start away from the toe raises StartPoseError.
+             *, check: bool = True, x0_unit=None, source: str = "point cloud",
+             starts: int | None = None) -> Plan:
+    """Plan a dig with `method` ("ptp", "tvp" or "ls") on a point cloud (N x 3: cropped, fitted at
+    order k, toe found in the points), a `Pile` (from `prepare_pile`) or a bare Surface. The start
+    is the toe unless `start_yz_m` (or rig dig.start = "fixed") fixes it; a fixed start away from
+    the toe raises StartPoseError.
 
-    With check (the default) an infeasible optimum raises PlanError naming the violated
-    constraints; check=False returns it (feasible=False) for comparisons. `source` names the
-    cloud in crop and fit errors (its file name)."""
+    The box is the rig's [bounds] preset (planner.search_box); COBYLA runs from `starts` points
+    (default rig optimizer.starts; preset "paper" runs one, or x0_unit alone if given) and the best
+    feasible is kept. With check (the default) an infeasible optimum raises PlanError naming the
+    violated constraints and why, in the machine's terms; check=False returns it (feasible=False,
+    `reasons` filled) for inspection. `source` names the cloud in crop and fit errors."""
     if method not in METHOD_NAMES:
         raise PlanError(f"unknown planning method {method!r}: use one of {', '.join(METHOD_NAMES)}")
-    if isinstance(surface_or_points, Surface):
-        surface, fit = surface_or_points, None
-    else:
-        fit = fit_points(surface_or_points, rig, k, source=source)
-        surface = fit.surface
+    pile = prepare_pile(surface_or_points, rig, k, source)
+    surface, fit = pile.surface, pile.fit
     geo = Geometry.from_structure(rig.structure)
     section = Section.of(surface, rig.dig.plane_x_m)
     fixed = start_yz_m
     if fixed is None and rig.dig.start == "fixed":
         fixed = (rig.dig.start_y_m, rig.dig.start_z_m)
-    start = start_pose(section, geo, reach_m(rig), fixed, rig.dig.toe_tolerance_m)
-    m = make_method(method, rig.bounds, (start.y_m, start.z_m), geo.O)
-    problem = DigProblem(m, (start.y_m, start.z_m), geo, section, rig)
-    if x0_unit is None:
-        x0_unit = initial_unit(m, (start.y_m, start.z_m), geo.O, reach_m(rig))
-    sol = problem.solve(x0_unit)
-    plan = _make_plan(sol, problem, start, surface, fit, rig)
+    start = start_pose(section, geo, reach_m(rig), fixed, rig.dig.toe_tolerance_m, toe=pile.toe)
+    yz = (start.y_m, start.z_m)
+    ground = (pile.toe.y_m, pile.toe.z_m, pile.toe.ground_slope)
+    pre = []
+    try:
+        box = search_box(rig.bounds, yz, section, geo, rig.limits, rig.material.dipper_width_m,
+                         pile.y_support_m, ground)
+    except NoDigInReach as exc:
+        # no end point can make the dig: Table 3's box still gives a least-violating plan to inspect
+        pre.append(str(exc))
+        box = paper_box(rig.bounds)
+    m = make_method(method, rig.bounds, yz, geo.O, box)
+
+    def factory():
+        return DigProblem(m, yz, geo, section, rig, ground=ground)
+
+    if x0_unit is not None:
+        u = np.asarray(x0_unit, dtype=float)[None, :]
+    else:
+        x0 = initial_unit(m, yz, geo.O, reach_m(rig), box.x0)
+        n = 1 if rig.bounds.preset == "paper" else int(starts or rig.optimizer.starts)
+        u = start_points(x0, n, rig.optimizer.seed)
+    problem, sol, runs, histories = solve_multistart(factory, u, rig.optimizer.workers)
+    # the convergence history of every start in turn (Fig. 11), and their total effort
+    sol = dataclasses.replace(sol, solve_time_s=float(sum(r.solve_time_s for r in runs)),
+                              evaluations=int(sum(r.evaluations for r in runs)),
+                              history_J=np.concatenate([r.history_J for r in histories]),
+                              history_violation=np.concatenate([r.history_violation for r in histories]))
+    plan = _make_plan(sol, problem, start, surface, fit, rig, box, tuple(runs))
+    if not plan.feasible:
+        from planner.feasibility import explain
+
+        plan = dataclasses.replace(plan, reasons=tuple(pre + explain(plan, box, section, geo, rig, pile)))
     if check and not plan.feasible:
-        raise PlanError(
-            f"{method.upper()} dig infeasible after {plan.evaluations} evaluations "
-            f"(start y={start.y_m:.3f} m, z={start.z_m:.3f} m): "
-            + sol.best.constraints.describe(plan.violated), plan)
+        raise PlanError(infeasible_message(plan), plan)
     return plan
 
 
-def _make_plan(sol: Solution, problem: DigProblem, start: StartPose, surface: Surface, fit, rig) -> Plan:
+def infeasible_message(plan: Plan) -> str:
+    """The one-line refusal of an infeasible plan: the reasons, then the violated constraints."""
+    from planner.constraints import describe_violations
+
+    why = "; ".join(plan.reasons)
+    return (f"{plan.method.upper()} dig infeasible after {plan.evaluations} evaluations from "
+            f"{max(len(plan.starts), 1)} start(s) (start y={plan.start.y_m:.3f} m, z={plan.start.z_m:.3f} m): "
+            + (why + ". Violated: " if why else "")
+            + describe_violations(plan.constraints, plan.violated))
+
+
+def _make_plan(sol: Solution, problem: DigProblem, start: StartPose, surface: Surface, fit, rig,
+               box: SearchBox | None = None, starts: tuple = ()) -> Plan:
     best = sol.best
     t_f = float(best.path.t_s[-1])
     n_fine = max(rig.optimizer.samples, int(math.ceil(t_f / SERIES_DT_S)) + 1)
@@ -204,5 +328,5 @@ def _make_plan(sol: Solution, problem: DigProblem, start: StartPose, surface: Su
         surface=surface, surface_fit=fit, series=series,
         slack_rope_samples=int(np.count_nonzero(st.slack_rope)),
         singular_samples=int(np.count_nonzero(st.singular)), rig=rig,
-        solver_message=sol.message,
+        solver_message=sol.message, box=box, starts=starts,
     )

@@ -169,13 +169,16 @@ class Method:
         return (np.asarray(x, dtype=float) - self.lower) / (self.upper - self.lower)
 
 
-def make_method(name: str, bounds: Bounds, start_yz_m, pivot_yz_m) -> Method:
-    """The PTP, TVP or LS method with its box: Table 3 for PTP and for the end pose and t_f that
-    all share; rig bounds.tvp_* and bounds.ls_* ([X]) for the baselines' own variables."""
-    py, pz, tf = bounds.p_y_tf_m, bounds.p_z_tf_m, bounds.t_f_s
+def make_method(name: str, bounds: Bounds, start_yz_m, pivot_yz_m, box=None) -> Method:
+    """The PTP, TVP or LS method with its box: `box` (a planner.search_box.SearchBox; Table 3,
+    the rig's bounds, when None) for PTP and for the end pose and t_f that all share; rig
+    bounds.tvp_* and bounds.ls_* ([X]) for the baselines' own variables."""
+    if box is None:
+        box = bounds
+    py, pz, tf = box.p_y_tf_m, box.p_z_tf_m, box.t_f_s
     if name == "ptp":
-        lo = np.array([bounds.c_y6[0], bounds.c_z6[0], py[0], pz[0], tf[0]])
-        hi = np.array([bounds.c_y6[1], bounds.c_z6[1], py[1], pz[1], tf[1]])
+        lo = np.array([box.c_y6[0], box.c_z6[0], py[0], pz[0], tf[0]])
+        hi = np.array([box.c_y6[1], box.c_z6[1], py[1], pz[1], tf[1]])
         return Method("ptp", ("c_y6", "c_z6", "p_y_tf_m", "p_z_tf_m", "t_f_s"), lo, hi,
                       ptp_path, np.full(5, 0.5))
     if name == "tvp":
@@ -202,16 +205,28 @@ def make_method(name: str, bounds: Bounds, start_yz_m, pivot_yz_m) -> Method:
 METHOD_NAMES = ("ptp", "tvp", "ls")
 
 
-def initial_unit(method: Method, start_yz_m, pivot_yz_m, reach_m: float) -> np.ndarray:
+def initial_unit(method: Method, start_yz_m, pivot_yz_m, reach_m: float, x0: dict | None = None) -> np.ndarray:
     """Starting point of the search in the unit box: a deep, slow, crowd-first dig.
 
-    The end pose is the farthest within reach at the lowest allowed height, the bump terms (PTP)
-    or switching times (TVP) push the teeth forward early and keep them low, and t_f is long, so
-    the first path cuts into the pile: above the pile the loaded volume, and so C4, is flat zero
-    and gives COBYLA no direction. LS starts in the middle of its box."""
+    With `x0` (the machine box's guess: the end whose chord cuts about V_n, an unhurried t_f, a
+    moderate bow) its variables are taken as they are. Otherwise (Table 3's box) the end pose is
+    the farthest within reach at the lowest allowed height, the bump terms (PTP) or switching
+    times (TVP) push the teeth forward early and keep them low, and t_f is long, so the first path
+    cuts into the pile: above the pile the loaded volume, and so C4, is flat zero and gives COBYLA
+    no direction. LS starts in the middle of its box (and x0's t_f)."""
+    idx = {n: i for i, n in enumerate(method.variables)}
+    if x0 is not None:
+        u = np.full(len(method.variables), 0.5)
+        if method.name == "tvp":
+            u[idx["t_y1_frac"]], u[idx["t_y2_frac"]] = 0.1, 0.1
+            u[idx["t_z1_frac"]], u[idx["t_z2_frac"]] = 0.9, 0.9
+        for name, value in x0.items():
+            if name in idx:
+                i = idx[name]
+                u[i] = (value - method.lower[i]) / (method.upper[i] - method.lower[i])
+        return np.clip(u, 0.0, 1.0)
     if method.name == "ls":
         return np.full(len(method.variables), 0.5)
-    idx = {n: i for i, n in enumerate(method.variables)}
     u = np.full(len(method.variables), 0.5)
     pz_lo = method.lower[idx["p_z_tf_m"]]
     z_end = start_yz_m[1] + pz_lo

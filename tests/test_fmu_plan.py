@@ -8,7 +8,7 @@ import pytest
 
 from fmu.plant import GEOMETRY_FAULT, ShovelPlant
 from hil.rig import load_rig
-from planner.plan import fit_points, plan_dig
+from planner.plan import plan_dig
 from planner.sample_pile import pile_height
 
 SPEED_RMSE_MAX = 0.05        # of the planned peak motor speed
@@ -25,8 +25,7 @@ def plan():
     # the bundled sample pile's height field on a grid around the dig plane, fitted by the PRS (Eq. 1-5)
     x, y = np.meshgrid(np.linspace(-1.0, 3.0, 41), np.linspace(1.0, 5.0, 81))
     pts = np.column_stack([x.ravel(), y.ravel(), pile_height(x.ravel(), y.ravel())])
-    surface = fit_points(pts, rig).surface
-    return plan_dig(surface, rig, check=False)
+    return plan_dig(pts, rig, check=False)  # fitted, the toe found in the points
 
 
 def run_plan(fmu_path, plan, **parameters):

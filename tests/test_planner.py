@@ -7,31 +7,41 @@ import json
 
 import numpy as np
 import pytest
-from numpy.polynomial import polynomial as P
 
 from hil.rig import RigError, load_rig, parse_rig
 from planner.constraints import NAMES
-from planner.geometry import Geometry
-from planner.plan import PlanError, plan_dig
+from planner.plan import PlanError, fit_points, plan_dig, prepare_pile
 from planner.profile import REQUIRED, SetpointProfile
-from planner.resistance import Section
-from planner.start import StartPoseError, find_toe
+from planner.start import StartPoseError
 from planner.surface import Surface
 
 # Table 3's t_f <= 16 s with v_ha = 0.11 m/s leaves the PTP family no feasible point on most piles
-# (docs/deviations.md); this rig widens t_f (and its Table 4 normalisation) so PTP can be checked.
-RIG_LONG = parse_rig("[bounds]\nt_f_s = [8.0, 24.0]\n[objective]\nJ1_s = [8.0, 24.0]\n", "long-dig rig")
+# (docs/deviations.md); this rig (the paper preset: Table 3's box, one start) widens t_f (and its
+# Table 4 normalisation) so the paper's setup can be checked on these piles.
+RIG_LONG = parse_rig('[bounds]\npreset = "paper"\nt_f_s = [8.0, 24.0]\n[objective]\nJ1_s = [8.0, 24.0]\n',
+                     "long-dig rig")
 RIG = load_rig()
 
 
-def pile(toe_y_m=2.4, width_m=0.5, crest_m=1.5, k=8) -> Surface:
-    """A pile whose section in every plane x is a smoothstep face fitted by a degree k-1 polynomial."""
-    y = np.linspace(0.0, 6.0, 600)
-    s = np.clip((y - toe_y_m) / width_m, 0, 1)
-    c = P.polyfit((y - 3.0) / 3.0, crest_m * s * s * (3 - 2 * s), k - 1)
-    beta = np.zeros((k, k))
-    beta[0] = c
-    return Surface(beta, 1.0, 3.0, 3.0, 3.0)
+def toe_of(surface: Surface, rig=RIG) -> tuple[float, float]:
+    """The start pose the planner takes at the toe of a bare surface."""
+    pile_ = prepare_pile(surface, rig)
+    from planner.resistance import Section
+
+    z = max(pile_.toe.z_m, float(Section.of(surface, rig.dig.plane_x_m).height_m(pile_.toe.y_m)))
+    return pile_.toe.y_m, z
+
+
+def pile(toe_y_m=2.4, face_deg=62.0, crest_m=1.5, k=6) -> Surface:
+    """The surface the planner fits (order k) to a noise-free grid of a generated pile (level
+    ground, no boulders) over the default crop box."""
+    from planner.pile_gen import pile_height, pile_spec
+
+    spec = pile_spec(0, toe_y_m=toe_y_m, face_deg=face_deg, crest_h_m=crest_m, pitch_deg=0.0,
+                     roll_deg=0.0, ripple_m=0.0, boulders=(), top_slope=0.03)
+    x, y = np.meshgrid(np.linspace(-2.0, 4.0, 61), np.linspace(1.2, 4.2, 151))
+    z = pile_height(x, y, spec)
+    return fit_points(np.column_stack([x.ravel(), y.ravel(), z.ravel()]), RIG, k).surface
 
 
 @pytest.fixture(scope="module")
@@ -71,12 +81,12 @@ def test_cobyla_budget_and_history(ptp_plan):
 
 def test_plan_starts_at_the_toe_and_reports_it(ptp_plan):
     p = ptp_plan
-    geo = Geometry.from_structure(RIG_LONG.structure)
-    toe = find_toe(Section.of(pile(), 1.0), geo, RIG_LONG.limits.r_a_m + geo.L_d_m)
+    toe = toe_of(pile(), RIG_LONG)
     assert p.start_yz_m == pytest.approx(toe)
     assert p.series["teeth_y_m"][0] == pytest.approx(toe[0]) and p.series["teeth_z_m"][0] == pytest.approx(toe[1])
-    # the fitted face is smooth, so the toe lies a little before the smoothstep's corner at 2.4 m
-    assert 2.0 < toe[0] < 2.45 and 0.0 <= toe[1] < 0.15
+    # on a bare surface the toe is the fitted section's: k = 6 rounds the foot of the generated
+    # face (toe at 2.4 m) and puts it ~15 cm early (from the points it is found within 2 cm)
+    assert 2.15 < toe[0] < 2.45 and -0.05 <= toe[1] < 0.15
     d = p.to_json_dict()
     assert d["start"]["source"] == "toe"
 
@@ -106,29 +116,26 @@ def test_plan_profile_and_json(ptp_plan, tmp_path):
 
 
 def test_infeasible_dig_names_the_violated_constraints():
-    low = pile(toe_y_m=2.2, width_m=0.4, crest_m=0.35)  # a low heap: the dipper cannot fill
+    low = pile(toe_y_m=2.9, face_deg=60.0, crest_m=0.3)  # a low heap far out: the dipper cannot fill
     with pytest.raises(PlanError) as exc:
         plan_dig(low, RIG, "ptp")
     msg = str(exc.value)
     assert "C4" in msg and "violates >=" in msg and "0.128" in msg
+    assert "face is too low or too far to fill the dipper" in msg  # the machine's terms
     assert exc.value.plan is not None and not exc.value.plan.feasible
-    assert "C4" in exc.value.plan.violated
+    assert "C4" in exc.value.plan.violated and exc.value.plan.reasons
 
 
 def test_pile_out_of_reach_is_refused_with_the_reason():
-    beta = np.zeros((2, 2))
-    beta[0] = [-0.75, 1.5]  # z = 0.5 (y - 4.5): the face starts beyond the dipper's reach
-    far = Surface(beta, 1.0, 3.0, 3.0, 3.0)
-    with pytest.raises(StartPoseError, match="no pile face in reach"):
-        plan_dig(far, RIG, "ptp")
-    with pytest.raises(StartPoseError, match="too low or too far"):
-        plan_dig(pile(crest_m=0.02), RIG, "ptp")
+    with pytest.raises(StartPoseError, match=r"toe of the pile at y = 3.\d\d m is beyond the dipper's reach"):
+        plan_dig(pile(toe_y_m=3.6), RIG, "ptp")
+    with pytest.raises(StartPoseError, match="no pile face in the dig plane x = 1 m: the surface rises only"):
+        plan_dig(pile(crest_m=0.05), RIG, "ptp")
 
 
 def test_fixed_start_must_be_at_the_toe():
     surf = pile()
-    geo = Geometry.from_structure(RIG.structure)
-    toe = find_toe(Section.of(surf, 1.0), geo, RIG.limits.r_a_m + geo.L_d_m)
+    toe = toe_of(surf)
     with pytest.raises(StartPoseError, match="from the toe"):
         plan_dig(surf, RIG, "ptp", start_yz_m=(toe[0] + 0.4, 0.0))
     # the rig's fixed start (2.3, 0.05) of the default file is checked the same way
@@ -166,23 +173,28 @@ def _cloud_file(tmp_path, surface: Surface):
     return path
 
 
-def test_hil_plan_infeasible_dig_exits_2_and_writes_nothing(tmp_path, capsys):
+def test_hil_plan_infeasible_dig_exits_2_writes_the_plan_for_inspection_and_no_setpoints(tmp_path, capsys):
     from hil.cli import main
+    from planner.plan_json import read_plan_json
 
-    cloud = _cloud_file(tmp_path, pile(toe_y_m=2.2, width_m=0.4, crest_m=0.35))
+    cloud = _cloud_file(tmp_path, pile(toe_y_m=2.9, face_deg=60.0, crest_m=0.3))
     out = tmp_path / "out"
-    assert main(["plan", str(cloud), "--out", str(out)]) == 2
+    assert main(["plan", str(cloud), "--out", str(out), "--no-figures"]) == 2
     err = capsys.readouterr().err
-    assert "infeasible" in err and "C4" in err and "nothing exported" in err
-    assert not out.exists()
+    assert "infeasible" in err and "C4" in err and "no setpoints exported" in err
+    assert "face is too low or too far" in err
+    assert not (out / "setpoints.csv").exists()
+    pf = read_plan_json(out / "plan.json")
+    assert pf.feasible is False and pf.reasons and "C4" in pf.entry["violated"]
 
 
 def test_hil_plan_all_on_the_sample_pile_writes_plan_setpoints_figures_and_table(tmp_path, capsys):
     from hil.cli import main
 
     rig = tmp_path / "rig.toml"
-    # the 50 rpm deadband allowance on C9 (docs/deviations.md): PTP is then feasible on the pile
-    rig.write_text("[limits]\nr_dot_min_m_s = -0.0069\n")
+    # the paper's setup (Table 3's box, one start): PTP is feasible on the sample pile with C9 on
+    # the crowd motor (docs/deviations.md)
+    rig.write_text('[bounds]\npreset = "paper"\n')
     out = tmp_path / "out"
     assert main(["plan", "--rig", str(rig), "--method", "all", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
@@ -249,7 +261,7 @@ def test_a_start_pose_or_constraint_value_that_is_not_a_number_is_never_accepted
                       ("[material]\nK1_Pa = inf\n", "material.K1_Pa")):
         with pytest.raises(RigError, match=rf"{key}: Input should be a finite number"):
             parse_rig(text, "rig.toml")
-    lim, scale = limits_and_scales(RIG.limits)
+    lim, scale = limits_and_scales(RIG.limits, RIG.drives.crowd)
     values = lim.copy()  # every quantity exactly at its limit: met
     assert ConstraintSet(values, lim, scale).violated(0.01) == []
     values[9] = float("nan")  # a degenerate dig gives no hoist force

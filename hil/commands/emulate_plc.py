@@ -50,17 +50,16 @@ def _read_json(path: str, what: str) -> dict:
 
 def plan_inputs(args):
     """(surface, start_yz_m) from the options; either may be None (the plant's default)."""
+    from planner.plan_json import PlanFileError, read_plan_json
     from planner.surface import Surface
 
     surface, start = None, None
     if args.plan:
-        plan = _read_json(args.plan, "plan")
         try:
-            surface = Surface.from_dict(plan["surface"])
-            start = (float(plan["start"]["y_m"]), float(plan["start"]["z_m"]))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise EmulateArgsError(f"plan {args.plan}: no surface and start pose in it ({exc!r}); "
-                                   "expected the plan.json that `hil plan`/`hil run` write") from None
+            pf = read_plan_json(args.plan)  # either shape `hil plan` writes (one plan or --method all)
+        except PlanFileError as exc:
+            raise EmulateArgsError(f"plan {exc}") from None
+        surface, start = pf.surface, pf.start_yz_m
     if args.surface:
         try:
             surface = Surface.from_dict(_read_json(args.surface, "surface"))

@@ -1,16 +1,20 @@
 """`hil plan [CLOUD] [--rig FILE] [--method ptp|tvp|ls|all] --out DIR`: plan a dig and export it.
 
-Writes DIR/plan.json, DIR/setpoints.csv (the PTP plan with --method all), the Fig. 11 and Fig. 12
-figures and, with --method all, the Table 5 comparison (printed and saved as table5.md). An
-infeasible dig prints the violated constraints and exits 2 (the CLI's UserError status);
-nothing is written then. With --method all only the exported PTP plan must be feasible; the
-baselines are compared whether feasible or not (plan.json says which).
+Writes DIR/plan.json (planner.plan_json), DIR/setpoints.csv (the PTP plan with --method all), the
+Fig. 11 and Fig. 12 figures and, with --method all, the Table 5 comparison (printed and saved as
+table5.md). The toe is found in the cloud's points, the box derived from the machine and the pile
+(rig [bounds] preset), several starts searched (rig optimizer.starts); the summary gives the spread
+of J and fill over the starts.
+
+An infeasible dig is explained in the machine's terms (toe beyond reach, face too low for C4,
+speed limits against the distance, ...): the least-violating plan is written to plan.json marked
+``feasible: false`` with its reasons and figures for inspection, no setpoint table is written, and
+the command exits 2 naming the reason. With --method all only the exported PTP plan must be
+feasible; the baselines are compared whether feasible or not (plan.json says which).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import logging
 from pathlib import Path
 
@@ -47,28 +51,25 @@ def _parse_start(text: str | None):
 def run(args) -> int:
     from hil.rig import load_rig
     from planner.cloud import read_cloud, sample_pile_path
-    from planner.constraints import describe_violations
-    from planner.plan import PlanError, fit_points, plan_dig
+    from planner.plan import PlanError, infeasible_message, plan_dig, prepare_pile
+    from planner.plan_json import write_plan_json
 
     rig = load_rig(args.rig)
     start = _parse_start(args.start)
     path = args.cloud or sample_pile_path()
-    fit = fit_points(read_cloud(path), rig, args.k, source=str(path))  # errors name the file
+    pile = prepare_pile(read_cloud(path), rig, args.k, source=str(path))  # errors name the file
     methods = ("ptp", "tvp", "ls") if args.method == "all" else (args.method,)
-    exported = plan_dig(fit.surface, rig, methods[0], start_yz_m=start, check=False)
-    if not exported.feasible:  # before the baselines are planned: nothing is written anyway
-        raise PlanError(f"{exported.method.upper()} dig infeasible after {exported.evaluations} "
-                        f"evaluations; nothing exported: "
-                        + describe_violations(exported.constraints, exported.violated))
-    plans = [exported] + [plan_dig(fit.surface, rig, m, start_yz_m=start, check=False) for m in methods[1:]]
+    exported = plan_dig(pile, rig, methods[0], start_yz_m=start, check=False)
+    # an infeasible export is written for inspection; the baselines are not planned for it
+    plans = [exported] + ([plan_dig(pile, rig, m, start_yz_m=start, check=False) for m in methods[1:]]
+                          if exported.feasible else [])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    # the plans were made on the fitted surface (one fit for every method): report that fit
-    entries = [dataclasses.replace(p, surface_fit=fit).to_json_dict() for p in plans]
-    doc = entries[0] if len(entries) == 1 else {"exported": exported.method, "plans": entries}
-    (out / "plan.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    exported.profile.write_csv(out / "setpoints.csv")
-    written = ["plan.json", "setpoints.csv"]
+    write_plan_json(out / "plan.json", plans, exported.method)
+    written = ["plan.json"]
+    if exported.feasible:
+        exported.profile.write_csv(out / "setpoints.csv")
+        written.append("setpoints.csv")
     if not args.no_figures:
         from planner.plan_figures import fig11_convergence, fig12_states
 
@@ -85,9 +86,9 @@ def run(args) -> int:
         written.append("table5.md")
         print(table, end="")
     for p in plans:
-        print(f"{p.method}: {'feasible' if p.feasible else 'INFEASIBLE (' + ', '.join(p.violated) + ')'}, "
-              f"J = {p.J:.4f}, V = {p.V_m3:.4f} m^3 (fill {p.fill_factor:.1%}), t_f = {p.t_f_s:.2f} s, "
-              f"E_per = {p.E_per_kWh_m3:.4f} kWh/m^3, {p.evaluations} evaluations in {p.solve_time_s:.3f} s, "
-              f"start y = {p.start.y_m:.3f} m, z = {p.start.z_m:.3f} m ({p.start.source})")
+        print(p.summary_line())
     print(f"wrote {', '.join(str(out / w) for w in written)}")
+    if not exported.feasible:
+        raise PlanError(f"{infeasible_message(exported)}; no setpoints exported, the least-violating "
+                        f"plan is in {out / 'plan.json'} (feasible: false)")
     return 0

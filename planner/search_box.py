@@ -1,0 +1,154 @@
+"""The box the optimiser searches: derived from the machine and the pile (the default), or the
+paper's Table 3 (rig `[bounds] preset = "paper"`).
+
+Table 3's end box (1.20-2.25 m forward, 1.60-1.90 m up, 8-16 s, |c6| <= 5) was fitted to the
+paper's pile: it digs a steep face close to the machine and little else (a pile 0.2 m farther, or
+a 40 degree face, leaves it no feasible point). The machine box asks what any dig of this machine
+on this pile must satisfy instead:
+
+* **end point** (p_y, p_z from the start): inside the teeth's reach, |D - O| <= r_a + L_d (C3);
+  above the pile by h_e (C2: the section of the fitted surface, held at its last value beyond the
+  data's support, so no extrapolation decides it); and such that a path from the toe to it, bowed
+  into the face by up to ``BOW_FRACTION`` of its length and kept above the ground line, can cut the
+  C4 volume. The box is the bounding box of those end points on a 2 cm grid.
+* **t_f**: the quintic time law peaks at 1.875 times the mean speed, so an end point whose handle
+  moves by dr and rope by dl needs t_f >= 1.875 max(|dr| / v_ha, |dl| / v_ra) (C6, C7). The box
+  spans ``T_FACTOR`` times the least and the largest of these over the end box.
+* **c6** (PTP's bump, largest deviation c6 / 64 at mid-stroke): up to ``BOW_FRACTION`` of the
+  longest chord, in the scooping directions of Table 3 (c_y6 <= 0 forward, c_z6 >= 0 low), so the
+  path can bow into the face instead of following the chord within 7.8 cm.
+
+When no end point passes, `NoDigInReach` says which requirement failed in the machine's terms.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.errors import UserError
+from planner.geometry import Geometry
+from planner.kinematics import joint_motion, rope_state
+from planner.resistance import Section
+
+GRID_M = 0.02  # [X] end-point grid
+X0_BOW = 0.3  # [X] the starting guess bows the path by this share of the largest bow
+T_FACTOR = (0.9, 2.5)  # [X] t_f box as multiples of the least / largest chord time
+T_MIN_S = 2.0  # [X] no dig shorter than this
+BOW_FRACTION = 0.4  # [X] largest bump of the PTP path as a fraction of the chord
+QUINTIC_PEAK = 1.875  # peak / mean speed of 10 s^3 - 15 s^4 + 6 s^5
+
+
+class NoDigInReach(UserError, ValueError):
+    """No end point of a dig both in reach, above the pile and cutting enough: why, in the machine's terms."""
+
+
+@dataclass(frozen=True)
+class SearchBox:
+    """Bounds of the variables all three methods share, and PTP's c6."""
+
+    c_y6: tuple[float, float]
+    c_z6: tuple[float, float]
+    p_y_tf_m: tuple[float, float]
+    p_z_tf_m: tuple[float, float]
+    t_f_s: tuple[float, float]
+    preset: str  # "machine" or "paper"
+    x0: dict | None = None  # a starting point inside the box (variable -> value), or None
+    ends: int = 0  # end points of the grid that passed (machine preset)
+
+    def to_dict(self) -> dict:
+        return {"preset": self.preset, "c_y6": list(self.c_y6), "c_z6": list(self.c_z6),
+                "p_y_tf_m": list(self.p_y_tf_m), "p_z_tf_m": list(self.p_z_tf_m),
+                "t_f_s": list(self.t_f_s)}
+
+
+def paper_box(bounds) -> SearchBox:
+    """Table 3 (the rig's [bounds] c_y6 ... t_f_s)."""
+    return SearchBox(tuple(bounds.c_y6), tuple(bounds.c_z6), tuple(bounds.p_y_tf_m),
+                     tuple(bounds.p_z_tf_m), tuple(bounds.t_f_s), "paper")
+
+
+def search_box(bounds, start_yz_m, section: Section, geo: Geometry, limits, width_m: float,
+               y_support_m: tuple[float, float], ground) -> SearchBox:
+    """The rig's preset: Table 3's box, or the machine box on this pile (ground = the toe
+    finder's line (y_toe, z_toe, slope))."""
+    if bounds.preset == "paper":
+        return paper_box(bounds)
+    return machine_box(start_yz_m, section, geo, limits, width_m, y_support_m, ground)
+
+
+def _height(section: Section, y, y_support_m):
+    """Section height, held at its last value beyond the data's support (no extrapolation)."""
+    return section.height_m(np.clip(y, y_support_m[0], y_support_m[1]))
+
+
+def machine_box(start_yz_m, section: Section, geo: Geometry, limits, width_m: float,
+                y_support_m: tuple[float, float], ground) -> SearchBox:
+    """The box derived from the machine (reach, speed limits) and the pile section."""
+    y0, z0 = float(start_yz_m[0]), float(start_yz_m[1])
+    R = limits.r_a_m + geo.L_d_m
+    ye = np.arange(y0 + 0.1, geo.O_y_m + R + 1e-9, GRID_M)
+    ze = np.arange(z0 + 0.1, geo.O_z_m + R + 1e-9, GRID_M)
+    Y, Z = np.meshgrid(ye, ze, indexing="ij")
+    reach = np.hypot(Y - geo.O_y_m, Z - geo.O_z_m) <= R
+    above = Z >= _height(section, Y, y_support_m) + limits.h_e_m
+    need = limits.fill_min * limits.V_n_m3 / width_m
+    length = np.hypot(Y - y0, Z - z0)
+    # the most a path to each end can cut: the chord bowed down by the largest bump (the PTP bump
+    # shape 64 s^3 (1 - s)^3, BOW_FRACTION of the chord at mid-stroke), never below the ground
+    # line, against the surface; and what a moderate bow (for the starting guess) cuts
+    area = _cut_area(section, y0, z0, ye, Z, BOW_FRACTION * length, ground, y_support_m)
+    cuts = area >= need
+    ok = reach & above & cuts
+    if not ok.any():
+        raise NoDigInReach(_why_not(reach, above, cuts, area, need, R, geo, limits, width_m))
+    Ye, Ze = Y[ok], Z[ok]
+    # least time for each end: handle travel and rope travel under C7 and C6
+    zero = np.zeros(Ye.size + 1)
+    yy, zz = np.append(Ye, y0), np.append(Ze, z0)
+    j = joint_motion(yy, zz, zero, zero, zero, zero, geo)
+    rope = rope_state(j.r_m, j.theta_rad, zero, zero, geo)
+    dr = np.abs(j.r_m[:-1] - j.r_m[-1])
+    dl = np.abs(rope.length_m[:-1] - rope.length_m[-1])
+    t_need = QUINTIC_PEAK * np.maximum(dr / limits.v_ha_m_s, dl / limits.v_ra_m_s)
+    t_lo = max(T_MIN_S, T_FACTOR[0] * float(t_need.min()))
+    t_hi = max(T_FACTOR[1] * float(t_need.max()), t_lo + 4.0)
+    chord_len = float(np.max(np.hypot(Ye - y0, Ze - z0)))
+    c_max = 64.0 * BOW_FRACTION * chord_len
+    # a starting point: the end whose chord alone comes nearest the nominal fill, reached
+    # unhurried, bowing moderately into the face
+    a_mid = _cut_area(section, y0, z0, ye, Z, X0_BOW * BOW_FRACTION * length, ground, y_support_m)[ok]
+    best = int(np.argmin(np.abs(a_mid - limits.V_n_m3 / width_m) + 1e-3 * t_need))
+    x0 = {"c_y6": -X0_BOW * c_max, "c_z6": X0_BOW * c_max, "p_y_tf_m": float(Ye[best] - y0),
+          "p_z_tf_m": float(Ze[best] - z0), "t_f_s": float(min(max(1.4 * t_need[best], t_lo), t_hi))}
+    return SearchBox((-c_max, 0.0), (0.0, c_max), (float(Ye.min() - y0), float(Ye.max() - y0) + 1e-6),
+                     (float(Ze.min() - z0), float(Ze.max() - z0) + 1e-6), (t_lo, t_hi), "machine", x0,
+                     int(ok.sum()))
+
+
+def _cut_area(section, y0, z0, ye, Z, bow_m, ground, y_support_m, n: int = 64):
+    """Area (m^2) between the surface and a path from (y0, z0) to each end (ye[i], Z[i, j]): the
+    chord lowered by bow_m[i, j] * 64 s^3 (1 - s)^3, held above the ground line (y_t, z_t, slope)."""
+    frac = np.linspace(0.0, 1.0, n)
+    ys = y0 + (ye - y0)[:, None] * frac[None, :]  # (ny, n)
+    fs = _height(section, ys, y_support_m)
+    floor = ground[1] + ground[2] * (ys - ground[0])
+    bump = 64.0 * frac ** 3 * (1.0 - frac) ** 3
+    path = z0 + (Z[:, :, None] - z0) * frac - bow_m[:, :, None] * bump
+    path = np.maximum(path, floor[:, None, :])
+    depth = np.maximum(fs[:, None, :] - path, 0.0)
+    return np.trapezoid(depth, axis=-1) * ((ye - y0) / (n - 1))[:, None]
+
+
+def _why_not(reach, above, cuts, area, need, R, geo, limits, width_m) -> str:
+    """The reason no end point passed, in the machine's terms."""
+    if not (reach & above).any():
+        return (f"the pile stands higher than the dipper reaches: no point {limits.h_e_m:g} m above the "
+                f"pile (C2) lies within r_a + L_d = {R:.2f} m of the crowd shaft (C3)")
+    best = float(np.max(np.where(reach & above, area, 0.0)))
+    return (f"the face is too low or too far to fill the dipper: a cut from the toe to any end point "
+            f"in reach and {limits.h_e_m:g} m above the pile, bowed into the face by up to "
+            f"{BOW_FRACTION:.0%} of its length, takes at most {best * width_m:.3f} m^3; C4 needs "
+            f"{need * width_m:.3f} m^3 ({limits.fill_min:.0%} of V_n = {limits.V_n_m3:g} m^3)")
