@@ -24,7 +24,7 @@ from planner.trajectory import Method, TeethPath
 
 log = logging.getLogger(__name__)
 
-XTOL_UNIT = 1e-4  # stop when COBYLA's steps in the unit box fall below this (scipy's rhoend)
+XTOL_UNIT = 1e-3  # stop when COBYLA's steps in the unit box fall below this (J then moves < 1e-3)
 
 
 @dataclass(frozen=True)
@@ -181,16 +181,16 @@ class StartResult:
 
 
 def start_points(x0_unit, n: int, seed: int) -> np.ndarray:
-    """n start points in the unit box: x0_unit first, then a seeded Latin hypercube (each variable's
-    range cut in n - 1 strata, one point in each), so the starts spread over the box and the same
-    seed gives the same starts."""
+    """n start points in the unit box: x0_unit first, then the first n - 1 points of a scrambled
+    Halton sequence (seeded): they spread evenly over the box, the same seed gives the same
+    starts, and the starts of n are those of n - 1 and one more (more starts never lose a plan)."""
     from scipy.stats import qmc
 
     x0 = np.clip(np.asarray(x0_unit, dtype=float), 0.0, 1.0)
     if n <= 1:
         return x0[None, :]
-    lhs = qmc.LatinHypercube(d=x0.size, seed=np.random.default_rng([0xD16, int(seed)])).random(n - 1)
-    return np.vstack([x0, lhs])
+    seq = qmc.Halton(d=x0.size, scramble=True, seed=np.random.default_rng([0xD16, int(seed)]))
+    return np.vstack([x0, seq.random(n - 1)])
 
 
 _WORKER_PROBLEM = None  # the problem factory a forked worker process inherits
