@@ -15,7 +15,7 @@ on this pile must satisfy instead:
   moves by dr and rope by dl needs t_f >= 1.875 max(|dr| / v_ha, |dl| / v_ra) (C6, C7). The box
   spans ``T_FACTOR`` times the least and the largest of these over the end box.
 * **c6** (PTP's bump, largest deviation c6 / 64 at mid-stroke): up to ``BOW_FRACTION`` of the
-  longest chord, in the scooping directions of Table 3 (c_y6 <= 0 forward, c_z6 >= 0 low), so the
+  longest chord (at least ``BOW_MIN_M``), in the scooping directions of Table 3 (c_y6 <= 0 forward, c_z6 >= 0 low), so the
   path can bow into the face instead of following the chord within 7.8 cm.
 
 When no end point passes, `NoDigInReach` says which requirement failed in the machine's terms.
@@ -38,6 +38,7 @@ X0_BOW = 0.3  # [X] the starting guess bows the path by this share of the larges
 T_FACTOR = (0.9, 2.5)  # [X] t_f box as multiples of the least / largest chord time
 T_MIN_S = 2.0  # [X] no dig shorter than this
 BOW_FRACTION = 0.4  # [X] largest bump of the PTP path as a fraction of the chord
+BOW_MIN_M = 0.6  # [X] ... and at least this (a short chord still bows into the face)
 QUINTIC_PEAK = 1.875  # peak / mean speed of 10 s^3 - 15 s^4 + 6 s^5
 
 
@@ -95,7 +96,7 @@ def machine_box(start_yz_m, section: Section, geo: Geometry, limits, width_m: fl
     reach = np.hypot(Y - geo.O_y_m, Z - geo.O_z_m) <= R
     above = Z >= _height(section, Y, y_support_m) + limits.h_e_m
     need = limits.fill_min * limits.V_n_m3 / width_m
-    length = np.hypot(Y - y0, Z - z0)
+    length = np.maximum(np.hypot(Y - y0, Z - z0) * BOW_FRACTION, BOW_MIN_M) / BOW_FRACTION
     # the most a path to each end can cut: the chord bowed down by the largest bump (the PTP bump
     # shape 64 s^3 (1 - s)^3, BOW_FRACTION of the chord at mid-stroke), never below the ground
     # line, against the surface; and what a moderate bow (for the starting guess) cuts
@@ -116,7 +117,7 @@ def machine_box(start_yz_m, section: Section, geo: Geometry, limits, width_m: fl
     t_lo = max(T_MIN_S, T_FACTOR[0] * float(t_need.min()))
     t_hi = max(T_FACTOR[1] * float(t_need.max()), t_lo + 4.0)
     chord_len = float(np.max(np.hypot(Ye - y0, Ze - z0)))
-    c_max = 64.0 * BOW_FRACTION * chord_len
+    c_max = 64.0 * max(BOW_FRACTION * chord_len, BOW_MIN_M)
     # a starting point: the end whose chord alone comes nearest the nominal fill, reached
     # unhurried, bowing moderately into the face
     a_mid = _cut_area(section, y0, z0, ye, Z, X0_BOW * BOW_FRACTION * length, ground, y_support_m)[ok]
@@ -128,18 +129,24 @@ def machine_box(start_yz_m, section: Section, geo: Geometry, limits, width_m: fl
                      int(ok.sum()))
 
 
-def _cut_area(section, y0, z0, ye, Z, bow_m, ground, y_support_m, n: int = 64):
+def _cut_area(section, y0, z0, ye, Z, bow_m, ground, y_support_m, n: int = 48):
     """Area (m^2) between the surface and a path from (y0, z0) to each end (ye[i], Z[i, j]): the
-    chord lowered by bow_m[i, j] * 64 s^3 (1 - s)^3, held above the ground line (y_t, z_t, slope)."""
+    chord bowed by bow_m[i, j] * 64 s^3 (1 - s)^3 into the pile (forward, down, or both at 45
+    degrees: the PTP bump acts in y and z; the largest of the three), held above the ground line
+    (y_t, z_t, slope)."""
     frac = np.linspace(0.0, 1.0, n)
-    ys = y0 + (ye - y0)[:, None] * frac[None, :]  # (ny, n)
-    fs = _height(section, ys, y_support_m)
-    floor = ground[1] + ground[2] * (ys - ground[0])
     bump = 64.0 * frac ** 3 * (1.0 - frac) ** 3
-    path = z0 + (Z[:, :, None] - z0) * frac - bow_m[:, :, None] * bump
-    path = np.maximum(path, floor[:, None, :])
-    depth = np.maximum(fs[:, None, :] - path, 0.0)
-    return np.trapezoid(depth, axis=-1) * ((ye - y0) / (n - 1))[:, None]
+    ys = y0 + (ye - y0)[:, None, None] * frac  # (ny, 1, n)
+    zc = z0 + (Z[:, :, None] - z0) * frac  # (ny, nz, n)
+    b = bow_m[:, :, None] * bump
+    best = np.zeros(Z.shape)
+    for fy, fz in ((1.0, 0.0), (0.0, 1.0), (math.sqrt(0.5), math.sqrt(0.5))):
+        yp = ys + fy * b  # the bowed path's points
+        zp = zc - fz * b
+        floor = ground[1] + ground[2] * (yp - ground[0])
+        depth = np.maximum(_height(section, yp, y_support_m) - np.maximum(zp, floor), 0.0)
+        best = np.maximum(best, np.trapezoid(depth, axis=-1) * ((ye - y0) / (n - 1))[:, None])
+    return best
 
 
 def _why_not(reach, above, cuts, area, need, R, geo, limits, width_m) -> str:

@@ -1,0 +1,138 @@
+"""Corpus benchmark: the default rig on generated piles it has never seen (planner.pile_gen).
+
+For each pile: the full plan (crop + PRS fit + toe + machine box + multi-start + setpoint table) is
+timed; a slow reference search, a dense multi-start (REF_STARTS COBYLA runs) over a generous box
+(REF_BOX, the box the issue found digs with) from the same start pose, says whether a feasible
+dig exists and its best J. A pile is plannable when the reference or the planner finds a feasible
+dig. Reported against the targets: share of plannable piles planned feasibly, toe error, median /
+p95 full plan time, median single-start time, J against the reference's best. A second pass
+over a few piles measures whether running the starts in 2 processes pays on this machine.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+PILES, PILES_QUICK = 32, 8
+REF_STARTS, REF_STARTS_QUICK = 20, 8
+REF_BOX = {"c_y6": (-40.0, 0.0), "c_z6": (0.0, 40.0), "p_y_tf_m": (0.3, 2.5), "p_z_tf_m": (0.5, 2.2),
+           "t_f_s": (8.0, 30.0)}
+PARALLEL_PILES = 4
+
+
+def _reference(pile, plan, rig, starts: int):
+    """Best feasible J (or None) of a dense multi-start over REF_BOX from the plan's start pose."""
+    from planner.geometry import Geometry
+    from planner.optimize import DigProblem, solve_multistart, start_points
+    from planner.plan import reach_m
+    from planner.resistance import Section
+    from planner.search_box import SearchBox
+    from planner.trajectory import initial_unit, make_method
+
+    geo = Geometry.from_structure(rig.structure)
+    section = Section.of(pile.surface, rig.dig.plane_x_m)
+    yz = plan.start_yz_m
+    box = SearchBox(**REF_BOX, preset="reference")
+    m = make_method("ptp", rig.bounds, yz, geo.O, box)
+    ground = (pile.toe.y_m, pile.toe.z_m, pile.toe.ground_slope)
+    u = start_points(initial_unit(m, yz, geo.O, reach_m(rig)), starts, seed=99)
+    _, sol, runs, _ = solve_multistart(lambda: DigProblem(m, yz, geo, section, rig, ground=ground), u)
+    feas = [r.J for r in runs if r.feasible]
+    return (min(feas) if feas else None), sum(r.evaluations for r in runs)
+
+
+def run(quick: bool = False) -> str:
+    from hil.rig import load_rig
+    from planner.pile_gen import generate_scan, pile_spec
+    from planner.plan import plan_dig, prepare_pile
+
+    rig = load_rig()
+    n = PILES_QUICK if quick else PILES
+    ref_starts = REF_STARTS_QUICK if quick else REF_STARTS
+    rows, scans = [], []
+    for seed in range(n):
+        scan = generate_scan(pile_spec(seed))
+        scans.append(scan)
+        t0 = time.perf_counter()
+        try:
+            pile = prepare_pile(scan.points, rig)
+            plan = plan_dig(pile, rig, check=False)
+            _ = plan.profile
+            err = None
+        except Exception as exc:  # a refused pile (toe beyond reach, ...) is a row too
+            pile, plan, err = None, None, f"{type(exc).__name__}: {exc}"
+        t_full = time.perf_counter() - t0
+        row = {"seed": seed, "face": scan.truth.face_deg, "toe": scan.truth.toe_y_m,
+               "crest": scan.truth.crest_z_m, "t_full": t_full, "error": err}
+        if plan is not None:
+            J_ref, ref_evals = _reference(pile, plan, rig, ref_starts)
+            row.update(toe_est=plan.start.toe.y_m, sigma=plan.start.toe.sigma_m,
+                       toe_err=abs(plan.start.toe.y_m - scan.truth.toe_y_m), feasible=plan.feasible,
+                       J=plan.J, fill=plan.fill_factor, J_ref=J_ref, ref_evals=ref_evals,
+                       start_times=[s.solve_time_s for s in plan.starts], evals=plan.evaluations,
+                       reason=plan.reasons[0] if plan.reasons else "")
+        rows.append(row)
+
+    planned = [r for r in rows if r["error"] is None]
+    plannable = [r for r in planned if r["feasible"] or r["J_ref"] is not None]
+    ok = [r for r in plannable if r["feasible"]]
+    toe_err = np.array([r["toe_err"] for r in planned])
+    t_full = np.array([r["t_full"] for r in rows])
+    t_start = np.array([t for r in planned for t in r["start_times"]])
+    both = [r for r in ok if r["J_ref"] is not None]
+    ratio = np.array([r["J"] / r["J_ref"] for r in both])
+    within_sigma = np.mean([r["toe_err"] <= 2 * r["sigma"] for r in planned]) if planned else float("nan")
+
+    # parallel starts: the same piles with 1 and 2 worker processes, in this run
+    par = []
+    for scan in scans[:PARALLEL_PILES]:
+        try:
+            pile = prepare_pile(scan.points, rig)
+        except Exception:
+            continue
+        for workers in (1, 2):
+            r2 = rig.model_copy(update={"optimizer": rig.optimizer.model_copy(update={"workers": workers})})
+            t0 = time.perf_counter()
+            p = plan_dig(pile, r2, check=False)
+            par.append((workers, time.perf_counter() - t0, p.J))
+    t1 = [t for w, t, _ in par if w == 1]
+    t2 = [t for w, t, _ in par if w == 2]
+    same = all(abs(a[2] - b[2]) < 1e-12 for a, b in zip(par[0::2], par[1::2]))
+
+    def pct(a, q):
+        return float(np.percentile(a, q)) if len(a) else float("nan")
+
+    lines = ["## Pile corpus", "",
+             f"{n} generated piles (seeds 0-{n - 1}; faces {min(r['face'] for r in rows):.0f}-"
+             f"{max(r['face'] for r in rows):.0f} deg, toes {min(r['toe'] for r in rows):.2f}-"
+             f"{max(r['toe'] for r in rows):.2f} m, crests {min(r['crest'] for r in rows):.2f}-"
+             f"{max(r['crest'] for r in rows):.2f} m, boulders, dust, ground tilt), default rig "
+             f"({rig.optimizer.starts} starts, machine box). Reference: {ref_starts} COBYLA starts over "
+             f"c6 +-40, p_y 0.3-2.5 m, p_z 0.5-2.2 m, t_f 8-30 s from the same start pose. Times are "
+             "wall clock on this shared 2-core machine, measured in this run.", "",
+             "| figure | target | reached |", "|---|---|---|",
+             f"| plannable piles planned feasibly | >= 95 % | {len(ok)}/{len(plannable)} = "
+             f"{(len(ok) / len(plannable) if plannable else float('nan')):.0%} ({len(rows) - len(planned)} refused before "
+             f"planning, {len(planned) - len(plannable)} unplannable by the reference too) |",
+             f"| toe error, max (median) | <= 0.1 m | {toe_err.max():.3f} m ({np.median(toe_err):.3f} m); "
+             f"within 2 sigma on {within_sigma:.0%} |",
+             f"| full plan, median (p95) | <= 0.5 s | {np.median(t_full):.2f} s ({pct(t_full, 95):.2f} s) |",
+             f"| single start, median (p95) | <= 0.1 s | {np.median(t_start):.3f} s ({pct(t_start, 95):.3f} s) |",
+             f"| J / reference best J, median (max) | within 2 % | {np.median(ratio):.4f} ({ratio.max():.4f}); "
+             f"{np.mean(ratio <= 1.02):.0%} within 2 % ({len(both)} piles) |",
+             f"| 2 worker processes vs 1 ({len(t1)} piles, median full plan) | - | {np.median(t1):.2f} s -> "
+             f"{np.median(t2):.2f} s ({np.median(t1) / np.median(t2):.2f}x), same plans: {'yes' if same else 'NO'} |",
+             "", "| seed | face (deg) | toe (m) | toe found (m) | +- sigma | feasible | ref feasible | J | ref J | "
+             "fill | plan (s) | note |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r["error"] is not None:
+            lines.append(f"| {r['seed']} | {r['face']:.0f} | {r['toe']:.3f} | - | - | refused | - | - | - | - | "
+                         f"{r['t_full']:.2f} | {r['error'][:90]} |")
+            continue
+        jr = f"{r['J_ref']:.4f}" if r["J_ref"] is not None else "-"
+        lines.append(f"| {r['seed']} | {r['face']:.0f} | {r['toe']:.3f} | {r['toe_est']:.3f} | {r['sigma']:.3f} | "
+                     f"{'yes' if r['feasible'] else 'no'} | {'yes' if r['J_ref'] is not None else 'no'} | "
+                     f"{r['J']:.4f} | {jr} | {r['fill']:.1%} | {r['t_full']:.2f} | {r['reason'][:90]} |")
+    return "\n".join(lines) + "\n"
