@@ -43,6 +43,15 @@ def _reference(pile, plan, rig, starts: int):
     return (min(feas) if feas else None), sum(r.evaluations for r in runs)
 
 
+def _load() -> str:
+    import os
+
+    try:
+        return f"{os.getloadavg()[0]:.1f}"
+    except OSError:
+        return "unknown"
+
+
 def run(quick: bool = False) -> str:
     from hil.rig import load_rig
     from planner.pile_gen import generate_scan, pile_spec
@@ -55,7 +64,7 @@ def run(quick: bool = False) -> str:
     for seed in range(n):
         scan = generate_scan(pile_spec(seed))
         scans.append(scan)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             pile = prepare_pile(scan.points, rig)
             plan = plan_dig(pile, rig, check=False)
@@ -63,10 +72,13 @@ def run(quick: bool = False) -> str:
             err = None
         except Exception as exc:  # a refused pile (toe beyond reach, ...) is a row too
             pile, plan, err = None, None, f"{type(exc).__name__}: {exc}"
-        t_full = time.perf_counter() - t0
+        t_full, c_full = time.perf_counter() - t0, time.process_time() - c0
         row = {"seed": seed, "face": scan.truth.face_deg, "toe": scan.truth.toe_y_m,
-               "crest": scan.truth.crest_z_m, "t_full": t_full, "error": err}
+               "crest": scan.truth.crest_z_m, "t_full": t_full, "c_full": c_full, "error": err}
         if plan is not None:
+            c0 = time.process_time()
+            plan_dig(pile, rig, check=False, starts=1)  # one start (fit and toe already done)
+            row["c_single"] = time.process_time() - c0
             J_ref, ref_evals = _reference(pile, plan, rig, ref_starts)
             row.update(toe_est=plan.start.toe.y_m, sigma=plan.start.toe.sigma_m,
                        toe_err=abs(plan.start.toe.y_m - scan.truth.toe_y_m), feasible=plan.feasible,
@@ -81,6 +93,8 @@ def run(quick: bool = False) -> str:
     toe_err = np.array([r["toe_err"] for r in planned])
     t_full = np.array([r["t_full"] for r in rows])
     t_start = np.array([t for r in planned for t in r["start_times"]])
+    c_full = np.array([r["c_full"] for r in rows])
+    c_single = np.array([r["c_single"] for r in planned])
     both = [r for r in ok if r["J_ref"] is not None]
     ratio = np.array([r["J"] / r["J_ref"] for r in both])
     within_sigma = np.mean([r["toe_err"] <= 2 * r["sigma"] for r in planned]) if planned else float("nan")
@@ -111,15 +125,19 @@ def run(quick: bool = False) -> str:
              f"{max(r['crest'] for r in rows):.2f} m, boulders, dust, ground tilt), default rig "
              f"({rig.optimizer.starts} starts, machine box). Reference: {ref_starts} COBYLA starts over "
              f"c6 +-40, p_y 0.3-2.5 m, p_z 0.5-2.2 m, t_f 8-30 s from the same start pose. Times are "
-             "wall clock on this shared 2-core machine, measured in this run.", "",
+             "measured in this run on this 2-core machine, shared with other jobs (load average "
+             f"{_load()}): wall clock, and this process's CPU time, which the other jobs inflate less.", "",
              "| figure | target | reached |", "|---|---|---|",
              f"| plannable piles planned feasibly | >= 95 % | {len(ok)}/{len(plannable)} = "
              f"{(len(ok) / len(plannable) if plannable else float('nan')):.0%} ({len(rows) - len(planned)} refused before "
              f"planning, {len(planned) - len(plannable)} unplannable by the reference too) |",
              f"| toe error, max (median) | <= 0.1 m | {toe_err.max():.3f} m ({np.median(toe_err):.3f} m); "
              f"within 2 sigma on {within_sigma:.0%} |",
-             f"| full plan, median (p95) | <= 0.5 s | {np.median(t_full):.2f} s ({pct(t_full, 95):.2f} s) |",
-             f"| single start, median (p95) | <= 0.1 s | {np.median(t_start):.3f} s ({pct(t_start, 95):.3f} s) |",
+             f"| full plan, median (p95), wall clock | <= 0.5 s | {np.median(t_full):.2f} s ({pct(t_full, 95):.2f} s) |",
+             f"| full plan, median (p95), CPU time of this process | - | {np.median(c_full):.2f} s ({pct(c_full, 95):.2f} s) |",
+             f"| single start, median (p95), wall clock | <= 0.1 s | {np.median(t_start):.3f} s ({pct(t_start, 95):.3f} s) |",
+             f"| single start incl. box and setpoints, median (p95), CPU time | - | {np.median(c_single):.3f} s "
+             f"({pct(c_single, 95):.3f} s) |",
              f"| J / reference best J, median (max) | within 2 % | {np.median(ratio):.4f} ({ratio.max():.4f}); "
              f"{np.mean(ratio <= 1.02):.0%} within 2 % ({len(both)} piles) |",
              f"| 2 worker processes vs 1 ({len(t1)} piles, median full plan) | - | {np.median(t1):.2f} s -> "

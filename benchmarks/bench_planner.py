@@ -10,7 +10,7 @@ import numpy as np
 PAPER_PLAN_S = 2.14  # Section 5.2: the whole optimisation, C++ on an i7-10700
 PAPER_TABLE5 = {"ptp": (0.6114, 0.1452, 13.20, 0.1061), "tvp": (0.6581, 0.1245, 13.70, 0.1124),
                 "ls": (0.6455, 0.1441, 12.06, 0.1058)}
-STRICT_RIG = "[limits]\nr_dot_min_m_s = 0.0\n"  # Eq. 24 to the letter (the default allows the deadband)
+PAPER_RIG = '[bounds]\npreset = "paper"\n'  # Table 3's box from one start, the paper's setup
 
 
 def _stats(ts) -> tuple[float, float]:
@@ -23,19 +23,20 @@ def run(quick: bool = False) -> str:
     from planner.cloud import load_sample_pile
     from planner.geometry import Geometry
     from planner.optimize import DigProblem
-    from planner.plan import fit_points, plan_dig, reach_m
+    from planner.plan import fit_points, plan_dig, prepare_pile, reach_m
     from planner.plan_figures import table5
     from planner.resistance import Section
     from planner.start import start_pose
     from planner.trajectory import initial_unit, make_method
 
     rig = load_rig()
-    rig_db = parse_rig(STRICT_RIG, "C9 as Eq. 24: r_dot >= 0")
+    rig_db = parse_rig(PAPER_RIG, "paper preset")
     points = load_sample_pile()
     fit = fit_points(points, rig)
     geo = Geometry.from_structure(rig.structure)
     sec = Section.of(fit.surface, rig.dig.plane_x_m)
-    sp = start_pose(sec, geo, reach_m(rig))
+    pile = prepare_pile(points, rig)
+    sp = start_pose(sec, geo, reach_m(rig), toe=pile.toe)
     lines = ["## Planner", ""]
 
     # one objective evaluation (model + objective + 13 constraints) per method
@@ -43,7 +44,7 @@ def run(quick: bool = False) -> str:
     n_eval = 300 if quick else 3000
     for name in ("ptp", "tvp", "ls"):
         m = make_method(name, rig.bounds, (sp.y_m, sp.z_m), geo.O)
-        prob = DigProblem(m, (sp.y_m, sp.z_m), geo, sec, rig)
+        prob = DigProblem(m, (sp.y_m, sp.z_m), geo, sec, rig, ground=(pile.toe.y_m, pile.toe.z_m, pile.toe.ground_slope))
         u = initial_unit(m, (sp.y_m, sp.z_m), geo.O, reach_m(rig))
         for _ in range(20):
             prob.objective(u + 1e-9 * np.random.rand(len(u)))
@@ -78,13 +79,13 @@ def run(quick: bool = False) -> str:
     # full plan: PRS fit of the sample pile at k = 6 + PTP optimisation (+ profile at the PLC cycle)
     reps = 3 if quick else 12
     rows = []
-    for label, r in (("default rig (C9 allows the 50 rpm deadband)", rig), ("C9 as Eq. 24: r_dot >= 0", rig_db)):
+    for label, r in (("default rig (machine box, 6 starts)", rig), ("paper preset (Table 3, one start)", rig_db)):
         fit_t, solve_t, total_t, evals = [], [], [], []
         for _ in range(reps):
             t0 = time.perf_counter()
-            f = fit_points(points, r)
+            f = prepare_pile(points, r)
             t1 = time.perf_counter()
-            p = plan_dig(f.surface, r, "ptp", check=False)
+            p = plan_dig(f, r, "ptp", check=False)
             _ = p.profile
             t2 = time.perf_counter()
             fit_t.append(t1 - t0)
@@ -95,14 +96,14 @@ def run(quick: bool = False) -> str:
         rows.append(f"| {label} | {len(points)} | {np.median(fit_t):.3f} | {np.median(solve_t):.3f} | "
                     f"{med:.3f} | {p99:.3f} | {int(np.median(evals))} | {'yes' if p.feasible else 'no'} | "
                     f"{PAPER_PLAN_S / med:.1f}x |")
-    lines += [f"Full plan on the sample pile (fit k = 6 + PTP COBYLA + setpoint table), {reps} runs:", "",
+    lines += [f"Full plan on the sample pile (crop, fit k = 6, toe + PTP COBYLA + setpoint table), {reps} runs:", "",
               "| rig | points | fit median (s) | optimise median (s) | total median (s) | total p99 (s) | "
               "evaluations | feasible | vs paper's 2.14 s |",
               "|---|---|---|---|---|---|---|---|---|", *rows, ""]
 
     # Table 5 on the sample pile, both rigs
-    for label, r in (("default rig", rig), ("C9 as Eq. 24", rig_db)):
-        plans = [plan_dig(fit.surface, r, m, check=False) for m in ("ptp", "tvp", "ls")]
+    for label, r in (("default rig", rig), ("paper preset", rig_db)):
+        plans = [plan_dig(pile, r, m, check=False) for m in ("ptp", "tvp", "ls")]
         order = sorted(plans, key=lambda p: p.J)
         lines += [f"Table 5 on the sample pile, {label}:", "", table5(plans).rstrip(), "",
                   f"Ordering by J: {' < '.join(p.method.upper() for p in order)} "
