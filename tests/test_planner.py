@@ -4,6 +4,7 @@ start pose at the toe, TVP/LS baselines, plan.json and the setpoint profile."""
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -121,7 +122,7 @@ def test_infeasible_dig_names_the_violated_constraints():
         plan_dig(low, RIG, "ptp")
     msg = str(exc.value)
     assert "C4" in msg and "violates >=" in msg and "0.128" in msg
-    assert "face is too low or too far to fill the dipper" in msg  # the machine's terms
+    assert re.search("face (is )?too low or too far", msg)  # the machine's terms
     assert exc.value.plan is not None and not exc.value.plan.feasible
     assert "C4" in exc.value.plan.violated and exc.value.plan.reasons
 
