@@ -178,6 +178,7 @@ class StartResult:
     violation: float  # largest scaled constraint violation at its optimum (0 when feasible)
     evaluations: int
     solve_time_s: float
+    stage: str = "search"  # "search" (a start, possibly on the coarse grid) or "polish"
 
 
 def start_points(x0_unit, n: int, seed: int) -> np.ndarray:

@@ -135,6 +135,8 @@ class Optimizer(Section):
     seed: Annotated[int, Field(ge=0)] = 0
     workers: Annotated[int, Field(ge=1, le=64)] = 1
     backend: Literal["nlopt", "scipy"] = "nlopt"
+    screen_samples: Annotated[int, Field(ge=0, le=100000)] = 150
+    polish: Annotated[int, Field(ge=1, le=256)] = 2
 
 
 class Material(Section):

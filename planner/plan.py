@@ -149,16 +149,18 @@ def starts_summary(starts) -> dict | None:
     """The spread of J and fill over the starts of a multi-start (plan.json "multistart")."""
     if not starts:
         return None
-    feas = [s for s in starts if s.feasible]
+    search = [s for s in starts if s.stage == "search"]
+    feas = [s for s in search if s.feasible]
 
     def spread(vals):
         return {"min": float(np.min(vals)), "median": float(np.median(vals)), "max": float(np.max(vals))}
 
     return {
-        "count": len(starts), "feasible": len(feas),
+        "count": len(search), "feasible": len(feas),
+        "polished": len(starts) - len(search),
         "J": spread([s.J for s in feas]) if feas else None,
         "fill_factor": spread([s.fill_factor for s in feas]) if feas else None,
-        "runs": [{"J": _finite(s.J), "fill_factor": _finite(s.fill_factor), "feasible": s.feasible,
+        "runs": [{"stage": s.stage, "J": _finite(s.J), "fill_factor": _finite(s.fill_factor), "feasible": s.feasible,
                   "violation": _finite(s.violation), "evaluations": s.evaluations,
                   "solve_time_s": s.solve_time_s} for s in starts],
     }
@@ -266,7 +268,21 @@ def plan_dig(surface_or_points, rig, method: str = "ptp", start_yz_m=None, k: in
         x0 = initial_unit(m, yz, geo.O, reach_m(rig), box.x0)
         n = 1 if rig.bounds.preset == "paper" else int(starts or rig.optimizer.starts)
         u = start_points(x0, n, rig.optimizer.seed)
-    problem, sol, runs, histories = solve_multistart(factory, u, rig.optimizer.workers)
+    opt = rig.optimizer
+    if opt.screen_samples and len(u) > 1:
+        # search every start on a coarser time grid, then polish the best few on the full one
+        def coarse():
+            return DigProblem(m, yz, geo, section, rig, samples=opt.screen_samples, ground=ground)
+
+        _, _, screened, screen_hist = solve_multistart(coarse, u, opt.workers)
+        order = sorted(range(len(screened)), key=lambda i: ((0, screened[i].J, i) if screened[i].feasible
+                                                            else (1, screened[i].violation, i)))
+        best_u = np.array([m.encode(screened[i].x) for i in order[:opt.polish]])
+        problem, sol, polished, polish_hist = solve_multistart(factory, best_u, opt.workers)
+        runs = screened + [dataclasses.replace(r, stage="polish") for r in polished]
+        histories = screen_hist + polish_hist
+    else:
+        problem, sol, runs, histories = solve_multistart(factory, u, opt.workers)
     # the convergence history of every start in turn (Fig. 11), and their total effort
     sol = dataclasses.replace(sol, solve_time_s=float(sum(r.solve_time_s for r in runs)),
                               evaluations=int(sum(r.evaluations for r in runs)),

@@ -48,7 +48,8 @@ def test_generated_pile_is_planned_feasibly_from_its_toe(planned, seed):
     assert 0.8 - tol <= plan.fill_factor <= 1.1 + tol
     ms = plan.to_json_dict()["multistart"]
     assert ms["count"] == RIG.optimizer.starts and ms["feasible"] >= 1
-    assert ms["J"]["min"] == pytest.approx(plan.J)  # the best feasible start is the plan
+    polished = [r["J"] for r in ms["runs"] if r["stage"] == "polish" and r["feasible"]]
+    assert ms["polished"] == RIG.optimizer.polish and min(polished) == pytest.approx(plan.J)  # the best is the plan
     assert plan.box.preset == "machine"
 
 
