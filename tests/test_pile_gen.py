@@ -10,8 +10,7 @@ import pytest
 
 from hil.cli import main
 from planner.cloud import read_cloud, suffixes
-from planner.pile_gen import (RANGES, PileGenError, generate_scan, ground_m, pile_height, pile_spec,
-                              write_scan)
+from planner.pile_gen import RANGES, PileGenError, generate_scan, ground_m, pile_height, pile_spec, write_scan
 
 
 @pytest.fixture(scope="module")
