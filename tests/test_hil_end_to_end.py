@@ -47,7 +47,8 @@ def test_fast_run_through_the_fmu_link_tracks_the_plan(planned, tmp_path):
     assert result.run.outcome == FINISHED, result.run.message
     rec = read_recording(result.recording)
     assert not rec.truncated
-    assert rec.count("/feedback") == result.run.cycles > 1000
+    # every row of the plan streamed, one feedback per cycle (the default dig is ~9 s: > 850 cycles)
+    assert rec.count("/feedback") == result.run.cycles >= len(plan_obj.profile) > 500
     assert rec.count("/plan") == len(plan_obj.profile)
     assert {"rig.toml", "scenario.toml", "plan.json", "setpoints.csv"} <= set(rec.attachments)
     assert rec.attachments["setpoints.csv"] == (plan_dir / "setpoints.csv").read_bytes()  # the table streamed
