@@ -16,12 +16,14 @@ from planner.surface import Surface
 
 RPM = 2.0 * math.pi / 60.0
 MACHINE = parse_rig('[plant]\nset = "machine"\n')
+PAPER = parse_rig('[bounds]\npreset = "paper"\n[limits]\nfill_min = 1.08\n')  # the paper's setup planning an overfull dig (>= 108 %); the plant set is given per run
 IDEAL = parse_rig('[plant]\nset = "ideal"\n')
 
 
 @pytest.fixture(scope="module")
 def plan():
-    return plan_dig(load_sample_pile(), MACHINE, check=False)
+    # the paper's setup (Table 3's box, one start): a long, overfilling dig these checks were built on
+    return plan_dig(load_sample_pile(), PAPER, check=False)
 
 
 def dig(fmu_path, plan, rig, names, **parameters):
