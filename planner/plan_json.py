@@ -68,7 +68,7 @@ def read_plan_json(path) -> PlanFile:
         doc = json.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise PlanFileError(f"{p}: no such plan file") from None
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:  # RecursionError: absurdly nested JSON
         raise PlanFileError(f"{p}: cannot read the plan: {exc}") from None
     if not isinstance(doc, dict):
         raise PlanFileError(f"{p}: not a plan.json (the top level is not an object)")

@@ -40,9 +40,12 @@ def test_write_report_is_self_contained_and_has_the_metric_table(runs, tmp_path)
     for key in ("fig14", "fig15", "timing"):
         assert paths[key].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     html = paths["html"].read_text()
-    # Self-contained: figures embedded, nothing fetched from elsewhere.
+    # Self-contained: figures embedded, nothing fetched from elsewhere (no external image,
+    # script or stylesheet); the one link goes to the interactive page beside it.
     assert html.count("data:image/png;base64,") == 3
-    assert not re.search(r'(src|href)="(?!data:)', html)
+    assert not re.search(r'src="(?!data:)', html) and "<link" not in html and "<script" not in html
+    assert re.findall(r'href="([^"]*)"', html) == ["report_interactive.html"]
+    assert (paths["html"].parent / "report_interactive.html").exists()
     assert "hoist_speed.rmse_pct" in html and "PASS" in html
     assert "0.6114" in html  # run metadata shown
     doc = json.loads(paths["metrics"].read_text())
@@ -139,7 +142,31 @@ def test_foxglove_layout_plots_figs_14_and_15_from_fields_that_exist():
         assert t in SCHEMAS
     for sig in ("hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N"):
         assert f"/plan.{sig}" in paths and f"/feedback.{sig}" in paths
+    # Panel titles under the key current Foxglove reads (Plot's `title` is deprecated), and the
+    # units in every series' legend label, where they stay visible whatever the title shows.
+    for panel_id, cfg in layout["configById"].items():
+        if not panel_id.startswith("Tab!"):
+            assert "title" not in cfg and cfg["foxglovePanelTitle"], panel_id
+        for p in cfg.get("paths", []):
+            assert re.search(r" / \S+$", p["label"]), (panel_id, p["label"])
     # Every panel the layout tree names is configured.
     tree = json.dumps(layout["configById"]["Tab!main"]["tabs"]) + json.dumps(layout["layout"])
     for panel_id in re.findall(r'"([A-Za-z]+![A-Za-z0-9]+)"', tree):
         assert panel_id in layout["configById"], panel_id
+
+
+def test_compare_of_runs_from_one_planner_labels_them_by_their_folders(tmp_path, capsys):
+    """Two bench runs of the same PTP plan are told apart everywhere: table, JSON, JUnit, plot."""
+    paths = []
+    for name, gain in (("bench-1", 1.0), ("bench-2", 0.5)):
+        paths.append(record_synthetic_run(tmp_path / name / "run.mcap", PROFILE, Response(speed_gain=gain),
+                                          metadata={"planner": "ptp"}))
+    out_dir = tmp_path / "cmp"
+    assert hil_main(["compare", *map(str, paths), "--out", str(out_dir)]) == 1
+    out = capsys.readouterr().out
+    assert "bench-1: PASS" in out and "bench-2: FAIL" in out
+    assert [r["label"] for r in json.loads((out_dir / "compare.json").read_text())["runs"]] == ["bench-1", "bench-2"]
+    suites = [s.get("name") for s in ET.parse(out_dir / "junit.xml").getroot().findall("testsuite")]
+    assert suites == ["bench-1", "bench-2"]
+    html = (out_dir / "compare.html").read_text()
+    assert "bench-2: planned against actual (FAIL)" in html and ">ptp<" not in html
