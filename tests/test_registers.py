@@ -130,7 +130,10 @@ def test_any_valid_setpoint_fits_the_registers_and_reads_back_within_half_a_micr
     image = CODEC.encode_setpoints(Setpoints(h, c, cw), hb)
     assert all(0 <= v <= 0xFFFF for v in image.values())
     sp, hb_back = CODEC.decode_setpoints(image)
-    assert abs(sp.hoist_setpoint_mA - h) <= 0.0005 and abs(sp.crowd_setpoint_mA - c) <= 0.0005
+    # Half a microamp is the quantisation (a tie such as 0.0625 mA rounds to even: 62 uA); the
+    # 1e-12 is the float error of the mA difference itself, not slack in the scaling.
+    half_uA = 0.0005 + 1e-12
+    assert abs(sp.hoist_setpoint_mA - h) <= half_uA and abs(sp.crowd_setpoint_mA - c) <= half_uA
     assert sp.control_word == cw and hb_back == hb & 0xFFFF
 
 
