@@ -11,7 +11,6 @@ from __future__ import annotations
 import datetime
 import getpass
 import hashlib
-import json
 import logging
 import platform
 import socket
@@ -88,21 +87,14 @@ class Planned:
 
 
 def _plan_json_context(path: Path):
-    """Surface and start pose from a plan.json written by `hil plan` (one plan or --method all)."""
-    from planner.surface import Surface
+    """Surface and start pose from a plan.json written by `hil plan` (either shape)."""
+    from planner.plan_json import PlanFileError, read_plan_json
 
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError, RecursionError) as exc:
-        raise ScenarioError(f"{path}: cannot read plan: {exc}") from None
-    if "plans" in doc:
-        doc = next((e for e in doc["plans"] if e.get("method") == doc.get("exported")), doc["plans"][0])
-    try:
-        surface = Surface.from_dict(doc["surface"])
-        start = (float(doc["start"]["y_m"]), float(doc["start"]["z_m"]))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ScenarioError(f"{path}: no usable surface/start in the plan ({exc})") from None
-    return surface, start
+        pf = read_plan_json(path)
+    except PlanFileError as exc:
+        raise ScenarioError(str(exc)) from None
+    return pf.surface, pf.start_yz_m
 
 
 def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
@@ -117,6 +109,7 @@ def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
         log.warning("%s: no plan.json beside it; a simulated plant digs no pile", scenario.setpoints)
         return Planned(profile)
     from planner.plan import plan_dig
+    from planner.plan_json import write_plan_json
     from planner.scans import check_dig, prepare_files
 
     t0 = time.perf_counter()
@@ -128,9 +121,8 @@ def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
         log.warning("%s", w)
     log.info("planned %s dig in %.3f s", scenario.method, time.perf_counter() - t0)
     out_dir.mkdir(parents=True, exist_ok=True)
-    plan_json = out_dir / "plan.json"
-    doc = {**plan.to_json_dict(), "scan": {**cloud.to_dict(), "dig_warnings": dig_warnings}}
-    plan_json.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    plan_json = write_plan_json(out_dir / "plan.json", [plan],
+                                scan={**cloud.to_dict(), "dig_warnings": dig_warnings})
     plan.profile.write_csv(out_dir / "setpoints.csv")
     return Planned(plan.profile, plan, plan_json, plan.surface, tuple(plan.start_yz_m))
 
