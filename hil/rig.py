@@ -17,6 +17,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from fmu.params import FmuParams
+from hil.supervision import Supervision
 from logs.limits import Comparison
 from planner.errors import UserError
 from planner.params import (
@@ -53,6 +54,7 @@ class Rig(Section):
     drives: Drives
     signal: Signal
     plc: Plc
+    supervision: Supervision
     registers: RegisterMap
     fmu: FmuParams
     comparison: Comparison

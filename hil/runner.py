@@ -8,9 +8,12 @@ with each write.
 Per cycle: write the profile's setpoints (interpolated onto the runner's cycle), send the
 heartbeat, read the feedback, record /setpoint, /feedback and /timing. Safe start: fault reset
 if needed, enable with zero setpoints until the PLC reports ready, then run. Safe stop (zero
-setpoints, stop bit) at the end, on Ctrl-C, on an exception, on a PLC fault and on link loss
-(three consecutive failed cycles, or a PLC cycle counter frozen for longer than the rig's
-watchdog time).
+setpoints, stop bit) at the end, on Ctrl-C, on an exception, on a PLC fault, on link loss
+(three consecutive failed cycles) and on every supervised deviation (hil/supervision.py: PLC
+state, heartbeat echo, cycle counter, setpoints read back, lateness budget). A run refuses to
+start while another client drives the PLC, and refuses a link whose timeout is not below the
+PLC's watchdog. Fault injection (hil/faults.py) hooks in at the setpoints, the heartbeat and the
+feedback of each cycle.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from plc_interface.link import (
     LinkError,
     Setpoints,
 )
+from hil.supervision import DEVIATION, LATE, Stop, Supervision, Supervisor
 
 log = logging.getLogger(__name__)
 
@@ -44,13 +48,19 @@ LINK_LOST = "link_lost"
 FAULT = "fault"
 ERROR = "error"
 
-EXIT_CODES = {FINISHED: 0, FAULT: 1, ERROR: 1, LINK_LOST: 3, INTERRUPTED: 130}
+# The exit code says which kind of stop it was (docs/supervision.md). 1 is a finished run whose
+# comparison failed and 2 a user error (the CLI's), so no stop of a run uses them.
+EXIT_CODES = {FINISHED: 0, LINK_LOST: 3, FAULT: 4, LATE: 5, DEVIATION: 6, ERROR: 7, INTERRUPTED: 130}
 
 SPIN_NS = 200_000  # the last 0.2 ms before a cycle start is spun, not slept
 
 
 class RunnerError(LinkError):
     """The run could not start or had to stop (the message says why)."""
+
+
+class ControlRefused(RunnerError):
+    """Another client is driving the PLC: this run does not start (and writes nothing)."""
 
 
 @dataclass
@@ -128,6 +138,9 @@ class Runner:
         zero_mA: float = 0.0,
         on_run_start=None,
         progress: bool = True,
+        supervision: Supervision | None = None,
+        plc_cycle_s: float | None = None,
+        faults=None,
         clock_ns=time.monotonic_ns,
         wall_ns=time.time_ns,
     ):
@@ -143,6 +156,13 @@ class Runner:
             # A lock-step plant advances one step per cycle: a mismatch would replay the dig too fast or slow.
             raise RunnerError(f"link {link.scheme}: its plant steps {plant_step:g} s a cycle but the runner "
                               f"cycles every {cycle_s:g} s; open the link with cycle_s={cycle_s:g}")
+        timeout = getattr(link, "timeout_s", None)
+        if timeout is not None and timeout * (int(getattr(link, "retries", 0)) + 1) >= watchdog_s:
+            # One unanswered request must not outlast the PLC's watchdog, or a single timeout
+            # trips the PLC and the run is reported as a PLC fault instead of a link problem.
+            raise RunnerError(f"link {link.scheme}: its timeout {timeout:g} s x {int(getattr(link, 'retries', 0)) + 1} "
+                              f"attempt(s) is not below the PLC watchdog {watchdog_s:g} s (plc.watchdog_s); "
+                              "lower plc.timeout_s or ?timeout=")
         self.link, self.profile = link, profile
         self.cycle_s, self.realtime = cycle_s, realtime
         self.rec = recorder or _NullRecorder()
@@ -161,6 +181,18 @@ class Runner:
         self.hoist_mA[np.isnan(self.hoist_mA)] = zero_mA
         self.crowd_mA[np.isnan(self.crowd_mA)] = zero_mA
         self.zero_mA = zero_mA
+        # The planned motor speeds on the same cycle, for the tracking alarm (zero after the end).
+        self.hoist_rpm = np.interp(t, pt, profile["hoist_speed_rpm"], right=0.0)
+        self.crowd_rpm = np.interp(t, pt, profile["crowd_speed_rpm"], right=0.0)
+        self.plc_cycle_s = plc_cycle_s or cycle_s
+        if supervision is None:  # the embedded rig's
+            from hil.rig import load_rig
+
+            supervision = load_rig().supervision
+        self.supervisor = Supervisor(supervision, cycle_s=cycle_s, plc_cycle_s=plc_cycle_s or cycle_s,
+                                     watchdog_s=watchdog_s, realtime=realtime, codec=getattr(link, "codec", None))
+        self._can_read_back = supervision.readback and callable(getattr(link, "read_holding", None))
+        self.faults = faults  # hil.faults.Injector or None
         self.on_run_start = on_run_start  # called with the wall time (ns) of cycle 0
         self.progress = Progress(total) if progress else None
 
@@ -189,8 +221,22 @@ class Runner:
         except LinkError as exc:
             self._event("stop", f"safe stop ({why}) could not reach the device: {exc}", "error", t_s)
 
+    def _check_no_other_writer(self) -> None:
+        """Before the first write: a heartbeat register that changes is another bench's."""
+        if not self._can_read_back:
+            return
+        first, hb0 = self.link.read_holding()
+        time.sleep(3 * max(self.plc_cycle_s, self.cycle_s))
+        now, hb1 = self.link.read_holding()
+        if hb1 != hb0:
+            raise ControlRefused(
+                f"another client is driving this PLC: its heartbeat register went from {hb0} to {hb1} in "
+                f"{3 * max(self.plc_cycle_s, self.cycle_s) * 1e3:.0f} ms (control word 0x{int(now.control_word):04x}); "
+                "this run writes nothing: stop the other run first")
+
     def _start(self) -> None:
         """Fault reset if needed, enable with zero setpoints until ready (on the cycle schedule)."""
+        self._check_no_other_writer()
         period = int(round(self.cycle_s * 1e9))  # as in run(): one schedule, one rounding
         t0 = self.clock_ns()
         z = self.zero_mA
@@ -215,6 +261,45 @@ class Runner:
         self._event("enabled", f"drives enabled after {k} cycle(s); running")
 
     # -- the loop --------------------------------------------------------------------------------
+    def _begin(self) -> tuple[int, int]:
+        """Safe start, then (t0, wall0) of cycle 0."""
+        self._start()
+        # Cycle 0 starts a short lead after the enable, so that what on_run_start records (the
+        # plan, on the run clock) is written before the schedule begins rather than into it.
+        lead = int(min(0.05, self.watchdog_s / 4) * 1e9) if self.on_run_start is not None else 0
+        t0 = self.clock_ns() + lead
+        wall0 = self.wall_ns() + lead
+        if self.on_run_start is not None:
+            self.on_run_start(wall0)
+            behind = self.clock_ns() - t0
+            if behind > 0:  # it took longer than the lead: start the schedule now
+                t0 += behind
+                wall0 += behind
+        if self.faults is not None:
+            self.faults.start(t0)
+        return t0, wall0
+
+    def _record(self, log_ns: int, k: int, t_s: float, sp: Setpoints, hb: int, fb: Feedback, late: float,
+                w: float, over: bool) -> None:
+        rec = self.rec
+        rec.setpoint(log_ns, cycle=k, t_s=t_s, hoist_setpoint_mA=sp.hoist_setpoint_mA,
+                     crowd_setpoint_mA=sp.crowd_setpoint_mA, control_word=sp.control_word, heartbeat=hb)
+        rec.feedback(log_ns, cycle=k, t_s=t_s, hoist_speed_rpm=fb.hoist_speed_rpm,
+                     crowd_speed_rpm=fb.crowd_speed_rpm, hoist_force_N=fb.hoist_force_N,
+                     crowd_force_N=fb.crowd_force_N, status_word=fb.status_word,
+                     fault_code=fb.fault_code, heartbeat_echo=fb.heartbeat_echo,
+                     cycle_counter=fb.cycle_counter, extra=fb.extra)
+        rec.timing(log_ns, cycle=k, scheduled_s=t_s, lateness_s=late,
+                   write_rtt_s=self.link.last_write_rtt_s, read_rtt_s=self.link.last_read_rtt_s,
+                   work_s=w, overrun=bool(over))
+
+    def _read_back(self, k: int, t_s: float, wrote: tuple[Setpoints, int] | None) -> Stop | None:
+        """Read the PLC's holding registers and compare them with last cycle's write."""
+        if wrote is None or not self._can_read_back:
+            return None
+        held, held_hb = self.link.read_holding()
+        return self.supervisor.readback(k, held, held_hb, *wrote)
+
     def run(self) -> RunResult:
         period = int(round(self.cycle_s * 1e9))
         n = self.n
@@ -223,25 +308,15 @@ class Runner:
         overruns = 0
         done = 0
         outcome, message = FINISHED, "profile finished"
-        rec = self.rec
         missed = 0
         worst = 0.0  # largest lateness so far, for the progress line
-        last_counter, counter_since = None, 0
+        wrote: tuple[Setpoints, int] | None = None  # last cycle's write, if it went through
+        faults = self.faults
+        refused = False
         self._event("start", f"run of {n} cycles at {self.cycle_s * 1e3:g} ms "
                     f"({'real time' if self.realtime else 'as fast as possible'}) via {self.link.scheme}")
         try:
-            self._start()
-            # Cycle 0 starts a short lead after the enable, so that what on_run_start records (the
-            # plan, on the run clock) is written before the schedule begins rather than into it.
-            lead = int(min(0.05, self.watchdog_s / 4) * 1e9) if self.on_run_start is not None else 0
-            t0 = self.clock_ns() + lead
-            wall0 = self.wall_ns() + lead
-            if self.on_run_start is not None:
-                self.on_run_start(wall0)
-                behind = self.clock_ns() - t0
-                if behind > 0:  # it took longer than the lead: start the schedule now
-                    t0 += behind
-                    wall0 += behind
+            t0, wall0 = self._begin()
             for k in range(n):
                 sched = t0 + k * period
                 if self.realtime:
@@ -250,9 +325,25 @@ class Runner:
                 late = (start - sched) / 1e9 if self.realtime else 0.0
                 t_s = k * self.cycle_s
                 log_ns = wall0 + (start - t0 if self.realtime else k * period)
+                stop = self.supervisor.lateness(k, t_s, late)
                 sp = Setpoints(float(self.hoist_mA[k]), float(self.crowd_mA[k]), CTRL_ENABLE | CTRL_RUN)
+                if faults is not None:
+                    faults.tick(t_s)
+                    sp = faults.setpoints(t_s, sp)
                 try:
-                    hb, fb = self._cycle_io(sp)
+                    stop = stop or self._read_back(k, t_s, wrote)
+                    if stop is not None:
+                        outcome, message = stop.outcome, stop.message
+                        self._event(stop.kind, stop.message, "error", t_s)
+                        break
+                    wrote = None
+                    self.link.write(sp)
+                    if faults is not None and faults.heartbeat_frozen(t_s):
+                        hb = self.link._heartbeat  # the bench's heartbeat stops: nothing new is sent
+                    else:
+                        hb = self.link.heartbeat()
+                    fb = self.link.read()
+                    wrote = (sp, hb)
                 except LinkError as exc:
                     missed += 1
                     self._event("missed_cycle", f"cycle {k}: {exc}", "warning", t_s)
@@ -262,52 +353,51 @@ class Runner:
                         break
                     continue
                 missed = 0
+                if faults is not None:
+                    fb = faults.feedback(t_s, fb)
                 end = self.clock_ns()
                 w = (end - start) / 1e9
                 over = self.realtime and end > sched + period
                 overruns += int(over)
                 lateness[k], work[k] = late, w
                 done = k + 1
-                rec.setpoint(log_ns, cycle=k, t_s=t_s, hoist_setpoint_mA=sp.hoist_setpoint_mA,
-                             crowd_setpoint_mA=sp.crowd_setpoint_mA, control_word=sp.control_word, heartbeat=hb)
-                rec.feedback(log_ns, cycle=k, t_s=t_s, hoist_speed_rpm=fb.hoist_speed_rpm,
-                             crowd_speed_rpm=fb.crowd_speed_rpm, hoist_force_N=fb.hoist_force_N,
-                             crowd_force_N=fb.crowd_force_N, status_word=fb.status_word,
-                             fault_code=fb.fault_code, heartbeat_echo=fb.heartbeat_echo,
-                             cycle_counter=fb.cycle_counter, extra=fb.extra)
-                rec.timing(log_ns, cycle=k, scheduled_s=t_s, lateness_s=late,
-                           write_rtt_s=self.link.last_write_rtt_s, read_rtt_s=self.link.last_read_rtt_s,
-                           work_s=w, overrun=bool(over))
+                self._record(log_ns, k, t_s, sp, hb, fb, late, w, over)
                 if fb.status_word & (STATUS_FAULT | STATUS_WATCHDOG):
                     outcome = FAULT
                     message = (f"the PLC reported a fault at t = {t_s:.2f} s: status word "
                                f"0x{fb.status_word:04x}, fault code {fb.fault_code}")
                     break
-                if self.realtime:
-                    # A PLC whose cycle counter stops is not running its logic, even if it answers.
-                    if fb.cycle_counter != last_counter:
-                        last_counter, counter_since = fb.cycle_counter, start
-                    elif (start - counter_since) / 1e9 > max(self.watchdog_s, 3 * self.cycle_s):
-                        outcome = LINK_LOST
-                        message = (f"link lost: the PLC cycle counter has not changed for "
-                                   f"{(start - counter_since) / 1e9:.3f} s")
-                        break
+                stop, alarms = self.supervisor.feedback(
+                    k, t_s, start, fb, hb, (float(self.hoist_rpm[k]), float(self.crowd_rpm[k])),
+                    int(getattr(self.link, "reconnects", 0)))
+                for a in alarms:
+                    self._event(a.kind, a.message, "warning", t_s)
+                if stop is not None:
+                    outcome, message = stop.outcome, stop.message
+                    self._event(stop.kind, stop.message, "error", t_s)
+                    break
                 worst = max(worst, late)
                 if self.progress is not None and self.progress.enabled:
                     self.progress.update(t_s, worst * 1e3, overruns)
         except KeyboardInterrupt:
             outcome, message = INTERRUPTED, "interrupted by the operator"
+        except ControlRefused as exc:
+            outcome, message, refused = DEVIATION, str(exc), True
+            self._event("second_writer", message, "error")
         except LinkError as exc:
             outcome, message = (ERROR, str(exc))
         except Exception as exc:  # the safe stop below must happen whatever went wrong
             outcome, message = ERROR, f"{type(exc).__name__}: {exc}"
             log.exception("run aborted")
         finally:
+            if self.faults is not None:
+                self.faults.finish()
             if self.progress is not None:
                 self.progress.update(done * self.cycle_s, worst * 1e3, overruns, force=True)
                 self.progress.close()
             t_end = done * self.cycle_s
-            self._safe_stop(t_end, outcome)
+            if not refused:  # a refused run never wrote: it must not stop the other bench's run
+                self._safe_stop(t_end, outcome)
             level = "info" if outcome == FINISHED else "error"
             self._event(outcome, message, level, t_end)
         return RunResult(outcome, message, done, overruns, lateness[:done], work[:done])

@@ -21,9 +21,11 @@ from dataclasses import dataclass
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 
+import numpy as np
+
 from hil.runner import FINISHED, Runner, RunResult
 from hil.scenario import Scenario, ScenarioError
-from planner.profile import SetpointProfile
+from planner.profile import ProfileError, SetpointProfile
 from plc_interface.link import open_link
 
 log = logging.getLogger(__name__)
@@ -158,9 +160,30 @@ def run_metadata(scenario: Scenario, link_url: str, planned: Planned, fmu_path: 
     }
 
 
+def check_profile(profile: SetpointProfile, rig, source: str) -> None:
+    """Refuse a setpoint table the link would refuse row by row, before anything moves.
+
+    Without this a row outside the PLC's range is refused by the link in its cycle: the old
+    setpoint stays, the heartbeat is not sent, and three such rows end the run as "link lost".
+    Rows are numbered as in the file (row 1 = the first after the header)."""
+    lo, hi, why = 0.0, rig.plc.setpoint_max_mA, "plc.setpoint_max_mA"
+    if rig.signal.range == "4-20mA":  # outside the NE43 fault band the PLC trips on a wire break/short
+        lo, hi = rig.signal.ne43_fault_mA[0], min(hi, rig.signal.ne43_fault_mA[1])
+        why = "signal.ne43_fault_mA with 4-20 mA"
+    for col in ("hoist_setpoint_mA", "crowd_setpoint_mA"):
+        v = profile[col]
+        bad = np.flatnonzero(~np.isfinite(v) | (v < lo) | (v > hi))
+        if bad.size:
+            i = int(bad[0])
+            raise ProfileError(f"{source}: row {i + 1} (t = {float(profile.time_s[i]):g} s): column {col}: "
+                               f"{float(v[i])!r} mA is outside {lo:g}..{hi:g} mA ({why})"
+                               + (f"; {bad.size} rows in all" if bad.size > 1 else "") + "; nothing was sent")
+
+
 def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | None = None,
-                progress: bool = True, planned: Planned | None = None) -> SessionResult:
-    """Run `scenario` and write everything to `out_dir`; `planned` skips planning."""
+                progress: bool = True, planned: Planned | None = None, faults=None) -> SessionResult:
+    """Run `scenario` and write everything to `out_dir`; `planned` skips planning; `faults` (a
+    hil.faults.Injector) injects faults on the run's timeline."""
     from logs.compare import compare_run
     from logs.reader import read_recording
     from logs.recorder import Recorder, profile_csv
@@ -172,6 +195,7 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
         planned = make_plan(scenario, out)
     profile, plan_json = planned.profile, planned.plan_json
     rig = scenario.rig
+    check_profile(profile, rig, str(scenario.setpoints) if scenario.setpoints else "planned setpoints")
     kwargs = dict(link_kwargs or {})
     if planned.surface is not None:
         kwargs.setdefault("surface", planned.surface)
@@ -204,6 +228,7 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
             runner = Runner(link, profile, cycle_s=scenario.cycle_s, realtime=scenario.realtime,
                             settle_s=scenario.settle_s, duration_s=scenario.duration_s, recorder=rec,
                             watchdog_s=rig.plc.watchdog_s, zero_mA=rig.signal.zero_mA, progress=progress,
+                            supervision=rig.supervision, plc_cycle_s=rig.plc.cycle_s, faults=faults,
                             # /plan on the run clock: its t = 0 is the log time of cycle 0.
                             on_run_start=lambda wall0_ns: rec.plan(profile, wall0_ns, attach=False))
             result = runner.run()

@@ -50,6 +50,16 @@ class Plc(Section):
     retries: Annotated[int, Field(ge=0, le=10)]
     setpoint_max_mA: Annotated[float, Field(gt=0, le=65.535)] = 24.0
 
+    @model_validator(mode="after")
+    def _timeout_below_watchdog(self):
+        # A request the link waits for longer than the watchdog trips the PLC before the bench
+        # knows anything is wrong: the run would end as a PLC fault, not as the link problem.
+        worst_s = self.timeout_s * (self.retries + 1)
+        if worst_s >= self.watchdog_s:
+            raise ValueError(f"timeout_s {self.timeout_s:g} s x {self.retries + 1} attempt(s) = {worst_s:g} s must be "
+                             f"below watchdog_s {self.watchdog_s:g} s")
+        return self
+
 
 class RegisterMap(Section):
     """Register addresses and types; overlapping or out-of-range registers are rejected at load."""

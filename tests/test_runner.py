@@ -166,7 +166,7 @@ def test_link_loss_is_detected_within_three_cycles():
 def test_a_plc_fault_stops_the_run():
     link, rec = ScriptedLink(fault_at=10), Events()
     res = Runner(link, profile(), cycle_s=0.01, realtime=False, recorder=rec, progress=False).run()
-    assert res.outcome == FAULT and res.exit_code == 1
+    assert res.outcome == FAULT and res.exit_code == 4
     assert "fault code 7" in res.message and res.cycles == 11
     assert link.writes[-1].control_word == CTRL_STOP
 
@@ -182,7 +182,7 @@ def test_a_fault_present_at_start_is_reset_first():
 def test_a_plc_that_never_becomes_ready_is_an_error_with_its_status():
     link = ScriptedLink(ready_after=10**9)
     res = Runner(link, profile(0.1), cycle_s=0.01, realtime=False, enable_timeout_s=0.05, progress=False).run()
-    assert res.outcome == "error" and "did not report ready" in res.message and res.exit_code == 1
+    assert res.outcome == "error" and "did not report ready" in res.message and res.exit_code == 7
     assert link.writes[-1].control_word == CTRL_STOP
 
 
