@@ -86,6 +86,7 @@ class Supervisor:
         self._off_track_since: float | None = None
         self._tracking_alarmed = False
         self._reconnects = 0
+        self._seen_running = False
 
     # -- helpers --------------------------------------------------------------------------------
     def _persist(self, kind: str, deviating: bool) -> int:
@@ -136,7 +137,11 @@ class Supervisor:
             self._reconnects = reconnects
 
         running = bool(fb.status_word & STATUS_RUNNING) and not fb.status_word & STATUS_STOPPED
-        c = self._persist("plc_not_running", not running)
+        self._seen_running = self._seen_running or running
+        # Entering RUNNING takes the PLC a scan or two after the run bit; until it has, only a
+        # PLC that is still not running after the watchdog time is a deviation.
+        settling = not self._seen_running and t_s <= max(self.watchdog_s, n * self.cycle_s)
+        c = self._persist("plc_not_running", not running and not settling)
         if c == 1:
             alarms.append(Alarm("plc_not_running", f"cycle {k}: status word 0x{fb.status_word:04x} is not RUNNING"))
         if c >= n:

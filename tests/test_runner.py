@@ -135,17 +135,77 @@ def test_runner_resamples_a_profile_onto_a_faster_cycle():
     np.testing.assert_allclose(sent, np.interp(t, profile().time_s, profile()["hoist_setpoint_mA"]), atol=1e-9)
 
 
-def test_real_time_schedule_is_absolute_and_reports_lateness():
-    link, rec = ScriptedLink(lockstep=False), Events()
-    t0 = time.monotonic()
-    res = Runner(link, profile(0.3), cycle_s=0.01, realtime=True, settle_s=0.0, recorder=rec, progress=False).run()
-    elapsed = time.monotonic() - t0
+class FakeClock:
+    """A monotonic clock the test drives: sleeping advances it, every reading costs 1 us (so the
+    runner's final spin ends), and a link can spend scripted work time on it."""
+
+    def __init__(self):
+        self.now_ns = 1_000_000_000
+
+    def __call__(self):
+        self.now_ns += 1_000
+        return self.now_ns
+
+    def sleep(self, s):
+        self.now_ns += int(s * 1e9)
+
+
+class SlowCycleLink(ScriptedLink):
+    """Cycle `slow_cycle` of the run takes `work_s` (the device answers late)."""
+
+    def __init__(self, clock, slow_cycle, work_s):
+        super().__init__(lockstep=False)
+        self.clock, self.slow_cycle, self.work_s = clock, slow_cycle, work_s
+        self.run_starts: list[int] = []
+
+    def write(self, sp):
+        super().write(sp)
+        if sp.control_word == CTRL_ENABLE | CTRL_RUN:
+            self.run_starts.append(self.clock.now_ns)
+            if len(self.run_starts) == self.slow_cycle + 1:
+                self.clock.sleep(self.work_s)
+
+
+def realtime_run(monkeypatch, slow_cycle, work_s, **kw):
+    import hil.runner as runner_mod
+
+    clock = FakeClock()
+    monkeypatch.setattr(runner_mod.time, "sleep", clock.sleep)
+    link, rec = SlowCycleLink(clock, slow_cycle, work_s), Events()
+    res = Runner(link, profile(0.3), cycle_s=0.01, realtime=True, settle_s=0.0, recorder=rec, progress=False,
+                 clock_ns=clock, wall_ns=clock, **kw).run()
+    return res, link, rec
+
+
+def test_real_time_schedule_is_absolute_and_reports_lateness(monkeypatch):
+    """Cycle 5 takes 25 ms of a 10 ms cycle: cycles 6 and 7 start 15 and 5 ms late, cycle 8 is back
+    on the schedule (absolute: nothing drifts), and the two cycles that ran over are counted.
+    A schedule that slept one period after each cycle would start every later cycle late."""
+    res, link, rec = realtime_run(monkeypatch, slow_cycle=5, work_s=0.025)
     assert res.outcome == FINISHED and res.cycles == 31
-    assert elapsed >= 0.30  # 30 periods after the first cycle, whatever the load
-    sched = np.array([t["scheduled_s"] for t in rec.timings])
-    np.testing.assert_allclose(np.diff(sched), 0.01)
-    assert res.lateness_s.min() >= 0.0
-    assert set(res.timing_summary()) >= {"lateness_p50_s", "lateness_p99_s", "lateness_max_s", "overruns"}
+    starts = (np.array(link.run_starts) - link.run_starts[0]) / 1e9
+    expected = np.arange(31) * 0.01
+    expected[6], expected[7] = 0.075, 0.075  # both start as soon as cycle 5 ends
+    np.testing.assert_allclose(starts, expected, atol=50e-6)
+    late = np.array([t["lateness_s"] for t in rec.timings])
+    np.testing.assert_allclose(late[[5, 6, 7, 8, 30]], [0.0, 0.015, 0.005, 0.0, 0.0], atol=50e-6)
+    np.testing.assert_allclose(res.lateness_s, late)
+    assert res.overruns == 2 and [t["overrun"] for t in rec.timings].count(True) == 2
+    assert res.timing_summary()["lateness_max_s"] == pytest.approx(0.015, abs=50e-6)
+
+
+def test_a_run_later_than_its_budget_stops_within_one_cycle(monkeypatch):
+    """150 ms of work in cycle 5 with a 100 ms budget: cycle 6 starts 140 ms late and is not sent."""
+    res, link, rec = realtime_run(monkeypatch, slow_cycle=5, work_s=0.150)
+    assert res.outcome == "late" and res.exit_code == 5
+    assert res.cycles == 6 and len(link.run_starts) == 6  # cycle 6 never went out
+    assert link.writes[-1].control_word == CTRL_STOP
+    late = [e for e in rec.events if e[0] == "late"]
+    assert late and late[0][1] == "error" and "140.0 ms behind" in late[0][2]
+    assert rec.kinds()[-2:] == ["stop", "late"]
+    # Within the budget the same slowness only shows in the timing.
+    res, _, _ = realtime_run(monkeypatch, slow_cycle=5, work_s=0.080)
+    assert res.outcome == FINISHED and res.lateness_s.max() == pytest.approx(0.070, abs=50e-6)
 
 
 def test_fast_mode_is_refused_for_a_link_with_its_own_clock():
