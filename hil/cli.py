@@ -24,6 +24,8 @@ COMMANDS = [
     "emulate_plc",
     "emulate_drives",
     "link",
+    "faults",
+    "proxy",
 ]
 
 

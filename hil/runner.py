@@ -328,7 +328,8 @@ class Runner:
                 stop = self.supervisor.lateness(k, t_s, late)
                 sp = Setpoints(float(self.hoist_mA[k]), float(self.crowd_mA[k]), CTRL_ENABLE | CTRL_RUN)
                 if faults is not None:
-                    faults.tick(t_s)
+                    for kind, msg in faults.tick(t_s):
+                        self._event(kind, msg, "info", t_s)
                     sp = faults.setpoints(t_s, sp)
                 try:
                     stop = stop or self._read_back(k, t_s, wrote)
@@ -369,7 +370,7 @@ class Runner:
                     break
                 stop, alarms = self.supervisor.feedback(
                     k, t_s, start, fb, hb, (float(self.hoist_rpm[k]), float(self.crowd_rpm[k])),
-                    int(getattr(self.link, "reconnects", 0)))
+                    int(getattr(self.link, "reconnects", 0)), overrun=over)
                 for a in alarms:
                     self._event(a.kind, a.message, "warning", t_s)
                 if stop is not None:

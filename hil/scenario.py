@@ -40,6 +40,7 @@ class ScenarioBody(Section):
 class ScenarioFile(Section):
     scenario: ScenarioBody
     limits: dict[str, float] = {}
+    faults: list[dict] = []  # validated by hil.faults.parse_faults (errors name the fault and key)
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,7 @@ class Scenario:
     limits: Comparison
     source: str = "<embedded default scenario>"
     text: str = field(default="", repr=False)
+    faults: tuple = ()  # hil.faults.Fault, on the run's timeline
 
 
 def default_scenario_text() -> str:
@@ -102,7 +104,11 @@ def load_scenario(path: str | Path | None = None, *, link: str | None = None,
     for what, q in (("cloud", resolve(body.cloud)), ("setpoints", resolve(body.setpoints))):
         if q is not None and not q.exists():
             raise ScenarioError(f"{label}: scenario.{what}: {q} does not exist")
+    from hil.faults import parse_faults
+
+    faults = parse_faults(sf.faults, label)
     return Scenario(
+        faults=faults,
         name=body.name,
         rig=rig,
         cloud=resolve(body.cloud),

@@ -181,9 +181,11 @@ def check_profile(profile: SetpointProfile, rig, source: str) -> None:
 
 
 def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | None = None,
-                progress: bool = True, planned: Planned | None = None, faults=None) -> SessionResult:
+                progress: bool = True, planned: Planned | None = None, faults=None,
+                report: bool = True) -> SessionResult:
     """Run `scenario` and write everything to `out_dir`; `planned` skips planning; `faults` (a
-    hil.faults.Injector) injects faults on the run's timeline."""
+    hil.faults.Injector) injects faults on the run's timeline; report=False skips the report files
+    (figures, HTML), as a fault suite does for each of its runs."""
     from logs.compare import compare_run
     from logs.reader import read_recording
     from logs.recorder import Recorder, profile_csv
@@ -236,7 +238,7 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
             link.close()
     recorded = read_recording(recording)
     comparison = compare_run(recorded, scenario.limits)
-    report: dict = dict(write_report(recorded, comparison, out))
+    report: dict = dict(write_report(recorded, comparison, out)) if report else {}
     report["comparison"] = comparison
     passed = comparison.passed if result.outcome == FINISHED else None
     return SessionResult(result, out, recording, plan_json, report, passed)

@@ -83,10 +83,12 @@ class Supervisor:
         self._count: dict[str, int] = {}
         self._counter: int | None = None
         self._counter_since_ns = 0
-        self._off_track_since: float | None = None
         self._tracking_alarmed = False
         self._reconnects = 0
         self._seen_running = False
+        self._overruns = 0
+        self._overrun_alarm_s = -math.inf
+        self._err2 = 0.0  # running mean of the squared tracking error (rpm^2)
 
     # -- helpers --------------------------------------------------------------------------------
     def _persist(self, kind: str, deviating: bool) -> int:
@@ -104,7 +106,7 @@ class Supervisor:
     def lateness(self, k: int, t_s: float, late_s: float) -> Stop | None:
         """Before cycle k's I/O: a run further behind its schedule than the budget stops now."""
         if self.realtime and late_s > self.cfg.lateness_budget_s:
-            return Stop(LATE, "late", f"cycle {k} at t = {t_s:.3f} s started {late_s * 1e3:.1f} ms behind its "
+            return Stop(LATE, "lateness", f"cycle {k} at t = {t_s:.3f} s started {late_s * 1e3:.1f} ms behind its "
                         f"schedule, over the lateness budget of {self.cfg.lateness_budget_s * 1e3:g} ms "
                         "(supervision.lateness_budget_s): the dig would run at the wrong time")
         return None
@@ -128,10 +130,18 @@ class Supervisor:
         return None
 
     def feedback(self, k: int, t_s: float, now_ns: int, fb: Feedback, sent_hb: int,
-                 planned_rpm: tuple[float, float], reconnects: int) -> tuple[Stop | None, list[Alarm]]:
-        """After cycle k's read: PLC state, heartbeat echo, cycle counter, tracking, reconnects."""
+                 planned_rpm: tuple[float, float], reconnects: int, overrun: bool = False
+                 ) -> tuple[Stop | None, list[Alarm]]:
+        """After cycle k's read: PLC state, heartbeat echo, cycle counter, tracking, reconnects,
+        overruns (an alarm at most once a second: they are counted in /timing anyway)."""
         alarms: list[Alarm] = []
         n = self.cfg.deviation_cycles
+        if overrun:
+            self._overruns += 1
+            if t_s - self._overrun_alarm_s >= 1.0:
+                self._overrun_alarm_s = t_s
+                alarms.append(Alarm("overrun", f"cycle {k}: the cycle's work ran into the next cycle "
+                                    f"({self._overruns} overrun(s) so far)"))
         if reconnects > self._reconnects:
             alarms.append(Alarm("reconnect", f"cycle {k}: the link reconnected ({reconnects} so far)"))
             self._reconnects = reconnects
@@ -181,14 +191,17 @@ class Supervisor:
 
     def _tracking(self, k: int, t_s: float, fb: Feedback, planned_rpm: tuple[float, float],
                   alarms: list[Alarm]) -> None:
+        """RMS speed error over about tracking_alarm_s (an exponential mean): an offset, a stuck
+        or a noisy signal all raise it; a single bad sample does not."""
         err = max(abs(fb.hoist_speed_rpm - planned_rpm[0]), abs(fb.crowd_speed_rpm - planned_rpm[1]))
-        if err <= self.cfg.tracking_alarm_rpm:
-            self._off_track_since, self._tracking_alarmed = None, False
-            return
-        if self._off_track_since is None:
-            self._off_track_since = t_s
-        if not self._tracking_alarmed and t_s - self._off_track_since >= self.cfg.tracking_alarm_s:
+        window = max(self.cfg.tracking_alarm_s, self.cycle_s)
+        alpha = min(1.0, self.cycle_s / window)
+        self._err2 += alpha * (err * err - self._err2)
+        rms = math.sqrt(self._err2)
+        if rms > self.cfg.tracking_alarm_rpm and t_s >= window and not self._tracking_alarmed:
             self._tracking_alarmed = True  # once per episode, not once per cycle
-            alarms.append(Alarm("tracking", f"cycle {k}: motor speed {err:.0f} rpm off the plan for "
-                                f"{t_s - self._off_track_since:.2f} s (hoist {fb.hoist_speed_rpm:.0f}/"
-                                f"{planned_rpm[0]:.0f}, crowd {fb.crowd_speed_rpm:.0f}/{planned_rpm[1]:.0f} rpm)"))
+            alarms.append(Alarm("tracking", f"cycle {k}: motor speed {rms:.0f} rpm RMS off the plan over "
+                                f"{window:g} s (hoist {fb.hoist_speed_rpm:.0f}/{planned_rpm[0]:.0f}, crowd "
+                                f"{fb.crowd_speed_rpm:.0f}/{planned_rpm[1]:.0f} rpm)"))
+        elif rms < 0.5 * self.cfg.tracking_alarm_rpm:
+            self._tracking_alarmed = False  # back on track: a later episode alarms again

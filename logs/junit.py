@@ -48,3 +48,26 @@ def write_junit(comparisons: list[RunComparison], path: str | Path) -> Path:
     ET.indent(tree)
     tree.write(Path(path), encoding="utf-8", xml_declaration=True)
     return Path(path)
+
+
+def write_cases(suite_name: str, label: str, cases: list[tuple[str, str | None, str | None, str]],
+                path: str | Path) -> Path:
+    """JUnit XML of named checks that are not comparison metrics (a fault suite): each case is
+    (name, failure message or None, skipped reason or None, text for system-out)."""
+    root = ET.Element("testsuites", name=suite_name)
+    suite = ET.SubElement(root, "testsuite", name=label, tests=str(len(cases)),
+                          failures=str(sum(1 for c in cases if c[1])), errors="0",
+                          skipped=str(sum(1 for c in cases if c[2] and not c[1])))
+    for name, failure, skipped, text in cases:
+        case = ET.SubElement(suite, "testcase", classname=label, name=name)
+        if failure:
+            ET.SubElement(case, "failure", message=failure, type="ReactionMissing").text = failure
+        elif skipped:
+            ET.SubElement(case, "skipped", message=skipped)
+        ET.SubElement(case, "system-out").text = text
+    for key in ("tests", "failures", "errors", "skipped"):
+        root.set(key, suite.get(key))
+    tree = ET.ElementTree(root)
+    ET.indent(tree)
+    tree.write(Path(path), encoding="utf-8", xml_declaration=True)
+    return Path(path)

@@ -195,17 +195,17 @@ def test_real_time_schedule_is_absolute_and_reports_lateness(monkeypatch):
 
 
 def test_a_run_later_than_its_budget_stops_within_one_cycle(monkeypatch):
-    """150 ms of work in cycle 5 with a 100 ms budget: cycle 6 starts 140 ms late and is not sent."""
-    res, link, rec = realtime_run(monkeypatch, slow_cycle=5, work_s=0.150)
+    """300 ms of work in cycle 5 with a 250 ms budget: cycle 6 starts 290 ms late and is not sent."""
+    res, link, rec = realtime_run(monkeypatch, slow_cycle=5, work_s=0.300)
     assert res.outcome == "late" and res.exit_code == 5
     assert res.cycles == 6 and len(link.run_starts) == 6  # cycle 6 never went out
     assert link.writes[-1].control_word == CTRL_STOP
-    late = [e for e in rec.events if e[0] == "late"]
-    assert late and late[0][1] == "error" and "140.0 ms behind" in late[0][2]
-    assert rec.kinds()[-2:] == ["stop", "late"]
+    late = [e for e in rec.events if e[0] == "lateness"]
+    assert late and late[0][1] == "error" and "290.0 ms behind" in late[0][2]
+    assert rec.kinds()[-3:] == ["lateness", "stop", "late"]
     # Within the budget the same slowness only shows in the timing.
-    res, _, _ = realtime_run(monkeypatch, slow_cycle=5, work_s=0.080)
-    assert res.outcome == FINISHED and res.lateness_s.max() == pytest.approx(0.070, abs=50e-6)
+    res, _, _ = realtime_run(monkeypatch, slow_cycle=5, work_s=0.200)
+    assert res.outcome == FINISHED and res.lateness_s.max() == pytest.approx(0.190, abs=50e-6)
 
 
 def test_fast_mode_is_refused_for_a_link_with_its_own_clock():

@@ -62,8 +62,25 @@ def _run(args) -> int:
                              rig_path=args.rig)
     old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
+        if scenario.faults or scenario.link == "emulated-plc":
+            return _run_with_faults(scenario, Path(args.out))
         result = run_session(scenario, Path(args.out))
     finally:
         signal.signal(signal.SIGTERM, old)
     print_session(result)
     return result.exit_code
+
+
+def _run_with_faults(scenario, out: Path) -> int:
+    """A scenario with [[faults]]: all of them in this one run; the exit code is the reactions'
+    verdict (a fault is meant to stop a run: the stop is the reaction, not the failure)."""
+    from hil.faults import run_with_faults, verdict_line
+
+    run = run_with_faults(scenario, list(scenario.faults), out, progress=sys.stderr.isatty())
+    if run.session is not None:
+        print_session(run.session)
+    for v in run.verdicts:
+        print(verdict_line(v))
+    if not run.verdicts:
+        return run.session.exit_code
+    return 1 if any(v.passed is False for v in run.verdicts) else 0
