@@ -52,6 +52,7 @@ ERROR = "error"
 # comparison failed and 2 a user error (the CLI's), so no stop of a run uses them.
 EXIT_CODES = {FINISHED: 0, LINK_LOST: 3, FAULT: 4, LATE: 5, DEVIATION: 6, ERROR: 7, INTERRUPTED: 130}
 
+LOST_AFTER_CYCLES = 3  # consecutive failed cycles that are a lost link
 SPIN_NS = 200_000  # the last 0.2 ms before a cycle start is spun, not slept
 
 
@@ -133,7 +134,7 @@ class Runner:
         duration_s: float = 0.0,
         recorder=None,
         watchdog_s: float = 0.2,
-        lost_after_cycles: int = 3,
+        lost_after_cycles: int | None = None,
         enable_timeout_s: float = 2.0,
         zero_mA: float = 0.0,
         on_run_start=None,
@@ -166,7 +167,7 @@ class Runner:
         self.link, self.profile = link, profile
         self.cycle_s, self.realtime = cycle_s, realtime
         self.rec = recorder or _NullRecorder()
-        self.watchdog_s, self.lost_after = watchdog_s, lost_after_cycles
+        self.watchdog_s, self.lost_after = watchdog_s, lost_after_cycles or LOST_AFTER_CYCLES
         self.enable_timeout_s = enable_timeout_s
         self.clock_ns, self.wall_ns = clock_ns, wall_ns
         total = duration_s if duration_s > 0 else profile.duration_s + settle_s

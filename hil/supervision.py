@@ -132,20 +132,34 @@ class Supervisor:
     def feedback(self, k: int, t_s: float, now_ns: int, fb: Feedback, sent_hb: int,
                  planned_rpm: tuple[float, float], reconnects: int, overrun: bool = False
                  ) -> tuple[Stop | None, list[Alarm]]:
-        """After cycle k's read: PLC state, heartbeat echo, cycle counter, tracking, reconnects,
-        overruns (an alarm at most once a second: they are counted in /timing anyway)."""
+        """After cycle k's read: reconnects, overruns, PLC state, heartbeat echo, cycle counter,
+        tracking; the first check that stops the run wins."""
         alarms: list[Alarm] = []
-        n = self.cfg.deviation_cycles
-        if overrun:
-            self._overruns += 1
-            if t_s - self._overrun_alarm_s >= 1.0:
-                self._overrun_alarm_s = t_s
-                alarms.append(Alarm("overrun", f"cycle {k}: the cycle's work ran into the next cycle "
-                                    f"({self._overruns} overrun(s) so far)"))
+        self._reconnect(k, reconnects, alarms)
+        self._overrun(k, t_s, overrun, alarms)
+        stop = (self._plc_state(k, t_s, fb, alarms) or self._heartbeat_echo(k, fb, sent_hb, alarms)
+                or self._cycle_counter(k, t_s, now_ns, fb.cycle_counter, alarms))
+        if stop is None:
+            self._tracking(k, t_s, fb, planned_rpm, alarms)
+        return stop, alarms
+
+    def _reconnect(self, k: int, reconnects: int, alarms: list[Alarm]) -> None:
         if reconnects > self._reconnects:
             alarms.append(Alarm("reconnect", f"cycle {k}: the link reconnected ({reconnects} so far)"))
             self._reconnects = reconnects
 
+    def _overrun(self, k: int, t_s: float, overrun: bool, alarms: list[Alarm]) -> None:
+        """An alarm at most once a second: every overrun is counted in /timing anyway."""
+        if not overrun:
+            return
+        self._overruns += 1
+        if t_s - self._overrun_alarm_s >= 1.0:
+            self._overrun_alarm_s = t_s
+            alarms.append(Alarm("overrun", f"cycle {k}: the cycle's work ran into the next cycle "
+                                f"({self._overruns} overrun(s) so far)"))
+
+    def _plc_state(self, k: int, t_s: float, fb: Feedback, alarms: list[Alarm]) -> Stop | None:
+        n = self.cfg.deviation_cycles
         running = bool(fb.status_word & STATUS_RUNNING) and not fb.status_word & STATUS_STOPPED
         self._seen_running = self._seen_running or running
         # Entering RUNNING takes the PLC a scan or two after the run bit; until it has, only a
@@ -156,22 +170,19 @@ class Supervisor:
             alarms.append(Alarm("plc_not_running", f"cycle {k}: status word 0x{fb.status_word:04x} is not RUNNING"))
         if c >= n:
             return Stop(DEVIATION, "plc_not_running", f"the PLC left RUNNING at t = {t_s:.3f} s: status word "
-                        f"0x{fb.status_word:04x} for {c} cycles (fault code {fb.fault_code})"), alarms
+                        f"0x{fb.status_word:04x} for {c} cycles (fault code {fb.fault_code})")
+        return None
 
+    def _heartbeat_echo(self, k: int, fb: Feedback, sent_hb: int, alarms: list[Alarm]) -> Stop | None:
         behind = _behind(sent_hb, fb.heartbeat_echo)
         c = self._persist("heartbeat_echo", behind > self.echo_lag)
         if c == 1:
             alarms.append(Alarm("heartbeat_echo", f"cycle {k}: heartbeat echo {fb.heartbeat_echo} is {behind} behind "
                                 f"the {sent_hb} sent"))
-        if c >= n:
+        if c >= self.cfg.deviation_cycles:
             return Stop(DEVIATION, "heartbeat_echo", f"the PLC echoes heartbeat {fb.heartbeat_echo} while this bench "
-                        f"sent {sent_hb} ({c} cycles): it does not see this bench's heartbeat"), alarms
-
-        stop = self._cycle_counter(k, t_s, now_ns, fb.cycle_counter, alarms)
-        if stop is not None:
-            return stop, alarms
-        self._tracking(k, t_s, fb, planned_rpm, alarms)
-        return None, alarms
+                        f"sent {sent_hb} ({c} cycles): it does not see this bench's heartbeat")
+        return None
 
     def _cycle_counter(self, k: int, t_s: float, now_ns: int, counter: int, alarms: list[Alarm]) -> Stop | None:
         if self._counter is not None and counter != self._counter and _behind(counter, self._counter) > 0x8000:
