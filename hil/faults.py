@@ -369,9 +369,15 @@ def _first_feedback(fb: dict, lo: float, hi: float, pred) -> float | None:
     return None
 
 
-def check_reaction(fault: Fault, rec, outcome: str) -> Verdict:
-    """PASS/FAIL of one fault's expected reaction, from the recording read back."""
+def check_reaction(fault: Fault, rec, outcome: str, lateness_budget_s: float = 0.0) -> Verdict:
+    """PASS/FAIL of one fault's expected reaction, from the recording read back.
+
+    Times are the run's schedule (t_s of the recorded cycles). A bus fault is on the proxy's
+    clock, which runs ahead of the schedule by the run's lateness: its window opens up to the
+    lateness budget earlier (a run later than that has stopped)."""
     lo, hi = fault.at_s, fault.at_s + fault.within_s
+    if fault.kind in BUS_KINDS:
+        lo -= lateness_budget_s
     fb = rec.feedback
     sw = np.asarray(fb.get("status_word", []), dtype=np.int64)  # read back as float columns
     code = np.asarray(fb.get("fault_code", []), dtype=np.int64)
@@ -403,11 +409,12 @@ def check_reaction(fault: Fault, rec, outcome: str) -> Verdict:
             t = float(alarm["t_s"])
         detail = f"an alarm ({fault.event or 'any warning'}) and the run went on"
     if t is not None:
-        return Verdict(fault, True, f"{detail} {t - lo:.3f} s after the fault (limit {fault.within_s:g} s)",
-                       t - lo, outcome)
+        took = max(0.0, t - fault.at_s)
+        return Verdict(fault, True, f"{detail} {took:.3f} s after the fault (limit {fault.within_s:g} s)",
+                       took, outcome)
     seen = ", ".join(sorted({f"{e['kind']}@{float(e['t_s']):.2f}" for e in events
                              if e["level"] != "info" and e.get("t_s") is not None})) or "no alarm or stop"
-    return Verdict(fault, False, f"expected: {detail} within {fault.within_s:g} s of t = {lo:g} s; "
+    return Verdict(fault, False, f"expected: {detail} within {fault.within_s:g} s of t = {fault.at_s:g} s; "
                    f"run {outcome}; seen: {seen}", None, outcome)
 
 
@@ -475,7 +482,7 @@ def run_with_faults(scenario, faults, out_dir: Path, *, planned=None, progress: 
         if plc is not None:
             plc.stop()
     rec = read_recording(result.recording)
-    verdicts = [check_reaction(f, rec, result.run.outcome) for f in faults]
+    verdicts = [check_reaction(f, rec, result.run.outcome, rig.supervision.lateness_budget_s) for f in faults]
     return FaultRun(result, verdicts, dict(proxy.applied) if proxy is not None else {})
 
 
@@ -484,9 +491,11 @@ def builtin_suite_path() -> Path:
 
 
 def run_suite(suite_path: str | Path | None, out_dir: str | Path, *, link: str | None = None,
-              realtime: bool | None = None, progress: bool = False, only: list[str] | None = None) -> list[Verdict]:
+              realtime: bool | None = None, progress: bool = False, only: list[str] | None = None,
+              planned=None) -> list[Verdict]:
     """Run each fault of a suite (a scenario with `[[faults]]`) in a run of its own; write
-    faults.json and junit.xml (one case per fault) into out_dir."""
+    faults.json and junit.xml (one case per fault) into out_dir. `planned` (hil.session.Planned)
+    skips planning the suite's dig."""
     from hil.scenario import load_scenario
     from hil.session import make_plan
     from logs.junit import write_cases
@@ -497,7 +506,13 @@ def run_suite(suite_path: str | Path | None, out_dir: str | Path, *, link: str |
         raise FaultError(f"{path}: no [[faults]] to run")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    planned = make_plan(scenario, out)
+    if only:
+        unknown = sorted(set(only) - {f.label for f in scenario.faults})
+        if unknown:
+            raise FaultError(f"{path}: no fault named {', '.join(map(repr, unknown))}; the suite has: "
+                             + ", ".join(repr(f.label) for f in scenario.faults))
+    if planned is None:
+        planned = make_plan(scenario, out)
     verdicts: list[Verdict] = []
     for n, fault in enumerate(scenario.faults, start=1):
         if only and fault.label not in only:

@@ -77,9 +77,10 @@ class Supervisor:
         self.cycle_s, self.realtime = cycle_s, realtime
         self.watchdog_s = watchdog_s
         self.codec = codec  # to compare setpoints read back in register units (None: in mA)
-        # A PLC scans on its own clock: its echo may be a few of our heartbeats old. Older than
-        # half the watchdog time (at least 3 cycles) is a PLC that does not see this bench.
-        self.echo_lag = max(3, math.ceil(plc_cycle_s / cycle_s) + 2, math.ceil(0.5 * watchdog_s / cycle_s))
+        # A PLC scans on its own clock (and a loaded one late): its echo may be some of our
+        # heartbeats old. Older than the watchdog time (at least 3 cycles) is a PLC that does not
+        # see this bench: its own watchdog would have tripped, unless another writer feeds it.
+        self.echo_lag = max(3, math.ceil(plc_cycle_s / cycle_s) + 2, math.ceil(watchdog_s / cycle_s))
         self._count: dict[str, int] = {}
         self._counter: int | None = None
         self._counter_since_ns = 0

@@ -214,7 +214,7 @@ class ModbusProxy:
                 self._thread.join(0.2)
 
     def __enter__(self) -> ModbusProxy:
-        return self.start()
+        return self if self._thread is not None else self.start()
 
     def __exit__(self, *exc) -> None:
         self.stop()

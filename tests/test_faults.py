@@ -4,8 +4,6 @@ inject, and the `hil faults` command writes one JUnit case per fault."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import xml.etree.ElementTree as ET
 
 import pytest
@@ -15,7 +13,13 @@ from hil.faults import EMULATED, FaultError, builtin_suite_path, parse_faults, r
 from hil.supervision import Supervisor
 from plc_interface.plc_logic import FaultCode, PlcLogic
 
-HIL = [sys.executable, "-m", "hil"]
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    """The suite's dig, planned once for every run here."""
+    from hil.scenario import load_scenario
+    from hil.session import make_plan
+
+    return make_plan(load_scenario(builtin_suite_path()), tmp_path_factory.mktemp("suite-plan"))
 
 
 def suite_names() -> list[str]:
@@ -24,8 +28,8 @@ def suite_names() -> list[str]:
     return [f.label for f in load_scenario(builtin_suite_path()).faults]
 
 
-def test_the_builtin_suite_passes_against_the_emulated_plc(tmp_path):
-    verdicts = run_suite(None, tmp_path)
+def test_the_builtin_suite_passes_against_the_emulated_plc(tmp_path, planned):
+    verdicts = run_suite(None, tmp_path, planned=planned)
     failed = [(v.fault.label, v.message) for v in verdicts if v.passed is not True]
     assert not failed, failed
     assert len(verdicts) == len(suite_names()) >= 16
@@ -113,19 +117,20 @@ def test_every_case_of_the_builtin_suite_has_its_reaction_listed_here():
 
 
 @pytest.mark.parametrize("name,remove,link", REMOVED, ids=[r[0] for r in REMOVED])
-def test_a_case_fails_when_its_reaction_is_removed(name, remove, link, tmp_path, monkeypatch):
+def test_a_case_fails_when_its_reaction_is_removed(name, remove, link, tmp_path, monkeypatch, planned):
     fast = link == "fmu:"
     if fast:  # the emulated-PLC pass is the suite test's; show the fast link passes it too
-        (ok,) = run_suite(None, tmp_path / "with", link=link, realtime=False, only=[name])
+        (ok,) = run_suite(None, tmp_path / "with", link=link, realtime=False, only=[name], planned=planned)
         assert ok.passed is True, ok.message
     remove(monkeypatch)
-    (v,) = run_suite(None, tmp_path / "without", link=link, realtime=False if fast else None, only=[name])
+    (v,) = run_suite(None, tmp_path / "without", link=link, realtime=False if fast else None, only=[name],
+                     planned=planned)
     assert v.passed is False, v.message
     assert "expected:" in v.message
 
 
-def test_bus_faults_on_a_link_without_a_bus_are_not_applicable(tmp_path):
-    (v,) = run_suite(None, tmp_path, link="fmu:", realtime=False, only=["one write dropped"])
+def test_bus_faults_on_a_link_without_a_bus_are_not_applicable(tmp_path, planned):
+    (v,) = run_suite(None, tmp_path, link="fmu:", realtime=False, only=["one write dropped"], planned=planned)
     assert v.passed is None and "needs a Modbus TCP link" in v.message
     suite = ET.parse(tmp_path / "junit.xml").getroot()
     assert suite.get("skipped") == "1" and suite.get("failures") == "0"
@@ -150,21 +155,27 @@ def test_a_fault_that_cannot_be_injected_is_refused_naming_file_fault_and_key(en
     assert "\n" not in str(err.value)
 
 
-def test_a_scenario_with_a_bad_fault_is_refused_by_hil_run(tmp_path):
+def test_a_scenario_with_a_bad_fault_is_refused_by_hil_run(tmp_path, capsys):
+    from hil.cli import main
+
     scen = tmp_path / "s.toml"
     scen.write_text('[scenario]\nrealtime = false\n[[faults]]\nkind = "offset"\nat_s = 1\nexpect = "alarm"\n'
                     '[[faults]]\nkind = "latency"\nat_s = "soon"\nexpect = "alarm"\n')
-    p = subprocess.run(HIL + ["run", str(scen), "--out", str(tmp_path / "o")], capture_output=True, text=True,
-                       timeout=120)
-    assert p.returncode == 2 and "Traceback" not in p.stderr
-    assert f"{scen}: faults[2]: at_s:" in p.stderr
+    assert main(["run", str(scen), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert f"{scen}: faults[2]: at_s:" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()  # refused before anything ran
 
 
-def test_hil_faults_runs_one_case_and_writes_junit(tmp_path):
+def test_hil_faults_runs_one_case_and_writes_junit(tmp_path, capsys):
+    from hil.cli import main
+
     out = tmp_path / "faults"
-    p = subprocess.run(HIL + ["faults", "--link", "fmu:", "--fast", "--only", "heartbeat lost", "--out", str(out)],
-                       capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stdout + p.stderr
-    assert "PASS  heartbeat lost" in p.stdout and "1 passed, 0 failed" in p.stdout
+    code = main(["faults", "--link", "fmu:", "--fast", "--only", "heartbeat lost", "--out", str(out)])
+    stdout = capsys.readouterr().out
+    assert code == 0, stdout
+    assert "PASS  heartbeat lost" in stdout and "1 passed, 0 failed" in stdout
     case = ET.parse(out / "junit.xml").getroot().find(".//testcase")
     assert case.get("name") == "heartbeat lost" and case.find("failure") is None
+    assert main(["faults", "--only", "no such fault", "--out", str(out)]) == 2
+    assert "no fault named 'no such fault'" in capsys.readouterr().err
