@@ -23,6 +23,7 @@ Checks:
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -87,6 +88,7 @@ class Supervisor:
         self._tracking_alarmed = False
         self._reconnects = 0
         self._seen_running = False
+        self._not_running: deque[bool] = deque(maxlen=3 * cfg.deviation_cycles)
         self._overruns = 0
         self._overrun_alarm_s = -math.inf
         self._err2 = 0.0  # running mean of the squared tracking error (rpm^2)
@@ -166,12 +168,17 @@ class Supervisor:
         # Entering RUNNING takes the PLC a scan or two after the run bit; until it has, only a
         # PLC that is still not running after the watchdog time is a deviation.
         settling = not self._seen_running and t_s <= max(self.watchdog_s, n * self.cycle_s)
-        c = self._persist("plc_not_running", not running and not settling)
-        if c == 1:
+        deviating = not running and not settling
+        # Counted over the last 3n cycles, not only in a row: a second writer's STOP and this
+        # bench's RUN alternate in the PLC, so its state flickers rather than staying stopped.
+        self._not_running.append(deviating)
+        c = sum(self._not_running)
+        if deviating and c == 1:
             alarms.append(Alarm("plc_not_running", f"cycle {k}: status word 0x{fb.status_word:04x} is not RUNNING"))
         if c >= n:
             return Stop(DEVIATION, "plc_not_running", f"the PLC left RUNNING at t = {t_s:.3f} s: status word "
-                        f"0x{fb.status_word:04x} for {c} cycles (fault code {fb.fault_code})")
+                        f"0x{fb.status_word:04x}, not RUNNING in {c} of the last {len(self._not_running)} cycles "
+                        f"(fault code {fb.fault_code})")
         return None
 
     def _heartbeat_echo(self, k: int, fb: Feedback, sent_hb: int, alarms: list[Alarm]) -> Stop | None:

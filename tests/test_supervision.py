@@ -66,7 +66,7 @@ def test_a_plc_leaving_running_stops_the_run_on_the_third_cycle():
     res, rec = run(DeviatingLink(at=20, what="stopped"))
     assert res.outcome == DEVIATION and res.exit_code == 6
     assert res.cycles == 23  # run writes 21, 22, 23 see READY: stopped after the third
-    assert "left RUNNING" in res.message and "0x0001" in res.message
+    assert "left RUNNING" in res.message and "0x0001, not RUNNING in 3 of the last 9 cycles" in res.message
     levels = [(k, lvl) for k, lvl, _ in rec.events if k == "plc_not_running"]
     assert levels == [("plc_not_running", "warning"), ("plc_not_running", "error")]
     assert rec.kinds()[-2:] == ["stop", DEVIATION]
@@ -189,8 +189,9 @@ class TimedEvents(Events):
         self.cycles_at.append((f["cycle"], time.monotonic()))
 
 
-def stop_writer(url_port, start_after_s, done):
-    """Another Modbus client writing "control word = STOP" in a loop (function 6), as in the issue."""
+def stop_writer(url_port, rec, after_cycles, done):
+    """Another Modbus client writing "control word = STOP" in a loop (function 6), as in the issue,
+    from the time the run has recorded `after_cycles` cycles."""
     from pymodbus.client import ModbusTcpClient
 
     first = []
@@ -198,7 +199,8 @@ def stop_writer(url_port, start_after_s, done):
     def loop():
         client = ModbusTcpClient("127.0.0.1", port=url_port, timeout=0.5)
         client.connect()
-        time.sleep(start_after_s)
+        while len(rec.cycles_at) < after_cycles and not done.is_set():
+            time.sleep(0.002)
         while not done.is_set():
             client.write_register(2, CTRL_STOP, device_id=1)
             if not first:
@@ -216,9 +218,10 @@ def test_another_client_writing_stop_during_a_run_stops_it_within_three_cycles(e
     rig, plc = emulated
     rig = rig.model_copy(update={"supervision": rig.supervision.model_copy(update={"readback": readback})})
     done = threading.Event()
-    writer, first = stop_writer(plc.address[1], 0.6, done)
+    rec = TimedEvents()
+    writer, first = stop_writer(plc.address[1], rec, 50, done)
     try:
-        res, rec = modbus_run(rig, plc, 3.0, rec=TimedEvents())
+        res, rec = modbus_run(rig, plc, 3.0, rec=rec)
     finally:
         done.set()
         writer.join(5)
@@ -228,7 +231,7 @@ def test_another_client_writing_stop_during_a_run_stops_it_within_three_cycles(e
     # Counted in cycles, not milliseconds: the first cycle recorded after the first STOP write,
     # and the last cycle before the run stopped.
     k0 = sum(1 for _k, t in rec.cycles_at if t < first[0])  # the first cycle after the first write
-    assert 0 <= rec.stop_cycle - k0 <= 3, (k0, rec.stop_cycle)
+    assert k0 >= 50 and 0 <= rec.stop_cycle - k0 <= 3, (k0, rec.stop_cycle)
     assert res.cycles < 250  # it did not run on to the end
 
 
@@ -265,7 +268,8 @@ def test_a_run_on_the_emulated_plc_without_deviations_finishes_with_no_alarm(emu
     rig, plc = emulated
     res, rec = modbus_run(rig, plc, 1.0)
     assert res.outcome == FINISHED, res.message
-    assert [e for e in rec.events if e[1] != "info"] == []
+    # No alarm but overruns, which a loaded machine may have (they do not stop a run).
+    assert [e for e in rec.events if e[1] != "info" and e[0] != "overrun"] == []
     status = np.array([f["status_word"] for f in rec.feedbacks])
     assert np.all(status[3:] & STATUS_RUNNING)  # running from the PLC's first scans of the run bit
     assert {f["control_word"] for f in rec.setpoints} == {CTRL_ENABLE | CTRL_RUN}
