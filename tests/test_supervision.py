@@ -178,9 +178,11 @@ class TimedEvents(Events):
     def __init__(self):
         super().__init__()
         self.cycles_at: list[tuple[int, float]] = []
+        self.event_cycles: list[tuple[str, str, int]] = []
 
     def event(self, t_ns, kind, message, level="info", t_s=0.0):
         super().event(t_ns, kind, message, level, t_s)
+        self.event_cycles.append((kind, level, round(t_s / 0.01)))
         if level == "error" and not hasattr(self, "stop_cycle"):
             self.stop_cycle = round(t_s / 0.01)
 
@@ -228,10 +230,19 @@ def test_another_client_writing_stop_during_a_run_stops_it_within_three_cycles(e
     assert res.outcome == DEVIATION and res.exit_code == 6, res.message
     kind = "second_writer" if readback else "plc_not_running"
     assert [k for k, lvl, _ in rec.events if lvl == "error"][0] == kind
-    # Counted in cycles, not milliseconds: the first cycle recorded after the first STOP write,
-    # and the last cycle before the run stopped.
+    # Counted in cycles, not milliseconds.
     k0 = sum(1 for _k, t in rec.cycles_at if t < first[0])  # the first cycle after the first write
-    assert k0 >= 50 and 0 <= rec.stop_cycle - k0 <= 3, (k0, rec.stop_cycle)
+    assert k0 >= 50
+    if readback:  # what the other client wrote is in the registers at the next read-back
+        assert 0 <= rec.stop_cycle - k0 <= 3, (k0, rec.stop_cycle)
+    else:
+        # The PLC's state shows the STOP only when one of its scans falls on it (the bench's
+        # RUN and the other client's STOP alternate): the first cycle it shows is an alarm, and
+        # the run stops once it has shown in 3 of the last 9 cycles.
+        status = [(f["cycle"], f["status_word"]) for f in rec.feedbacks]
+        k1 = next(k for k, sw in status if k >= 50 and not sw & STATUS_RUNNING)
+        assert ("plc_not_running", "warning", k1) in rec.event_cycles
+        assert rec.stop_cycle - k1 <= 9, (k1, rec.stop_cycle)
     assert res.cycles < 250  # it did not run on to the end
 
 
