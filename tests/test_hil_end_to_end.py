@@ -129,8 +129,14 @@ def test_killing_the_emulated_plc_mid_run_stops_within_three_cycles(planned, tmp
     out = tmp_path / "run"
     run = subprocess.Popen(HIL + ["run", "--link", f"modbus-tcp://127.0.0.1:{port}", "--out", str(out)],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    mcap = out / "run.mcap"
     try:
-        time.sleep(4.0)
+        # Kill the PLC once the run is streaming (its recording growing), not after a fixed time:
+        # `hil run` plans first and may need several seconds to start on a loaded machine.
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and run.poll() is None and (not mcap.exists() or mcap.stat().st_size < 60_000):
+            time.sleep(0.1)
+        time.sleep(0.5)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
         stdout, stderr = run.communicate(timeout=60)
