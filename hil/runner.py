@@ -226,7 +226,7 @@ class Runner:
         """Before the first write: a heartbeat register that changes is another bench's."""
         if not self._can_read_back:
             return
-        first, hb0 = self.link.read_holding()
+        _, hb0 = self.link.read_holding()
         time.sleep(3 * max(self.plc_cycle_s, self.cycle_s))
         now, hb1 = self.link.read_holding()
         if hb1 != hb0:
