@@ -88,6 +88,7 @@ class Supervisor:
         self._tracking_alarmed = False
         self._reconnects = 0
         self._seen_running = False
+        self._echo_seen = False
         self._not_running: deque[bool] = deque(maxlen=3 * cfg.deviation_cycles)
         self._overruns = 0
         self._overrun_alarm_s = -math.inf
@@ -140,7 +141,7 @@ class Supervisor:
         alarms: list[Alarm] = []
         self._reconnect(k, reconnects, alarms)
         self._overrun(k, t_s, overrun, alarms)
-        stop = (self._plc_state(k, t_s, fb, alarms) or self._heartbeat_echo(k, fb, sent_hb, alarms)
+        stop = (self._plc_state(k, t_s, fb, alarms) or self._heartbeat_echo(k, t_s, fb, sent_hb, alarms)
                 or self._cycle_counter(k, t_s, now_ns, fb.cycle_counter, alarms))
         if stop is None:
             self._tracking(k, t_s, fb, planned_rpm, alarms)
@@ -181,9 +182,13 @@ class Supervisor:
                         f"(fault code {fb.fault_code})")
         return None
 
-    def _heartbeat_echo(self, k: int, fb: Feedback, sent_hb: int, alarms: list[Alarm]) -> Stop | None:
+    def _heartbeat_echo(self, k: int, t_s: float, fb: Feedback, sent_hb: int, alarms: list[Alarm]) -> Stop | None:
         behind = _behind(sent_hb, fb.heartbeat_echo)
-        c = self._persist("heartbeat_echo", behind > self.echo_lag)
+        stale = behind > self.echo_lag
+        self._echo_seen = self._echo_seen or not stale
+        # The first cycles may still show the heartbeat a previous run left in the PLC.
+        settling = not self._echo_seen and t_s <= max(self.watchdog_s, self.cfg.deviation_cycles * self.cycle_s)
+        c = self._persist("heartbeat_echo", stale and not settling)
         if c == 1:
             alarms.append(Alarm("heartbeat_echo", f"cycle {k}: heartbeat echo {fb.heartbeat_echo} is {behind} behind "
                                 f"the {sent_hb} sent"))
