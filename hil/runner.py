@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hil.supervision import DEVIATION, LATE, Stop, Supervision, Supervisor
 from planner.profile import SetpointProfile
 from plc_interface.link import (
     CTRL_ENABLE,
@@ -38,7 +39,6 @@ from plc_interface.link import (
     LinkError,
     Setpoints,
 )
-from hil.supervision import DEVIATION, LATE, Stop, Supervision, Supervisor
 
 log = logging.getLogger(__name__)
 

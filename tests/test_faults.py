@@ -13,6 +13,7 @@ from hil.faults import EMULATED, FaultError, builtin_suite_path, parse_faults, r
 from hil.supervision import Supervisor
 from plc_interface.plc_logic import FaultCode, PlcLogic
 
+
 @pytest.fixture(scope="module")
 def planned(tmp_path_factory):
     """The suite's dig, planned once for every run here."""

@@ -94,11 +94,11 @@ def test_exception_drop_and_corrupt_act_on_their_function_codes_and_registers_on
             assert not c.write_registers(0, [1000, 2000, 0, 5], device_id=1).isError()  # function 16 passes
             assert c.read_holding_registers(0, count=4, device_id=1).registers == [1000, 2000 ^ 0x00FF, 0, 5]
             assert not c.read_input_registers(0, count=4, device_id=1).isError()  # outside 100..110: passes
+            from pymodbus.exceptions import ModbusIOException
+
             t0 = time.monotonic()
-            with pytest.raises(Exception):
-                rr = c.read_input_registers(100, count=2, device_id=1)
-                if rr.isError():
-                    raise RuntimeError(rr)
+            with pytest.raises(ModbusIOException):
+                c.read_input_registers(100, count=2, device_id=1)
             assert time.monotonic() - t0 >= 0.25  # no answer at all: the client waited its timeout
         finally:
             c.close()

@@ -4,8 +4,6 @@ are in test_hil_end_to_end.py.)"""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 

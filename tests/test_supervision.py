@@ -16,7 +16,15 @@ import pytest
 from hil.rig import load_rig, parse_rig
 from hil.runner import FINISHED, Runner, RunnerError
 from hil.supervision import DEVIATION
-from plc_interface.link import CTRL_ENABLE, CTRL_RUN, CTRL_STOP, STATUS_READY, STATUS_RUNNING, Setpoints, open_link
+from plc_interface.link import (
+    CTRL_ENABLE,
+    CTRL_RUN,
+    CTRL_STOP,
+    STATUS_READY,
+    STATUS_RUNNING,
+    Setpoints,
+    open_link,
+)
 from tests.test_runner import Events, ScriptedLink, profile
 
 
