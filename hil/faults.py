@@ -10,8 +10,9 @@ injected:
   (plc_interface/modbus_proxy.py) put between the bench and the PLC;
 - PLC: `plc_stop` is another Modbus client writing "control word = STOP" in a loop (the PLC is
   stopped under the bench); `heartbeat_lost` freezes the heartbeat the bench sends;
-- plant: `frozen_encoder` holds a motor-speed output of the plant (in front of the PLC: the
-  emulated PLC and the `fmu:` link run the plant in this process).
+- plant: `frozen_encoder` holds a motor-speed output of the plant; `brake` drops the plant's
+  enable input, so its brakes close under a running PLC (the plant runs in this process behind
+  the emulated PLC or the `fmu:` link).
 
 After the run the recording is read back and each expected reaction is a PASS/FAIL check with its
 measured reaction time: watchdog_trip, fault_code, setpoints_zero, safe_stop, alarm.
@@ -44,11 +45,11 @@ log = logging.getLogger(__name__)
 SIGNAL_KINDS = ("offset", "gain", "stuck", "noise", "dropout", "wire_break")
 BUS_KINDS = ("latency", "jitter", "drop", "exception", "corrupt", "disconnect")
 PLC_KINDS = ("plc_stop", "heartbeat_lost")
-PLANT_KINDS = ("frozen_encoder",)
+PLANT_KINDS = ("frozen_encoder", "brake")
 KINDS = SIGNAL_KINDS + BUS_KINDS + PLC_KINDS + PLANT_KINDS
-# Plant faults that need FMU inputs the plant does not have (a resistance scale, a brake, a load
-# torque): refused with a message rather than faked.
-PLANT_NOT_AVAILABLE = ("resistance_spike", "boulder", "motor_stall", "brake")
+# Plant faults that need FMU inputs the plant does not have (a resistance scale, a load torque):
+# refused with a message rather than faked.
+PLANT_NOT_AVAILABLE = ("resistance_spike", "boulder", "motor_stall")
 REACTIONS = ("watchdog_trip", "fault_code", "setpoints_zero", "safe_stop", "alarm")
 FEEDBACK_FIELDS = ("hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N")
 WATCHDOG_FAULT_CODE = 1  # plc_interface.plc_logic.FaultCode.WATCHDOG
@@ -89,7 +90,7 @@ class Fault(Section):
     def _consistent(self):
         if self.kind in PLANT_NOT_AVAILABLE:
             raise ValueError(f"kind {self.kind!r} needs a plant input the FMU does not have yet (a resistance "
-                             "scale, a brake or a load torque); available plant faults: "
+                             "scale or a load torque); available plant faults: "
                              f"{', '.join(PLANT_KINDS)}")
         if self.kind not in KINDS:
             raise ValueError(f"kind {self.kind!r} unknown; known: {', '.join(KINDS)}")
@@ -99,7 +100,7 @@ class Fault(Section):
                 raise ValueError(f"signal {self.signal!r} for a {self.target} fault: use one of {', '.join(allowed)}")
             if self.kind == "wire_break" and self.target != "setpoint":
                 raise ValueError("wire_break is a fault of an analog setpoint (target = \"setpoint\")")
-        if self.kind in PLANT_KINDS and self.signal not in ("hoist", "crowd"):
+        if self.kind == "frozen_encoder" and self.signal not in ("hoist", "crowd"):
             raise ValueError(f"signal {self.signal!r} for {self.kind}: use hoist or crowd")
         if len(self.registers) > 2 or (len(self.registers) == 2 and self.registers[0] > self.registers[1]):
             raise ValueError("registers: [first] or [first, last] with first <= last")
@@ -175,14 +176,18 @@ class _StopWriter:
 
 
 class _FaultyPlant:
-    """The plant with `frozen_encoder` faults applied to its outputs (the PLC reads them)."""
+    """The plant with its faults applied: `brake` to its enable input, `frozen_encoder` to its
+    outputs (what the PLC reads)."""
 
     def __init__(self, plant, injector: Injector):
         self._plant, self._inj = plant, injector
         self._held: dict[int, float] = {}
 
-    def set_inputs(self, *a, **k):
-        return self._plant.set_inputs(*a, **k)
+    def set_inputs(self, hoist_setpoint_mA: float, crowd_setpoint_mA: float, enable: bool = True) -> None:
+        # The plant has one enable for both drives: without it the FMU closes the brakes and
+        # holds the motors at zero speed, whatever the PLC commands.
+        braked = any(f.kind == "brake" and f.active(self._inj.now_s) for f in self._inj.faults)
+        self._plant.set_inputs(hoist_setpoint_mA, crowd_setpoint_mA, enable=enable and not braked)
 
     def step(self) -> Mapping[str, float]:
         out = self._plant.step()

@@ -33,10 +33,10 @@ def test_the_builtin_suite_passes_against_the_emulated_plc(tmp_path, planned):
     verdicts = run_suite(None, tmp_path, planned=planned)
     failed = [(v.fault.label, v.message) for v in verdicts if v.passed is not True]
     assert not failed, failed
-    assert len(verdicts) == len(suite_names()) >= 16
+    assert len(verdicts) == len(suite_names()) >= 17
     kinds = {v.fault.kind for v in verdicts}
     assert {"offset", "gain", "stuck", "noise", "dropout", "wire_break", "latency", "jitter", "drop", "exception",
-            "corrupt", "disconnect", "plc_stop", "heartbeat_lost", "frozen_encoder"} <= kinds
+            "corrupt", "disconnect", "plc_stop", "heartbeat_lost", "frozen_encoder", "brake"} <= kinds
     assert {v.fault.expect for v in verdicts} >= {"alarm", "fault_code", "watchdog_trip", "safe_stop"}
     suite = ET.parse(tmp_path / "junit.xml").getroot()
     assert suite.get("tests") == str(len(verdicts)) and suite.get("failures") == "0"
@@ -102,6 +102,7 @@ REMOVED = [
     ("hoist setpoint wire break", _no_ne43, "fmu:"),
     ("heartbeat lost", _no_watchdog, "fmu:"),
     ("hoist encoder frozen", _no_tracking, "fmu:"),
+    ("brakes closed under a running PLC", _no_tracking, "fmu:"),
     ("PLC stopped by another client", _no_second_writer_checks, EMULATED),
     ("20 ms latency per request", _no_lateness_budget, EMULATED),
     ("jitter 0-6 ms on reads", _no_overrun_alarm, EMULATED),
