@@ -33,18 +33,19 @@ def test_the_builtin_suite_passes_against_the_emulated_plc(tmp_path, planned):
     verdicts = run_suite(None, tmp_path, planned=planned)
     failed = [(v.fault.label, v.message) for v in verdicts if v.passed is not True]
     assert not failed, failed
-    assert len(verdicts) == len(suite_names()) >= 17
+    assert len(verdicts) == len(suite_names()) >= 18
     kinds = {v.fault.kind for v in verdicts}
     assert {"offset", "gain", "stuck", "noise", "dropout", "wire_break", "latency", "jitter", "drop", "exception",
             "corrupt", "disconnect", "plc_stop", "heartbeat_lost", "frozen_encoder", "brake"} <= kinds
-    assert {v.fault.expect for v in verdicts} >= {"alarm", "fault_code", "watchdog_trip", "safe_stop"}
+    assert {v.fault.expect for v in verdicts} == {"alarm", "fault_code", "watchdog_trip", "safe_stop",
+                                                  "setpoints_zero"}
     suite = ET.parse(tmp_path / "junit.xml").getroot()
     assert suite.get("tests") == str(len(verdicts)) and suite.get("failures") == "0"
     assert [c.get("name") for c in suite.iter("testcase")] == suite_names()
     # Every case recorded its run, with the injection on /events.
     from logs.reader import read_recording
 
-    rec = read_recording(next(tmp_path.glob("07-*")) / "run.mcap")
+    rec = read_recording(next(tmp_path.glob("08-*")) / "run.mcap")
     assert "fault_injected" in [e["kind"] for e in rec.events]
 
 
@@ -100,6 +101,7 @@ REMOVED = [
     ("hoist speed feedback noise 400 rpm", _no_tracking, "fmu:"),
     ("hoist speed feedback dropout", _no_tracking, "fmu:"),
     ("hoist setpoint wire break", _no_ne43, "fmu:"),
+    ("crowd setpoint wire break", _no_ne43, "fmu:"),
     ("heartbeat lost", _no_watchdog, "fmu:"),
     ("hoist encoder frozen", _no_tracking, "fmu:"),
     ("brakes closed under a running PLC", _no_tracking, "fmu:"),
