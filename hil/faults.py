@@ -488,6 +488,8 @@ def run_with_faults(scenario, faults, out_dir: Path, *, planned=None, progress: 
             plc.stop()
     rec = read_recording(result.recording)
     verdicts = [check_reaction(f, rec, result.run.outcome, rig.supervision.lateness_budget_s) for f in faults]
+    (out / "faults.json").write_text(json.dumps({"recording": str(result.recording), "run_outcome": result.run.outcome,
+                                                 "faults": [v.as_dict() for v in verdicts]}, indent=2) + "\n")
     return FaultRun(result, verdicts, dict(proxy.applied) if proxy is not None else {})
 
 
