@@ -89,6 +89,7 @@ class Supervisor:
         self._reconnects = 0
         self._seen_running = False
         self._echo_seen = False
+        self._no_echo_said = False
         self._not_running: deque[bool] = deque(maxlen=3 * cfg.deviation_cycles)
         self._overruns = 0
         self._overrun_alarm_s = -math.inf
@@ -186,9 +187,16 @@ class Supervisor:
         behind = _behind(sent_hb, fb.heartbeat_echo)
         stale = behind > self.echo_lag
         self._echo_seen = self._echo_seen or not stale
-        # The first cycles may still show the heartbeat a previous run left in the PLC.
-        settling = not self._echo_seen and t_s <= max(self.watchdog_s, self.cfg.deviation_cycles * self.cycle_s)
-        c = self._persist("heartbeat_echo", stale and not settling)
+        if not self._echo_seen:
+            # The first cycles may still show the heartbeat a previous run left in the PLC; a
+            # device that never echoes (CANopen drives without the echo object) is said once.
+            # Its own watchdog and the other checks still stand.
+            if t_s > max(self.watchdog_s, self.cfg.deviation_cycles * self.cycle_s) and not self._no_echo_said:
+                self._no_echo_said = True
+                alarms.append(Alarm("heartbeat_echo", f"cycle {k}: the device has not echoed any heartbeat of this "
+                                    f"run (echo {fb.heartbeat_echo}): heartbeat-echo supervision off for this run"))
+            return None
+        c = self._persist("heartbeat_echo", stale)
         if c == 1:
             alarms.append(Alarm("heartbeat_echo", f"cycle {k}: heartbeat echo {fb.heartbeat_echo} is {behind} behind "
                                 f"the {sent_hb} sent"))

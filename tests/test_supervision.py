@@ -292,3 +292,12 @@ def test_a_run_on_the_emulated_plc_without_deviations_finishes_with_no_alarm(emu
     status = np.array([f["status_word"] for f in rec.feedbacks])
     assert np.all(status[3:] & STATUS_RUNNING)  # running from the PLC's first scans of the run bit
     assert {f["control_word"] for f in rec.setpoints} == {CTRL_ENABLE | CTRL_RUN}
+
+
+def test_a_device_that_never_echoes_the_heartbeat_is_an_alarm_not_a_stop():
+    """CANopen drives that cannot map the echo report 0: said once, and the run goes on."""
+    link = DeviatingLink(at=-1, what="echo")  # echo 4242 from the first run cycle on
+    res, rec = run(link)
+    assert res.outcome == FINISHED, res.message
+    echo = [(lvl, m) for k, lvl, m in rec.events if k == "heartbeat_echo"]
+    assert len(echo) == 1 and echo[0][0] == "warning" and "supervision off" in echo[0][1]
