@@ -428,6 +428,19 @@ def check_reaction(fault: Fault, rec, outcome: str, lateness_budget_s: float = 0
 EMULATED = "emulated-plc"  # `hil faults` default: an emulated PLC with the FMU, started per case
 
 
+def unguarded_plc_kwargs() -> dict:
+    """EmulatedPLC keywords for a PLC that lets every client write, as most real PLCs do.
+
+    An emulated PLC that guards its control (one writing client at a time) would refuse a second
+    writer itself; the fault suite tests the bench's own supervision, which a real PLC without
+    that guard relies on."""
+    import inspect
+
+    from plc_interface.emulated_plc import EmulatedPLC
+
+    return {"shared_control": True} if "shared_control" in inspect.signature(EmulatedPLC).parameters else {}
+
+
 @dataclass
 class FaultRun:
     session: Any  # hil.session.SessionResult
@@ -459,7 +472,8 @@ def run_with_faults(scenario, faults, out_dir: Path, *, planned=None, progress: 
             from plc_interface.emulated_plc import EmulatedPLC
 
             factory = fmu_plant_factory(rig, None, planned.surface, planned.start_yz_m)
-            plc = EmulatedPLC(rig, injector.wrap_plant_factory(factory), plant_fault_mask=fmu_fault_mask()).start()
+            plc = EmulatedPLC(rig, injector.wrap_plant_factory(factory), plant_fault_mask=fmu_fault_mask(),
+                              **unguarded_plc_kwargs()).start()
             link_url = plc.url
         elif link_url.startswith("fmu"):
             path = link_url.split(":", 1)[1].removeprefix("//") or None

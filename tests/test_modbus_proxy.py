@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from pymodbus.client import ModbusTcpClient
 
+from hil.faults import unguarded_plc_kwargs
 from hil.rig import load_rig
 from hil.runner import Runner
 from hil.supervision import LATE
@@ -32,7 +33,8 @@ def plc(rig, fmu_path):
     from plc_interface.emulated_plc import EmulatedPLC
     from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
 
-    p = EmulatedPLC(rig, fmu_plant_factory(rig, str(fmu_path), None, None), plant_fault_mask=fmu_fault_mask())
+    p = EmulatedPLC(rig, fmu_plant_factory(rig, str(fmu_path), None, None), plant_fault_mask=fmu_fault_mask(),
+                    **unguarded_plc_kwargs())  # the proxy reconnects: a new upstream client each time
     p.start()
     yield p
     p.stop()

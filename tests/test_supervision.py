@@ -157,11 +157,14 @@ def test_a_setpoint_table_out_of_range_is_refused_before_the_link_opens(tmp_path
 
 @pytest.fixture
 def emulated(fmu_path):
+    from hil.faults import unguarded_plc_kwargs
     from plc_interface.emulated_plc import EmulatedPLC
     from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
 
     rig = load_rig()
-    plc = EmulatedPLC(rig, fmu_plant_factory(rig, str(fmu_path), None, None), plant_fault_mask=fmu_fault_mask())
+    # A PLC that lets any client write (as most do): the bench's supervision is what is tested.
+    plc = EmulatedPLC(rig, fmu_plant_factory(rig, str(fmu_path), None, None), plant_fault_mask=fmu_fault_mask(),
+                      **unguarded_plc_kwargs())
     plc.start()
     yield rig, plc
     plc.stop()
