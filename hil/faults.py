@@ -374,15 +374,34 @@ def _first_feedback(fb: dict, lo: float, hi: float, pred) -> float | None:
     return None
 
 
+def _schedule_time_of(rec, at_s: float, lateness_budget_s: float) -> float:
+    """The schedule time of the first cycle that started (less than two cycles before) `at_s`
+    after cycle 0's actual start, the proxy's clock. Without timing: up to the lateness budget
+    early."""
+    timing = rec.timing
+    sched, late = timing.get("scheduled_s"), timing.get("lateness_s")
+    if sched is None or late is None or not len(sched):
+        return at_s - lateness_budget_s
+    started = np.asarray(sched) + np.asarray(late) - float(late[0])
+    # The proxy's t = 0 is cycle 0's run write, a request or two after that cycle started, and
+    # a cycle's requests follow its start: two cycles of slack either way.
+    cycle_s = float(np.median(np.diff(sched))) if len(sched) > 1 else 0.0
+    i = int(np.searchsorted(started, at_s - 2 * cycle_s - 1e-9))
+    # Not there: the run stopped before; the window opens at its last cycle.
+    return float(sched[min(i, len(sched) - 1)])
+
+
 def check_reaction(fault: Fault, rec, outcome: str, lateness_budget_s: float = 0.0) -> Verdict:
     """PASS/FAIL of one fault's expected reaction, from the recording read back.
 
     Times are the run's schedule (t_s of the recorded cycles). A bus fault is on the proxy's
-    clock, which runs ahead of the schedule by the run's lateness: its window opens up to the
-    lateness budget earlier (a run later than that has stopped)."""
-    lo, hi = fault.at_s, fault.at_s + fault.within_s
+    clock, which started with cycle 0 and runs ahead of the schedule by the run's lateness: its
+    window opens at the first cycle that started at or after at_s on that clock (from /timing),
+    and closes within_s later."""
+    lo = fault.at_s
     if fault.kind in BUS_KINDS:
-        lo -= lateness_budget_s
+        lo = _schedule_time_of(rec, fault.at_s, lateness_budget_s)
+    hi = lo + fault.within_s
     fb = rec.feedback
     sw = np.asarray(fb.get("status_word", []), dtype=np.int64)  # read back as float columns
     code = np.asarray(fb.get("fault_code", []), dtype=np.int64)
@@ -414,12 +433,12 @@ def check_reaction(fault: Fault, rec, outcome: str, lateness_budget_s: float = 0
             t = float(alarm["t_s"])
         detail = f"an alarm ({fault.event or 'any warning'}) and the run went on"
     if t is not None:
-        took = max(0.0, t - fault.at_s)
+        took = max(0.0, t - lo)
         return Verdict(fault, True, f"{detail} {took:.3f} s after the fault (limit {fault.within_s:g} s)",
                        took, outcome)
     seen = ", ".join(sorted({f"{e['kind']}@{float(e['t_s']):.2f}" for e in events
                              if e["level"] != "info" and e.get("t_s") is not None})) or "no alarm or stop"
-    return Verdict(fault, False, f"expected: {detail} within {fault.within_s:g} s of t = {fault.at_s:g} s; "
+    return Verdict(fault, False, f"expected: {detail} within {fault.within_s:g} s of t = {lo:.3g} s; "
                    f"run {outcome}; seen: {seen}", None, outcome)
 
 
