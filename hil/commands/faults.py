@@ -20,8 +20,15 @@ def register(sub) -> None:
 
 
 def _run(args) -> int:
+    import logging
+
     from hil.faults import run_suite, verdict_line
 
+    if not args.verbose:
+        # Each case's alarms and stops are meant to happen and are in its run.mcap; on the
+        # terminal the verdicts say what matters (-v shows the runs' log as well).
+        for name in ("hil.runner", "plc_interface", "fmu"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
     out = Path(args.out)
     verdicts = run_suite(args.suite, out, link=args.link, realtime=False if args.fast else None,
                          progress=sys.stderr.isatty(), only=args.only)
