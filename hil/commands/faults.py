@@ -24,14 +24,19 @@ def _run(args) -> int:
 
     from hil.faults import run_suite, verdict_line
 
-    if not args.verbose:
-        # Each case's alarms and stops are meant to happen and are in its run.mcap; on the
-        # terminal the verdicts say what matters (-v shows the runs' log as well).
-        for name in ("hil.runner", "plc_interface", "fmu"):
-            logging.getLogger(name).setLevel(logging.CRITICAL)
+    # Each case's alarms and stops are meant to happen and are in its run.mcap; on the terminal
+    # the verdicts say what matters (-v shows the runs' log as well).
+    quiet = [] if args.verbose else [logging.getLogger(n) for n in ("hil.runner", "plc_interface", "fmu")]
+    levels = [lg.level for lg in quiet]
     out = Path(args.out)
-    verdicts = run_suite(args.suite, out, link=args.link, realtime=False if args.fast else None,
-                         progress=sys.stderr.isatty(), only=args.only)
+    try:
+        for lg in quiet:
+            lg.setLevel(logging.CRITICAL)
+        verdicts = run_suite(args.suite, out, link=args.link, realtime=False if args.fast else None,
+                             progress=sys.stderr.isatty(), only=args.only)
+    finally:
+        for lg, level in zip(quiet, levels, strict=True):
+            lg.setLevel(level)
     for v in verdicts:
         print(verdict_line(v))
     failed = sum(1 for v in verdicts if v.passed is False)
