@@ -183,3 +183,22 @@ def test_hil_faults_runs_one_case_and_writes_junit(tmp_path, capsys):
     assert case.get("name") == "heartbeat lost" and case.find("failure") is None
     assert main(["faults", "--only", "no such fault", "--out", str(out)]) == 2
     assert "no fault named 'no such fault'" in capsys.readouterr().err
+
+
+def test_hil_run_injects_a_scenarios_faults_and_exits_on_their_verdicts(tmp_path, capsys, planned):
+    from hil.cli import main
+
+    table = planned.plan_json.with_name("setpoints.csv")
+    good = tmp_path / "good.toml"
+    good.write_text(f'[scenario]\nsetpoints = "{table}"\nrealtime = false\nduration_s = 1.5\n'
+                    '[[faults]]\nkind = "heartbeat_lost"\nat_s = 0.5\nduration_s = 1\nexpect = "watchdog_trip"\n'
+                    'within_s = 0.4\n')
+    assert main(["run", str(good), "--out", str(tmp_path / "good")]) == 0
+    out = capsys.readouterr().out
+    assert "run: fault after" in out and "PASS  heartbeat_lost at 0.5 s" in out
+    assert (tmp_path / "good" / "faults.json").exists()
+    # The same fault expected to cause an alarm only: the run stopped instead, so it fails (1).
+    bad = tmp_path / "bad.toml"
+    bad.write_text(good.read_text().replace('expect = "watchdog_trip"', 'expect = "alarm"'))
+    assert main(["run", str(bad), "--out", str(tmp_path / "bad")]) == 1
+    assert "FAIL  heartbeat_lost at 0.5 s" in capsys.readouterr().out
