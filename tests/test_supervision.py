@@ -240,7 +240,7 @@ def test_another_client_writing_stop_during_a_run_stops_it_within_three_cycles(e
         writer.join(5)
     assert res.outcome == DEVIATION and res.exit_code == 6, res.message
     kind = "second_writer" if readback else "plc_not_running"
-    assert [k for k, lvl, _ in rec.events if lvl == "error"][0] == kind
+    assert [k for k, lvl, _ in rec.events if lvl == "error"][0] == kind, rec.events[-6:]
     # Counted in cycles, not milliseconds.
     k0 = sum(1 for _k, t in rec.cycles_at if t < first[0])  # the first cycle after the first write
     assert k0 >= 50
@@ -252,7 +252,7 @@ def test_another_client_writing_stop_during_a_run_stops_it_within_three_cycles(e
         # the run stops once it has shown in 3 of the last 9 cycles.
         status = [(f["cycle"], f["status_word"]) for f in rec.feedbacks]
         k1 = next(k for k, sw in status if k >= 50 and not sw & STATUS_RUNNING)
-        assert ("plc_not_running", "warning", k1) in rec.event_cycles
+        assert ("plc_not_running", "warning", k1) in rec.event_cycles, (k1, rec.event_cycles[-8:])
         assert rec.stop_cycle - k1 <= 9, (k1, rec.stop_cycle)
     assert res.cycles < 250  # it did not run on to the end
 
