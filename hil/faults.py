@@ -493,7 +493,10 @@ def run_with_faults(scenario, faults, out_dir: Path, *, planned=None, progress: 
             factory = fmu_plant_factory(rig, None, planned.surface, planned.start_yz_m)
             plc = EmulatedPLC(rig, injector.wrap_plant_factory(factory), plant_fault_mask=fmu_fault_mask(),
                               **unguarded_plc_kwargs()).start()
-            link_url = plc.url
+            # The PLC shares this process (and its GIL) with the runner and the proxy: twice the
+            # rig's timeout, still below the watchdog, so a busy machine does not fail the open.
+            timeout_s = min(2 * rig.plc.timeout_s, 0.5 * rig.plc.watchdog_s / (rig.plc.retries + 1))
+            link_url = f"{plc.url}&timeout={timeout_s:g}"
         elif link_url.startswith("fmu"):
             path = link_url.split(":", 1)[1].removeprefix("//") or None
             factory = fmu_plant_factory(rig, path, planned.surface, planned.start_yz_m, step_s=scenario.cycle_s)

@@ -15,7 +15,7 @@ import pytest
 from pymodbus.client import ModbusTcpClient
 
 from hil.faults import unguarded_plc_kwargs
-from hil.rig import load_rig
+from hil.rig import parse_rig
 from hil.runner import Runner
 from hil.supervision import LATE
 from plc_interface.link import CTRL_ENABLE, CTRL_RUN, open_link
@@ -25,7 +25,8 @@ from tests.test_runner import Events, profile
 
 @pytest.fixture(scope="module")
 def rig():
-    return load_rig()
+    # The PLC runs in this process: a link timeout with slack for a busy machine (below the watchdog).
+    return parse_rig("[plc]\ntimeout_s = 0.1\n", "test-rig.toml")
 
 
 @pytest.fixture

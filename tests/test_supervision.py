@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hil.rig import load_rig, parse_rig
+from hil.rig import parse_rig
 from hil.runner import FINISHED, Runner, RunnerError
 from hil.supervision import DEVIATION
 from plc_interface.link import (
@@ -161,7 +161,8 @@ def emulated(fmu_path):
     from plc_interface.emulated_plc import EmulatedPLC
     from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
 
-    rig = load_rig()
+    # The PLC runs in this process: a link timeout with slack for a busy machine (below the watchdog).
+    rig = parse_rig("[plc]\ntimeout_s = 0.1\n", "test-rig.toml")
     # A PLC that lets any client write (as most do): the bench's supervision is what is tested.
     plc = EmulatedPLC(rig, fmu_plant_factory(rig, str(fmu_path), None, None), plant_fault_mask=fmu_fault_mask(),
                       **unguarded_plc_kwargs())
