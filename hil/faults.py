@@ -90,7 +90,8 @@ class Fault(Section):
     def _consistent(self):
         if self.kind in PLANT_NOT_AVAILABLE:
             raise ValueError(f"kind {self.kind!r} needs a plant input the FMU does not have yet (a resistance "
-                             "scale or a load torque); available plant faults: "
+                             "scale or a load torque to switch on at a time; its boulders are placed in the pile "
+                             "by the rig's [plant] section or the scan); available plant faults: "
                              f"{', '.join(PLANT_KINDS)}")
         if self.kind not in KINDS:
             raise ValueError(f"kind {self.kind!r} unknown; known: {', '.join(KINDS)}")
