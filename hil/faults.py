@@ -130,7 +130,7 @@ def parse_faults(items: list, label: str) -> tuple[Fault, ...]:
     """Validate a `[[faults]]` list; errors name the file, the fault (1-based) and the key."""
     from hil.rig import _format_errors
 
-    if not isinstance(items, list):
+    if not isinstance(items, (list, tuple)):
         raise FaultError(f"{label}: faults: expected a list of tables ([[faults]])")
     out = []
     for i, item in enumerate(items, start=1):

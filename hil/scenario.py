@@ -39,7 +39,7 @@ class ScenarioBody(Section):
 class ScenarioFile(Section):
     scenario: ScenarioBody
     limits: dict[str, float] = {}
-    faults: list[dict] = []  # validated by hil.faults.parse_faults (errors name the fault and key)
+    faults: tuple[dict, ...] = ()  # validated by hil.faults.parse_faults (errors name the fault and key)
 
 
 @dataclass(frozen=True)
