@@ -184,8 +184,9 @@ class Runner:
         self.crowd_mA[np.isnan(self.crowd_mA)] = zero_mA
         self.zero_mA = zero_mA
         # The planned motor speeds on the same cycle, for the tracking alarm (zero after the end).
-        self.hoist_rpm = np.interp(t, pt, profile["hoist_speed_rpm"], right=0.0)
-        self.crowd_rpm = np.interp(t, pt, profile["crowd_speed_rpm"], right=0.0)
+        # A 0/4-20 mA reference commands one direction only: a planned reversal is sent as zero.
+        self.hoist_rpm = np.clip(np.interp(t, pt, profile["hoist_speed_rpm"], right=0.0), 0.0, None)
+        self.crowd_rpm = np.clip(np.interp(t, pt, profile["crowd_speed_rpm"], right=0.0), 0.0, None)
         self.plc_cycle_s = plc_cycle_s or cycle_s
         if supervision is None:  # the embedded rig's
             from hil.rig import load_rig
