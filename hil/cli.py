@@ -29,6 +29,7 @@ COMMANDS = [
     "link",
     "faults",
     "proxy",
+    "identify",
 ]
 
 

@@ -37,6 +37,7 @@ from planner.params import (
     Structure,
     SurfaceParams,
 )
+from plc_interface.opcua_map import OpcUaMap
 from plc_interface.registers import Plc, RegisterMap
 
 DEFAULT_NAME = "default_rig.toml"
@@ -61,6 +62,7 @@ class Rig(Section):
     plc: Plc
     supervision: Supervision
     registers: RegisterMap
+    opcua: OpcUaMap
     fmu: FmuParams
     comparison: Comparison
     plant: PlantParams = PlantParams()
