@@ -27,6 +27,8 @@ COMMANDS = [
     "emulate_plc",
     "emulate_drives",
     "link",
+    "faults",
+    "proxy",
     "identify",
 ]
 

@@ -21,6 +21,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from fmu.params import FmuParams, PlantParams
+from hil.supervision import Supervision
 from logs.limits import Comparison
 from planner.errors import UserError
 from planner.params import (
@@ -63,6 +64,7 @@ class Rig(Section):
     drives: Drives
     signal: Signal
     plc: Plc
+    supervision: Supervision
     registers: RegisterMap
     opcua: OpcUaMap
     fmu: FmuParams

@@ -39,6 +39,7 @@ class ScenarioBody(Section):
 class ScenarioFile(Section):
     scenario: ScenarioBody
     limits: dict[str, float] = {}
+    faults: tuple[dict, ...] = ()  # validated by hil.faults.parse_faults (errors name the fault and key)
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,7 @@ class Scenario:
     limits: Comparison
     source: str = "<embedded default scenario>"
     text: str = field(default="", repr=False)
+    faults: tuple = ()  # hil.faults.Fault, on the run's timeline
 
     @property
     def cloud(self) -> Path | None:
@@ -105,7 +107,11 @@ def load_scenario(path: str | Path | None = None, *, link: str | None = None,
     for what, q in [("cloud", c) for c in clouds] + [("setpoints", resolve(body.setpoints))]:
         if q is not None and not q.exists():
             raise ScenarioError(f"{label}: scenario.{what}: {q} does not exist")
+    from hil.faults import parse_faults
+
+    faults = parse_faults(sf.faults, label)
     return Scenario(
+        faults=faults,
         name=body.name,
         rig=rig,
         clouds=clouds,
