@@ -93,12 +93,14 @@ def _live_costs(cycles: int, rounds: int) -> list[tuple[str, np.ndarray, int, in
     return out
 
 
-_EXPORT_CHILD = """
-import resource, sys, time
+# Peak RSS from /proc (VmHWM, reset by exec); ru_maxrss would carry the parent's peak over.
+_HWM = "int([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1])"
+_EXPORT_CHILD = f"""
+import sys, time
 from logs.export import export_recording
 t = time.perf_counter()
 paths = export_recording(sys.argv[1], sys.argv[2], sys.argv[3])
-print(time.perf_counter() - t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, sum(p.stat().st_size for p in paths))
+print(time.perf_counter() - t, {_HWM}, sum(p.stat().st_size for p in paths))
 """
 
 
@@ -123,8 +125,7 @@ def _export_costs(seconds: float) -> tuple[list[tuple[str, float, float, float]]
 
 def _child_rss_baseline() -> float:
     """Peak RSS (MiB) of a process that only imports the exporter and its libraries."""
-    r = subprocess.run([sys.executable, "-c", "import resource, logs.export, pyarrow.parquet, asammdf; "
-                        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"],
+    r = subprocess.run([sys.executable, "-c", f"import logs.export, pyarrow.parquet, asammdf; print({_HWM})"],
                        capture_output=True, text=True, cwd=ROOT, check=True)
     return float(r.stdout) / 1024
 

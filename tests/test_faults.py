@@ -102,7 +102,7 @@ def _no_reconnect_alarm(monkeypatch):
 # faults that need no bus run as fast as possible through fmu:, the others on the emulated PLC.
 REMOVED = [
     ("hoist setpoint offset +5 mA", _no_tracking, "fmu:"),
-    ("hoist setpoint gain x2", _no_tracking, "fmu:"),
+    ("hoist setpoint gain x1.25", _no_tracking, "fmu:"),
     ("hoist setpoint stuck", _no_tracking, "fmu:"),
     ("hoist speed feedback noise 400 rpm", _no_tracking, "fmu:"),
     ("hoist speed feedback dropout", _no_tracking, "fmu:"),
@@ -113,7 +113,7 @@ REMOVED = [
     ("brakes closed under a running PLC", _no_tracking, "fmu:"),
     ("PLC stopped by another client", _no_second_writer_checks, EMULATED),
     ("20 ms latency per request", _no_lateness_budget, EMULATED),
-    ("jitter 0-6 ms on reads", _no_overrun_alarm, EMULATED),
+    ("jitter 0-14 ms on reads", _no_overrun_alarm, EMULATED),
     ("one write dropped", _no_missed_cycle_event, EMULATED),
     ("every request dropped", _no_link_loss, EMULATED),
     ("exception 4 on every write", _no_link_loss, EMULATED),
