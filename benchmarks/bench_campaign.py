@@ -123,7 +123,8 @@ def run(quick: bool = False) -> str:
         "finishes (20 MB in all); the caller writes each result.json at once, so memory stays small and "
         "an interruption loses nothing finished.",
         f"- Storage: about {two['bytes_per_case'] / 2**20:.1f} MiB a case ≈ **{mib:.0f} GiB** for 10 000 cases "
-        "on the shared folder the workers write to; at ~16 cases/{case_s:.0f} s that is a few MB/s, well within "
+        f"on the shared folder the workers write to; at 16 cases every {case_s:.1f} s that is about "
+        f"{16 * two['bytes_per_case'] / case_s / 2**20:.0f} MB/s, within a NAS's reach; "
         "a NAS. The recordings dominate; the reports can be regenerated from them (`hil report`).",
         "- The end: results.parquet, junit.xml and summary.html from 10 000 rows take a few seconds "
         "(the resume above: 1000 rows in the measured time).",
