@@ -125,7 +125,7 @@ def run(quick: bool = False) -> str:
         f"- Storage: about {two['bytes_per_case'] / 2**20:.1f} MiB a case ≈ **{mib:.0f} GiB** for 10 000 cases "
         f"on the shared folder the workers write to; at 16 cases every {case_s:.1f} s that is about "
         f"{16 * two['bytes_per_case'] / case_s / 2**20:.0f} MB/s, within a NAS's reach; "
-        "a NAS. The recordings dominate; the reports can be regenerated from them (`hil report`).",
+        "the recordings dominate; the reports can be regenerated from them (`hil report`).",
         "- The end: results.parquet, junit.xml and summary.html from 10 000 rows take a few seconds "
         "(the resume above: 1000 rows in the measured time).",
         "- The first bottleneck to expect is storage throughput on a slow shared folder, then the "
