@@ -145,6 +145,9 @@ def test_missing_data_is_not_evaluated_rather_than_passed(tmp_path, good):
     assert comp["fill_factor.error"].passed is None
     assert {m.name for m in comp.failures} == {"recording.complete"}
     assert not comp.passed
+    # A yes/no check shows the value it requires, not an upper bound that 0 would meet.
+    assert comp["recording.complete"].limit_text() == "= 1" and comp["recording.complete"].value == 0.0
+    assert comp["hoist_speed.rmse_pct"].limit_text() == f"≤ {LIMITS.speed_rmse_pct_max:g}"
 
 
 def test_junit_xml_names_the_failures(tmp_path, good):
