@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 
 from planner import signal as sig
 from planner.errors import UserError
-from plc_interface.emulated_plc import EmulatedPlcError
+from plc_interface.emulated_plc import EmulatedPlcError, ServerThread
 from plc_interface.link import Setpoints
 from plc_interface.opcua_map import READ_MEASURED, READ_WORDS, WRITE_NODES, OpcUaMap
 from plc_interface.plc_logic import PlcLogic, ScanResult
@@ -90,7 +90,7 @@ def mA_to_setpoint(current_mA: float, unit: str, signal) -> float | int:
     return float(current_mA)
 
 
-class EmulatedOpcUaPLC:
+class EmulatedOpcUaPLC(ServerThread):
     """An asyncua server around PlcLogic and a plant, scanning every cycle_s.
 
     plant_factory() is called in the server's thread and returns the plant (or a context manager
@@ -153,34 +153,14 @@ class EmulatedOpcUaPLC:
 
     def start(self, timeout_s: float = 30.0) -> EmulatedOpcUaPLC:
         """Start serving in a background thread; returns once the endpoint listens."""
-        if self._thread is not None:
-            raise EmulatedPlcError("the emulated OPC UA PLC is already started")
-        if self._port == 0:
+        if self._thread is None and self._port == 0:
             self._port = _free_port(self._host)
-        self._thread = threading.Thread(target=self._thread_main, name="emulated-opcua", daemon=True)
-        self._thread.start()
-        if not self._ready.wait(timeout_s):
-            raise EmulatedPlcError(f"the emulated OPC UA PLC did not start within {timeout_s} s")
-        if self._error is not None:
-            self._thread.join(5)
-            self._thread = None
-            err = self._error
-            if isinstance(err, UserError):
-                raise err
-            raise EmulatedPlcError(f"the emulated OPC UA PLC did not start: {err}") from err
-        return self
+        return self._start_thread("emulated-opcua", "the emulated OPC UA PLC", timeout_s)
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """Stop scanning, close the server and the plant. Safe to call twice."""
-        if self._thread is None:
+        if not self._stop_thread(timeout_s):
             return
-        if self._loop is not None and self._stop_event is not None and not self._loop.is_closed():
-            try:
-                self._loop.call_soon_threadsafe(self._stop_event.set)
-            except RuntimeError:
-                pass  # loop already closed
-        self._thread.join(timeout_s)
-        self._thread = None
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None

@@ -141,7 +141,48 @@ class _GuardedTcpServer(ModbusTcpServer):
         return _ClientHandler(self._plc, self, self.trace_packet, self.trace_pdu, self.trace_connect)
 
 
-class EmulatedPLC:
+class ServerThread:
+    """The lifecycle both emulated PLCs share: an asyncio loop in a background thread that sets
+    `_ready` once serving (or `_error` if it could not start), and stops when `_stop_event` is
+    set. Subclasses provide `_thread_main` and these attributes."""
+
+    _thread: threading.Thread | None
+    _ready: threading.Event
+    _error: BaseException | None
+    _loop: asyncio.AbstractEventLoop | None
+    _stop_event: asyncio.Event | None
+
+    def _start_thread(self, thread_name: str, what: str, timeout_s: float):
+        if self._thread is not None:
+            raise EmulatedPlcError(f"{what} is already started")
+        self._thread = threading.Thread(target=self._thread_main, name=thread_name, daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout_s):
+            raise EmulatedPlcError(f"{what} did not start within {timeout_s} s")
+        if self._error is not None:
+            self._thread.join(5)
+            self._thread = None
+            err = self._error
+            if isinstance(err, UserError):
+                raise err
+            raise EmulatedPlcError(f"{what} did not start: {err}") from err
+        return self
+
+    def _stop_thread(self, timeout_s: float) -> bool:
+        """Ask the loop to stop and join the thread; False if it was not running."""
+        if self._thread is None:
+            return False
+        if self._loop is not None and self._stop_event is not None and not self._loop.is_closed():
+            try:
+                self._loop.call_soon_threadsafe(self._stop_event.set)
+            except RuntimeError:
+                pass  # loop already closed
+        self._thread.join(timeout_s)
+        self._thread = None
+        return True
+
+
+class EmulatedPLC(ServerThread):
     """A Modbus TCP (+ optional RTU) server around PlcLogic and a plant, scanning every cycle_s.
 
     plant_factory() is called in the server's thread and returns the plant (or a context manager
@@ -228,32 +269,11 @@ class EmulatedPLC:
 
     def start(self, timeout_s: float = 20.0) -> EmulatedPLC:
         """Start serving in a background thread; returns once the port listens."""
-        if self._thread is not None:
-            raise EmulatedPlcError("the emulated PLC is already started")
-        self._thread = threading.Thread(target=self._thread_main, name="emulated-plc", daemon=True)
-        self._thread.start()
-        if not self._ready.wait(timeout_s):
-            raise EmulatedPlcError(f"the emulated PLC did not start within {timeout_s} s")
-        if self._error is not None:
-            self._thread.join(5)
-            self._thread = None
-            err = self._error
-            if isinstance(err, UserError):
-                raise err
-            raise EmulatedPlcError(f"the emulated PLC did not start: {err}") from err
-        return self
+        return self._start_thread("emulated-plc", "the emulated PLC", timeout_s)
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """Stop scanning, close the servers and the plant. Safe to call twice."""
-        if self._thread is None:
-            return
-        if self._loop is not None and self._stop_event is not None and not self._loop.is_closed():
-            try:
-                self._loop.call_soon_threadsafe(self._stop_event.set)
-            except RuntimeError:
-                pass  # loop already closed
-        self._thread.join(timeout_s)
-        self._thread = None
+        self._stop_thread(timeout_s)
 
     def wait(self) -> None:
         """Block until the server stops (after stop() from another thread or a failure)."""

@@ -8,13 +8,14 @@ import subprocess
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-OUTSIDE = re.compile(r"notes/[\w-]+\.md|DESIGN\.md|\.\./shared")
+# Spelled in pieces so that this file does not cite what it looks for.
+OUTSIDE = re.compile("|".join((r"notes" + r"/[\w-]+\.md", r"DESIGN" + r"\.md", r"\.\./" + "shared")))
 
 
 def tracked_text_files() -> list[Path]:
     out = subprocess.run(["git", "-C", str(ROOT), "ls-files"], capture_output=True, text=True, check=True).stdout
     keep = (".py", ".md", ".toml", ".json", ".c", ".h", ".txt", ".eds", ".cfg")
-    return [ROOT / p for p in out.splitlines() if p.endswith(keep) and p != "tests/test_docs_stand_alone.py"]
+    return [ROOT / p for p in out.splitlines() if p.endswith(keep)]
 
 
 def citations_outside(paths: list[Path], root: Path = ROOT) -> list[str]:
@@ -36,6 +37,7 @@ def test_nothing_the_project_ships_cites_material_outside_it():
 
 def test_the_check_finds_a_citation(tmp_path):
     f = tmp_path / "x.md"
-    f.write_text("see notes/shovel-model.md\nand nothing else\n")
+    cited = "notes" + "/shovel-model.md"
+    f.write_text(f"see {cited}\nand nothing else\n")
     (tmp_path / "ok.md").write_text("docs/fmu.md says so\n")
-    assert citations_outside([f, tmp_path / "ok.md"], tmp_path) == ["x.md:1: see notes/shovel-model.md"]
+    assert citations_outside([f, tmp_path / "ok.md"], tmp_path) == [f"x.md:1: see {cited}"]
