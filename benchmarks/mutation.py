@@ -80,9 +80,14 @@ def _module_of(mutant: str) -> str:
     return "/".join(mod[:-1] if "__mutmut_" in mod[-1] else mod) + ".py"
 
 
-def run(scope: str, workdir: Path | None = None) -> dict:
-    """Run mutmut over `scope` in a scratch copy of the project; return the results."""
+def run(scope: str, workdir: Path | None = None, only: list[str] | None = None) -> dict:
+    """Run mutmut over `scope` (or the modules of it named in `only`) in a scratch copy; return the results."""
     modules = SCOPES[scope]
+    if only:
+        unknown = sorted(set(only) - set(modules))
+        if unknown:
+            raise SystemExit(f"--module {unknown[0]}: not in scope {scope!r} (it has: {', '.join(sorted(modules))})")
+        modules = {m: modules[m] for m in only}
     tests = sorted({t for ts in modules.values() for t in ts})
     work = workdir or ROOT / "build" / f"mutation-{scope}"
     if work.exists():
@@ -171,14 +176,17 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.mutation", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scope", choices=sorted(SCOPES), default="full")
     ap.add_argument("--check", action="store_true", help="exit 1 when a survivor is not explained as equivalent")
-    ap.add_argument("--out", default=None, help=f"report file (default: {REPORT} for the full scope, none for fast)")
+    ap.add_argument("--module", action="append", default=None, metavar="PATH",
+                    help="mutate only this module of the scope (repeatable); the report is then printed, "
+                         "not written, unless --out is given")
+    ap.add_argument("--out", default=None, help=f"report file (default: {REPORT} for the whole full scope, none for fast)")
     args = ap.parse_args(argv)
     if shutil.which("mutmut") is None:
         print("mutmut is not installed: pip install -e '.[test]'", file=sys.stderr)
         return 2
-    res = run(args.scope)
+    res = run(args.scope, only=args.module)
     text = report([res])
-    out = Path(args.out) if args.out else (REPORT if args.scope == "full" else None)
+    out = Path(args.out) if args.out else (REPORT if args.scope == "full" and not args.module else None)
     if out is not None:
         out.write_text(text)
         print(f"wrote {out}")
