@@ -38,6 +38,16 @@ SCOPES: dict[str, dict[str, list[str]]] = {
     },
 }
 SCOPES["full"] = {**SCOPES["fast"]}
+# verdict side: the comparison and its limits, the constraint table, supervision and safe stop,
+# the FMU parameter plumbing
+SCOPES["full"].update({
+    "logs/compare.py": ["tests/test_logs_compare.py"],
+    "logs/limits.py": ["tests/test_logs_compare.py"],
+    "planner/constraints.py": ["tests/test_constraints_table.py"],
+    "hil/supervision.py": ["tests/test_supervision.py"],
+    "fmu/params.py": ["tests/test_plant_sets.py"],
+    "fmu/variables.py": ["tests/test_fmu_by_name.py"],
+})
 
 
 @dataclass(frozen=True)
