@@ -44,7 +44,7 @@ SCOPES["full"].update({
     "logs/compare.py": ["tests/test_logs_compare.py"],
     "logs/limits.py": ["tests/test_logs_compare.py"],
     "planner/constraints.py": ["tests/test_constraints_table.py"],
-    "hil/supervision.py": ["tests/test_supervision.py"],
+    "hil/supervision.py": ["tests/test_supervision_checks.py"],
     "fmu/params.py": ["tests/test_plant_sets.py"],
     "fmu/variables.py": ["tests/test_fmu_by_name.py"],
 })
@@ -66,6 +66,11 @@ EQUIVALENT = [
          "np.asarray(x, dtype=float) -> np.asarray(x): every numeric input (int, bool, float, arrays of "
          "them) is promoted to float64 by the arithmetic that follows (division by a float, np.clip with "
          "float bounds, np.where with a float branch), so values and dtypes of the results are the same."),
+    # verdict side
+    Rule("constraint-sense-sign",
+         r'op = "<=" if SENSE\[NAMES\.index\(n\)\] > 0 else', r'op = "<=" if SENSE\[NAMES\.index\(n\)\] >= 0 else',
+         "planner.constraints.describe_violations: SENSE holds only +1 and -1 (never 0), so `> 0` and `>= 0` pick "
+         "the same operator for every constraint."),
 ]
 
 
