@@ -41,8 +41,8 @@ SCOPES["full"] = {**SCOPES["fast"]}
 # verdict side: the comparison and its limits, the constraint table, supervision and safe stop,
 # the FMU parameter plumbing
 SCOPES["full"].update({
-    "logs/compare.py": ["tests/test_logs_compare.py"],
-    "logs/limits.py": ["tests/test_logs_compare.py"],
+    "logs/compare.py": ["tests/test_logs_compare.py", "tests/test_compare_verdict.py"],
+    "logs/limits.py": ["tests/test_compare_verdict.py"],
     "planner/constraints.py": ["tests/test_constraints_table.py"],
     "hil/supervision.py": ["tests/test_supervision_checks.py"],
     "fmu/params.py": ["tests/test_plant_sets.py"],
