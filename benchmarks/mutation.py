@@ -71,6 +71,31 @@ EQUIVALENT = [
          r'op = "<=" if SENSE\[NAMES\.index\(n\)\] > 0 else', r'op = "<=" if SENSE\[NAMES\.index\(n\)\] >= 0 else',
          "planner.constraints.describe_violations: SENSE holds only +1 and -1 (never 0), so `> 0` and `>= 0` pick "
          "the same operator for every constraint."),
+    Rule("supervisor-flag-none",
+         r"self\._(tracking_alarmed|seen_running|echo_seen|no_echo_said) = False", r"self\._\w+ = None",
+         "hil.supervision.Supervisor: these flags are only read in boolean context (`not flag`, `flag or x`), "
+         "where None and False are the same."),
+    Rule("supervisor-counter-since-initial",
+         r"self\._counter_since_ns = 0$", r"self\._counter_since_ns = (None|1)$",
+         "hil.supervision.Supervisor: `_counter` starts as None, which no counter equals, so the first "
+         "cycle overwrites `_counter_since_ns` before it is ever read."),
+    Rule("supervisor-echo-lag-floor",
+         r"self\.echo_lag = max\(3, ", r"self\.echo_lag = max\(math\.ceil\(plc_cycle_s",
+         "hil.supervision.Supervisor: ceil(plc_cycle_s / cycle_s) >= 1 for the positive times the rig allows, "
+         "so its + 2 is already >= 3 and the explicit floor of 3 never decides."),
+    Rule("supervisor-persist-key",
+         r'c = self\._persist\("heartbeat_echo", stale\)', r"c = self\._persist\((None|\"\w+\"), stale\)",
+         "hil.supervision.Supervisor._persist: the kind only names a counter in a dict, and the heartbeat-echo "
+         "check is its only user, so any other name counts the same."),
+    Rule("supervisor-persist-default",
+         r"n = self\._count\.get\(kind, 0\) \+ 1 if deviating else 0",
+         r"n = self\._count\.get\(kind, (None|1)?\s*\) \+ 1 if deviating else 0",
+         "hil.supervision.Supervisor._persist: its only caller reaches it first in the cycle the echo is first "
+         "seen fresh (not deviating), which stores 0, so the default is never read when deviating."),
+    Rule("supervisor-tracking-alpha-cap",
+         r"alpha = min\(1\.0, self\.cycle_s / window\)", r"alpha = min\(2\.0, self\.cycle_s / window\)",
+         "hil.supervision.Supervisor._tracking: window = max(tracking_alarm_s, cycle_s) >= cycle_s, so "
+         "cycle_s / window <= 1 and a cap of 2 equals the cap of 1."),
 ]
 
 

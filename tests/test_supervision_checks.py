@@ -52,6 +52,7 @@ def test_lateness_over_the_budget_stops_at_once_and_the_budget_itself_does_not()
     stop = s.lateness(7, 0.07, 0.0201)
     assert stop == Stop(LATE, "lateness", "cycle 7 at t = 0.070 s started 20.1 ms behind its schedule, over the "
                         "lateness budget of 20 ms (supervision.lateness_budget_s): the dig would run at the wrong time")
+    assert s.lateness(8, 0.08, 0.5).message.startswith("cycle 8 at t = 0.080 s started 500.0 ms behind")
     assert sup(realtime=False).lateness(7, 0.07, 5.0) is None  # as fast as possible has no schedule
 
 
@@ -62,6 +63,7 @@ WROTE = Setpoints(8.0, 12.0, 3)
 @pytest.mark.parametrize(("held", "held_hb", "what"), [
     (Setpoints(8.0, 12.0, 3), 41, None),
     (Setpoints(8.0011, 11.9989, 3), 42, None),  # within a microamp plus rounding
+    (Setpoints(8.0 + 0.0011, 12.0, 3), 42, None),
     (Setpoints(8.0012, 12.0, 3), 42, "hoist setpoint 8.001 mA (wrote 8.000)"),
     (Setpoints(8.0, 12.0012, 3), 42, "crowd setpoint 12.001 mA (wrote 12.000)"),
     (Setpoints(8.0, 12.0, 1), 42, "control word 0x0001 (wrote 0x0003)"),
@@ -79,8 +81,11 @@ def test_what_the_plc_holds_against_what_this_bench_wrote(held, held_hb, what):
 def test_read_back_heartbeat_wraps_and_every_difference_is_named():
     s = sup()
     assert s.readback(1, WROTE, 0xFFFF, WROTE, 0) is None  # one behind across the wrap
+    assert s.readback(1, Setpoints(0.0011, 12.0, 3), 42, Setpoints(0.0, 12.0, 3), 42) is None  # the tolerance itself
     stop = s.readback(1, Setpoints(1.0, 2.0, 0), 7, WROTE, 42)
-    assert stop.message.count(",") == 3 and "heartbeat 7 (wrote 42)" in stop.message
+    assert stop.message == ("cycle 1: the PLC holds hoist setpoint 1.000 mA (wrote 8.000), crowd setpoint 2.000 mA "
+                            "(wrote 12.000), control word 0x0000 (wrote 0x0003), heartbeat 7 (wrote 42): another client "
+                            "writes this PLC's command registers")
 
 
 def test_read_back_compares_in_register_units_with_a_codec():
@@ -205,6 +210,13 @@ def test_a_frozen_counter_stops_after_the_watchdog_time_not_before():
     assert step(s, 9, fb(counter=6), now_ns=81 * ms)[0].kind == "plc_counter_frozen"
 
 
+def test_a_frozen_counter_is_timed_to_the_nanosecond():
+    s = sup(watchdog_s=2.0)
+    step(s, 0, fb(counter=5), now_ns=0)
+    assert step(s, 1, fb(counter=5), now_ns=2_000_000_000)[0] is None
+    assert step(s, 2, fb(counter=5), now_ns=2_000_000_002)[0].kind == "plc_counter_frozen"
+
+
 def test_a_frozen_counter_tolerates_three_cycles_when_the_watchdog_is_shorter():
     s = sup(watchdog_s=0.001)
     ms = 1_000_000
@@ -240,6 +252,11 @@ def test_a_reconnect_is_said_once_per_reconnect():
     assert step(s, 3, fb(counter=3), reconnects=3)[1] == [Alarm("reconnect", "cycle 3: the link reconnected (3 so far)")]
 
 
+def test_a_cycle_is_no_overrun_unless_the_runner_says_so():
+    s = sup()
+    assert s.feedback(0, 0.0, 0, fb(), 0, (0.0, 0.0), 0) == (None, [])
+
+
 def test_overruns_alarm_at_most_once_a_second_and_count_every_one():
     s = sup()
     assert step(s, 0, fb(counter=0), overrun=True)[1] == [
@@ -262,6 +279,18 @@ def test_tracking_alarms_above_its_limit_once_per_episode_and_never_stops():
     assert step(s, 5, fb(counter=5, hoist_rpm=200.0), planned=(0.0, 0.0))[1] == []
     assert step(s, 6, fb(counter=6, hoist_rpm=49.0), planned=(0.0, 0.0))[1] == []  # back on track
     assert step(s, 7, fb(counter=7, hoist_rpm=200.0), planned=(0.0, 0.0))[1][0].kind == "tracking"
+
+
+def test_tracking_compares_each_motor_with_its_own_plan():
+    s = sup(tracking_alarm_rpm=100.0, tracking_alarm_s=0.0)
+    assert step(s, 1, fb(counter=1, hoist_rpm=300.0, crowd_rpm=400.0), planned=(300.0, 400.0)) == (None, [])
+    assert step(s, 2, fb(counter=2, hoist_rpm=300.0, crowd_rpm=299.0), planned=(300.0, 400.0))[1][0].kind == "tracking"
+
+
+def test_perfect_tracking_never_alarms_however_tight_the_limit():
+    s = sup(tracking_alarm_rpm=0.5, tracking_alarm_s=0.5)
+    for k in range(100):
+        assert step(s, k, fb(counter=k, hoist_rpm=700.0, crowd_rpm=-20.0), planned=(700.0, -20.0)) == (None, [])
 
 
 def test_tracking_is_an_rms_over_its_window_not_a_single_sample():

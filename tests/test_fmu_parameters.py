@@ -1,0 +1,299 @@
+"""The FMU's parameters checked by name against the rig, at the plant's boundary: every parameter
+the FMU takes from the rig carries the value of the rig key of that name, the range the FMU
+enforces is the rig's own, and the generated model description and C header say the same, by
+name, as the one variable table. (tests/test_fmu_by_name.py shows the compiled model reads them
+by name; these run without building it.)"""
+
+from __future__ import annotations
+
+import math
+import re
+import xml.etree.ElementTree as ET
+
+import annotated_types as at
+import numpy as np
+import pytest
+from fmpy import read_model_description
+
+import fmu.variables as fv
+from fmu.params import PlantParams
+from fmu.plant import PlantError
+from hil.rig import load_rig, parse_rig
+from logs.limits import Comparison
+from planner.surface import Surface
+
+RIG = load_rig()
+TABLE = fv.variable_table(RIG)
+BY_NAME = fv.by_name(TABLE)
+SECTIONS = ("structure", "material", "plant", "signal", "fmu", "limits", "dig")
+# FMU names that are not the rig key's own name: (section, key, index into a pair or None)
+ALIAS = {"start_teeth_y_m": ("dig", "start_y_m", None), "start_teeth_z_m": ("dig", "start_z_m", None),
+         "boulder_y_min_m": ("plant", "boulder_y_m", 0), "boulder_y_max_m": ("plant", "boulder_y_m", 1),
+         "ne43_valid_low_mA": ("signal", "ne43_valid_mA", 0), "ne43_valid_high_mA": ("signal", "ne43_valid_mA", 1),
+         "ne43_fault_low_mA": ("signal", "ne43_fault_mA", 0), "ne43_fault_high_mA": ("signal", "ne43_fault_mA", 1)}
+CHOICES = {"resistance_law": fv.RESISTANCE_LAWS, "force_measurement": fv.FORCE_MEASUREMENTS}
+# The FMU accepts 0 here ("no load growth", for studies), the rig file asks for a positive density.
+FMU_CLOSED_AT_ZERO = {"density_kg_m3"}
+RIG_PARAMS = [r[0] for r in fv.RIG_REAL_PARAMS + fv.RIG_INT_PARAMS]
+
+
+def locate(rig, name):
+    """(section model, key, index) of the rig key an FMU parameter of this name comes from."""
+    if name in ALIAS:
+        s, key, i = ALIAS[name]
+        return getattr(rig, s), key, i
+    for d in ("hoist", "crowd"):
+        key = name.removeprefix(f"{d}_")
+        if key != name and key in type(rig.drives.hoist).model_fields:
+            return getattr(rig.drives, d), key, None
+    for s in SECTIONS:
+        if name in type(getattr(rig, s)).model_fields:
+            return getattr(rig, s), name, None
+    raise AssertionError(f"{name}: no rig key of this name")
+
+
+def rig_value(rig, name):
+    m, key, i = locate(rig, name)
+    v = getattr(m, key)
+    v = v[i] if i is not None else v
+    return CHOICES[name].index(v) if name in CHOICES else v
+
+
+def rig_range(model, key):
+    lo, hi, lo_open, hi_open = -math.inf, math.inf, False, False
+    for c in type(model).model_fields[key].metadata:
+        if isinstance(c, at.Gt):
+            lo, lo_open = c.gt, True
+        elif isinstance(c, at.Ge):
+            lo = c.ge
+        elif isinstance(c, at.Lt):
+            hi, hi_open = c.lt, True
+        elif isinstance(c, at.Le):
+            hi = c.le
+    return lo, hi, lo_open, hi_open
+
+
+@pytest.mark.parametrize("name", RIG_PARAMS)
+def test_each_parameter_starts_at_the_rig_key_of_its_name(name):
+    assert BY_NAME[name].causality == "parameter"
+    assert BY_NAME[name].start == rig_value(RIG, name)
+    assert fv.parameter_values(RIG)[name] == rig_value(RIG, name)
+
+
+def test_a_rig_with_every_drive_value_distinct_reaches_the_fmu_by_name():
+    # distinct values per drive, so a hoist key read for the crowd (or one key for another) shows
+    text = "\n".join(f"[drives.{d}]\ncurrent_lag_s = {0.002 + i * 0.001}\nanalog_filter_s = {0.01 + i * 0.003}\n"
+                     f"coulomb_friction_Nm = {0.5 + i}\nviscous_friction_Nms = {0.002 + i * 0.001}\n"
+                     f"backdriven_efficiency = {0.5 + i * 0.1}\nencoder_ppr = {1024 * (i + 1)}"
+                     for i, d in enumerate(("hoist", "crowd")))
+    rig = parse_rig(text)
+    vals = fv.parameter_values(rig)
+    for name in RIG_PARAMS:
+        assert vals[name] == rig_value(rig, name), name
+    assert vals["hoist_encoder_ppr"] == 1024 and vals["crowd_encoder_ppr"] == 2048
+    assert vals["signal_4_20mA"] is (rig.signal.range == "4-20mA")
+
+
+@pytest.mark.parametrize("name", [n for n in RIG_PARAMS if n not in CHOICES and n not in ALIAS])
+def test_the_range_the_fmu_enforces_is_the_rigs_on_every_side_it_bounds(name):
+    v = BY_NAME[name]
+    lo, hi, lo_open, hi_open = rig_range(*locate(RIG, name)[:2])
+    # every value the rig accepts, the FMU accepts
+    assert v.lo < lo or (v.lo == lo and (lo_open or not v.lo_open)), (v, lo, lo_open)
+    assert v.hi > hi or (v.hi == hi and (hi_open or not v.hi_open)), (v, hi, hi_open)
+    # and where the FMU bounds a side, it is the rig's bound (not a looser one)
+    if math.isfinite(v.lo):
+        assert (v.lo, v.lo_open or name in FMU_CLOSED_AT_ZERO) == (lo, lo_open)
+    if math.isfinite(v.hi):
+        assert (v.hi, v.hi_open) == (hi, hi_open)
+
+
+def test_a_choice_is_an_integer_over_its_choices():
+    for name, choices in CHOICES.items():
+        assert (BY_NAME[name].lo, BY_NAME[name].hi) == (0, len(choices) - 1)
+    assert BY_NAME["surface_k"].hi == fv.MAX_K and BY_NAME["scan_boulder_count"].hi == fv.MAX_SCAN_BOULDERS
+
+
+def test_value_references_count_from_zero_per_type_in_table_order():
+    names = [v.name for v in TABLE]
+    assert len(set(names)) == len(names)
+    for typ in ("Real", "Integer", "Boolean"):
+        assert [v.vr for v in TABLE if v.type == typ] == list(range(sum(v.type == typ for v in TABLE)))
+    assert fv.vr3(BY_NAME["hoist_speed_rpm"]) == BY_NAME["hoist_speed_rpm"].vr
+    assert fv.vr3(BY_NAME["noise_seed"]) == fv.VR3_INT_BASE + BY_NAME["noise_seed"].vr
+    assert fv.vr3(BY_NAME["enable"]) == fv.VR3_BOOL_BASE + BY_NAME["enable"].vr
+
+
+def _parse_header(text):
+    defines = dict(re.findall(r"#define (\w+) (\S+)", text))
+    arrays = {m[1]: [x.strip().strip('"') for x in m[2].split(",")] if m[2].strip() else []
+              for m in re.finditer(r"static const .*? (\w+)\[N_\w\] = \{(.*)\};", text)}
+    return defines, arrays
+
+
+def test_the_c_header_names_every_variable_with_its_reference_start_and_range():
+    guid = "{abc}"
+    defines, arrays = _parse_header(fv.c_header(TABLE, guid))
+    assert defines["MODEL_GUID"] == '"{abc}"' and defines["MAX_K"] == str(fv.MAX_K)
+    assert defines["VR3_INT_BASE"] == f"{fv.VR3_INT_BASE}u" and defines["VR3_TIME"] == f"{fv.VR3_TIME}u"
+    assert defines["MAX_SCAN_BOULDERS"] == str(fv.MAX_SCAN_BOULDERS) and defines["VR3_BOOL_BASE"] == f"{fv.VR3_BOOL_BASE}u"
+    assert defines["ST_ENABLED"] == "(1u" and "#define ST_BOULDER (1u << 14)" in fv.c_header(TABLE, guid)
+    c = {"inf": math.inf, "HUGE_VAL": math.inf, "(-HUGE_VAL)": -math.inf}
+    for prefix, typ in (("R", "Real"), ("I", "Integer"), ("B", "Boolean")):
+        vs = [v for v in TABLE if v.type == typ]
+        assert defines[f"N_{prefix}"] == str(len(vs))
+        for v in vs:
+            i = int(defines[f"{prefix}_{v.name}"])
+            assert i == v.vr and arrays[f"{prefix}_NAME"][i] == v.name
+            start = arrays[f"{prefix}_START"][i]
+            want = 0 if v.start is None else v.start
+            assert (float(start) if prefix == "R" else int(start)) == want, v.name
+            assert float(c.get(arrays[f"{prefix}_LO"][i], arrays[f"{prefix}_LO"][i])) == v.lo, v.name
+            assert float(c.get(arrays[f"{prefix}_HI"][i], arrays[f"{prefix}_HI"][i])) == v.hi, v.name
+            assert int(arrays[f"{prefix}_OPEN"][i]) == int(v.lo_open) + 2 * int(v.hi_open), v.name
+            assert int(arrays[f"{prefix}_CAUSALITY"][i]) == ("parameter", "input", "output").index(v.causality)
+    assert fv.c_header(TABLE, guid).endswith("#endif\n")
+
+
+@pytest.mark.parametrize("version", ["2.0", "3.0"])
+def test_the_model_description_is_valid_fmi_and_says_what_the_table_says(tmp_path, version):
+    if version == "2.0":
+        xml = fv.model_description_xml(TABLE, "{guid-1}", step_s=0.02)
+    else:
+        xml = fv.model_description_xml3(TABLE, "{guid-1}", step_s=0.02, internal_step_s=0.0005)
+    path = tmp_path / "modelDescription.xml"
+    path.write_text(xml)
+    md = read_model_description(str(path), validate=True)  # the FMI schema
+    assert md.fmiVersion == version and md.modelName == fv.MODEL_IDENTIFIER
+    assert md.coSimulation.modelIdentifier == fv.MODEL_IDENTIFIER
+    assert (md.guid if version == "2.0" else md.instantiationToken) == "{guid-1}"
+    assert md.defaultExperiment.stepSize == "0.02"
+    assert md.generationTool == "shovel-hil fmu/build.py"
+    assert md.description == "Hoist and crowd drives of an electric rope shovel"
+    got = {v.name: v for v in md.modelVariables}
+    if version == "3.0":
+        assert got.pop("time").causality == "independent"
+        assert float(md.coSimulation.fixedInternalStepSize) == 0.0005
+    assert list(got) == [v.name for v in TABLE]
+    for v in TABLE:
+        g = got[v.name]
+        assert g.valueReference == (v.vr if version == "2.0" else fv.vr3(v)), v.name
+        assert g.causality == v.causality and g.description == v.description, v.name
+        assert g.variability == ("fixed" if v.causality == "parameter" else
+                                 "continuous" if v.type == "Real" else "discrete"), v.name
+        assert (g.unit if v.type == "Real" else None) == (v.unit if v.type == "Real" else None), v.name
+        if v.start is None:
+            assert g.start is None
+        elif v.type == "Boolean":
+            assert g.start == ("true" if v.start else "false")
+        else:
+            assert float(g.start) == v.start and (v.type == "Real" or g.start == str(v.start)), v.name
+    outputs = [v for v in TABLE if v.causality == "output"]
+    assert [u.variable.name for u in md.outputs] == [v.name for v in outputs]
+    assert [u.variable.name for u in md.initialUnknowns] == [v.name for v in outputs]
+    units = {u.name: u for u in md.unitDefinitions}
+    assert units["rpm"].baseUnit.rad == 1 and units["rpm"].baseUnit.s == -1
+    assert units["rpm"].baseUnit.factor == pytest.approx(2 * math.pi / 60)
+    assert units["N"].baseUnit.kg == 1 and units["N"].baseUnit.factor == 1.0
+    assert "s" in units
+    root = ET.fromstring(xml.encode())
+    assert {c.get("name") for c in root.iter("Category")} >= {"logStatusError", "logEvents"}
+
+
+def test_the_build_description_lists_the_sources():
+    root = ET.fromstring(fv.build_description_xml3(("a.c", "b.c")).encode())
+    assert root.get("fmiVersion") == "3.0"
+    assert root.find("BuildConfiguration").get("modelIdentifier") == fv.MODEL_IDENTIFIER
+    assert root.find("BuildConfiguration/SourceFileSet").get("language") == "C99"
+    assert [f.get("name") for f in root.iter("SourceFile")] == ["a.c", "b.c"]
+
+
+def test_the_digest_changes_with_any_reference_start_or_range():
+    d = fv.table_digest(TABLE)
+    assert d == fv.table_digest(fv.variable_table(RIG)) and len(d) == 64
+    t = list(TABLE)
+    i = next(i for i, v in enumerate(t) if v.name == "hoist_overload")
+    for change in ({"start": 2.0}, {"hi": 6.0}, {"lo": 1.5}, {"vr": 999}, {"unit": "N"}, {"name": "x"},
+                   {"causality": "input"}, {"type": "Integer"}):
+        other = list(t)
+        other[i] = fv.Variable(**{**t[i].__dict__, **change})
+        assert fv.table_digest(tuple(other)) != d, change
+
+
+# -- the plant set and the values handed to the FMU --------------------------------------------
+def test_the_ideal_set_overrides_exactly_the_planner_model_parameters():
+    ideal = parse_rig('[plant]\nset = "ideal"\n[fmu]\nsensor_noise_rpm = 3.0\n[signal]\ninverter_adc_bits = 10')
+    vals = fv.parameter_values(ideal, boulders_yz=[(2.5, 0.3)])
+    over = fv.ideal_overrides(ideal)
+    assert {k: vals[k] for k in over} == over
+    assert over["resistance_law"] == fv.RESISTANCE_LAWS.index("planner")
+    assert over["force_measurement"] == fv.FORCE_MEASUREMENTS.index("load_cell")
+    assert vals["sensor_noise_rpm"] == 0.0 and vals["inverter_adc_bits"] == 0 and vals["scan_boulder_count"] == 0
+    assert vals["resistance_field_enabled"] is False and vals["boulder_count"] == 0
+    for d in ("hoist", "crowd"):
+        assert vals[f"{d}_encoder_ppr"] == 0 and vals[f"{d}_coulomb_friction_Nm"] == 0.0
+        assert vals[f"{d}_viscous_friction_Nms"] == 0.0 and vals[f"{d}_backdriven_efficiency"] == 0.0
+    machine = fv.parameter_values(parse_rig('[plant]\nset = "machine"\n[fmu]\nsensor_noise_rpm = 3.0'))
+    assert machine["sensor_noise_rpm"] == 3.0
+    # everything else is the rig's in both sets
+    assert all(vals[k] == machine[k] for k in vals if k not in over and k in RIG_PARAMS
+               and k not in ("inverter_adc_bits", "sensor_noise_rpm"))
+    assert set(over) <= set(BY_NAME)
+
+
+def test_start_pose_and_scan_boulders_reach_their_parameters():
+    vals = fv.parameter_values(RIG, start_yz_m=(2.25, -0.5), boulders_yz=[(float(i), -float(i)) for i in range(1, 11)])
+    assert (vals["start_teeth_y_m"], vals["start_teeth_z_m"]) == (2.25, -0.5)
+    assert vals["scan_boulder_count"] == fv.MAX_SCAN_BOULDERS
+    for i in range(fv.MAX_SCAN_BOULDERS):
+        assert (vals[f"scan_boulder_{i}_y_m"], vals[f"scan_boulder_{i}_z_m"]) == (i + 1.0, -(i + 1.0))
+    few = fv.parameter_values(RIG, boulders_yz=[(3.0, 0.2)])
+    assert few["scan_boulder_count"] == 1 and few["scan_boulder_0_y_m"] == 3.0
+    assert few["scan_boulder_1_y_m"] == 0.0 and few["scan_boulder_7_z_m"] == 0.0
+    assert set(vals) == {v.name for v in TABLE if v.causality == "parameter"}
+
+
+def test_a_surface_reaches_the_fmu_coefficient_by_coefficient():
+    beta = np.arange(1.0, 10.0).reshape(3, 3)
+    vals = fv.surface_values(Surface(beta, 1.5, 2.0, 2.5, 3.0))
+    assert vals["surface_k"] == 3
+    assert (vals["surface_x_c_m"], vals["surface_x_s_m"], vals["surface_y_c_m"], vals["surface_y_s_m"]) == (
+        1.5, 2.0, 2.5, 3.0)
+    assert vals["surface_beta_12"] == 6.0 and vals["surface_beta_21"] == 8.0 and vals["surface_beta_33"] == 0.0
+    none = fv.surface_values(None)
+    assert none["surface_k"] == 0 and none["surface_x_s_m"] == 1.0 and none["surface_y_s_m"] == 1.0
+    assert none["surface_x_c_m"] == 0.0 and none["surface_beta_00"] == 0.0
+    with pytest.raises(PlantError, match="up to k = 10"):
+        fv.surface_values(Surface(np.zeros((11, 11)), 0.0, 1.0, 0.0, 1.0))
+    with pytest.raises(PlantError, match=r"shape \(2, 3\)"):
+        fv.surface_values(Surface(np.zeros((2, 3)), 0.0, 1.0, 0.0, 1.0))
+    assert fv.surface_values(Surface(np.ones((10, 10)), 0.0, 1.0, 0.0, 1.0))["surface_beta_99"] == 1.0
+
+
+def test_c_doubles():
+    assert fv._c_double(math.inf) == "HUGE_VAL" and fv._c_double(-math.inf) == "(-HUGE_VAL)"
+    assert fv._c_double(0.1) == "0.1" and fv._c_double(3) == "3.0"
+
+
+# -- fmu/params.py ----------------------------------------------------------------------------
+@pytest.mark.parametrize(("bad", "message"), [
+    ({"load_start_frac": 0.5, "load_end_frac": 0.5}, "load_start_frac must be below load_end_frac"),
+    ({"spill_elevation_deg": 10.0, "heaped_elevation_deg": 10.0}, "spill_elevation_deg must be below heaped"),
+    ({"boulder_y_m": (3.0, 2.9)}, "boulder_y_m: lower end above the upper end"),
+])
+def test_plant_ranges_in_the_wrong_order_are_refused(bad, message):
+    with pytest.raises(ValueError, match=message):
+        PlantParams(**bad)
+    PlantParams(boulder_y_m=(3.0, 3.0), load_start_frac=0.4, load_end_frac=0.41, spill_elevation_deg=9.9,
+                heaped_elevation_deg=10.0)
+
+
+def test_the_ideal_set_lays_its_limits_over_the_comparison_and_the_machine_set_keeps_it():
+    base = RIG.comparison
+    machine = PlantParams(set="machine", ideal_limits={"speed_rmse_pct_max": 0.5})
+    assert machine.comparison(base) is base
+    ideal = PlantParams(set="ideal", ideal_limits={"speed_rmse_pct_max": 0.5, "energy_error_pct_max": 2.0})
+    got = ideal.comparison(base)
+    assert isinstance(got, Comparison)
+    assert got.speed_rmse_pct_max == 0.5 and got.energy_error_pct_max == 2.0
+    assert got.model_dump() == {**base.model_dump(), "speed_rmse_pct_max": 0.5, "energy_error_pct_max": 2.0}
