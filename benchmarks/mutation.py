@@ -45,6 +45,7 @@ SCOPES["full"].update({
     "logs/limits.py": ["tests/test_compare_verdict.py"],
     "planner/constraints.py": ["tests/test_constraints_table.py"],
     "hil/supervision.py": ["tests/test_supervision_checks.py"],
+    "hil/stops.py": ["tests/test_safe_stop.py"],
     "fmu/params.py": ["tests/test_plant_sets.py"],
     "fmu/variables.py": ["tests/test_fmu_by_name.py"],
 })

@@ -25,7 +25,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hil.supervision import DEVIATION, LATE, Stop, Supervision, Supervisor
+from hil.stops import (  # noqa: F401  (the outcomes and exit codes are hil.runner's names too)
+    ERROR,
+    EXIT_CODES,
+    FAULT,
+    FINISHED,
+    INTERRUPTED,
+    LINK_LOST,
+    LOST_AFTER_CYCLES,
+    LinkLoss,
+    end_level,
+    plc_fault,
+    safe_stop,
+)
+from hil.supervision import DEVIATION, LATE, Stop, Supervision, Supervisor  # noqa: F401
 from planner.errors import UserError
 from planner.profile import SetpointProfile
 from plc_interface.link import (
@@ -43,17 +56,7 @@ from plc_interface.link import (
 
 log = logging.getLogger(__name__)
 
-FINISHED = "finished"
-INTERRUPTED = "interrupted"
-LINK_LOST = "link_lost"
-FAULT = "fault"
-ERROR = "error"
-
-# The exit code says which kind of stop it was (docs/supervision.md). 1 is a finished run whose
-# comparison failed and 2 a user error (the CLI's), so no stop of a run uses them.
-EXIT_CODES = {FINISHED: 0, LINK_LOST: 3, FAULT: 4, LATE: 5, DEVIATION: 6, ERROR: 7, INTERRUPTED: 130}
-
-LOST_AFTER_CYCLES = 3  # consecutive failed cycles that are a lost link
+# The outcomes, their exit codes and the safe stop: hil/stops.py.
 SPIN_NS = 200_000  # the last 0.2 ms before a cycle start is spun, not slept
 
 
@@ -226,12 +229,8 @@ class Runner:
     def _cycle_io(self, sp: Setpoints) -> tuple[int, Feedback]:
         return self.link.cycle(sp)
 
-    def _safe_stop(self, t_s: float, why: str) -> None:
-        try:
-            self.link.stop()
-            self._event("stop", f"safe stop ({why}): setpoints zero, drives disabled", t_s=t_s)
-        except LinkError as exc:
-            self._event("stop", f"safe stop ({why}) could not reach the device: {exc}", "error", t_s)
+    def _safe_stop(self, t_s: float, why: str, refused: bool = False) -> None:
+        safe_stop(self.link, self._event, t_s, why, refused=refused)
 
     def _check_no_other_writer(self) -> None:
         """Before the first write: a heartbeat register that changes is another bench's."""
@@ -321,7 +320,7 @@ class Runner:
         done = 0
         outcome, message = FINISHED, "profile finished"
         echo = True  # the outcome goes to the log too, unless the CLI prints it anyway
-        missed = 0
+        loss = LinkLoss(self.lost_after)
         worst = 0.0  # largest lateness so far, for the progress line
         wrote: tuple[Setpoints, int] | None = None  # last cycle's write, if it went through
         faults = self.faults
@@ -360,14 +359,13 @@ class Runner:
                     fb = self.link.read()
                     wrote = (sp, hb)
                 except LinkError as exc:
-                    missed += 1
                     self._event("missed_cycle", f"cycle {k}: {exc}", "warning", t_s)
-                    if missed >= self.lost_after:
-                        outcome = LINK_LOST
-                        message = f"link lost: {missed} consecutive cycles failed, last: {exc}"
+                    lost = loss.failed(exc)
+                    if lost is not None:
+                        outcome, message = lost.outcome, lost.message
                         break
                     continue
-                missed = 0
+                loss.ok()
                 if faults is not None:
                     fb = faults.feedback(t_s, fb)
                 end = self.clock_ns()
@@ -377,10 +375,9 @@ class Runner:
                 lateness[k], work[k] = late, w
                 done = k + 1
                 self._record(log_ns, k, t_s, sp, hb, fb, late, w, over)
-                if fb.status_word & (STATUS_FAULT | STATUS_WATCHDOG):
-                    outcome = FAULT
-                    message = (f"the PLC reported a fault at t = {t_s:.2f} s: status word "
-                               f"0x{fb.status_word:04x}, fault code {fb.fault_code}")
+                fault = plc_fault(t_s, fb)
+                if fault is not None:
+                    outcome, message = fault.outcome, fault.message
                     break
                 stop, alarms = self.supervisor.feedback(
                     k, t_s, start, fb, hb, (float(self.hoist_rpm[k]), float(self.crowd_rpm[k])),
@@ -415,8 +412,7 @@ class Runner:
                 self.progress.update(done * self.cycle_s, worst * 1e3, overruns, force=True)
                 self.progress.close()
             t_end = done * self.cycle_s
-            if not refused:  # a refused run never wrote: it must not stop the other bench's run
-                self._safe_stop(t_end, outcome)
-            level = "info" if outcome == FINISHED else "error"
-            self._event(outcome, message, level, t_end, echo)
+            # a refused run never wrote: it must not stop the other bench's run
+            self._safe_stop(t_end, outcome, refused)
+            self._event(outcome, message, end_level(outcome), t_end, echo)
         return RunResult(outcome, message, done, overruns, lateness[:done], work[:done])

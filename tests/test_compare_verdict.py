@@ -284,8 +284,8 @@ def test_objective_of_the_actual_run_by_eq_17():
 
 
 def test_summary_of_runs_against_the_first(imperfect, tmp_path):
-    rig = ("[objective]\nweights = [0.5, 0.3, 0.2]\nJ1_s = [5.0, 15.0]\nJ2 = [0.0, 0.5]\nJ3_kWh_m3 = [0.0, 0.1]\n"
-           "[limits]\nV_n_m3 = 0.16\n").encode()
+    rig = (b"[objective]\nweights = [0.5, 0.3, 0.2]\nJ1_s = [5.0, 15.0]\nJ2 = [0.0, 0.5]\nJ3_kWh_m3 = [0.0, 0.1]\n"
+           b"[limits]\nV_n_m3 = 0.16\n")
     other = rec({"t_s": T, "hoist_speed_rpm": T}, {"t_s": T, "hoist_speed_rpm": T + 3.0,
                                                    "extra.volume_m3": np.full_like(T, 0.15),
                                                    "extra.hoist_energy_J": np.full_like(T, 500.0),

@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import pytest
 
+from hil.rig import load_rig
 from hil.runner import EXIT_CODES
 from hil.supervision import DEVIATION, LATE, Alarm, Stop, Supervision, Supervisor
 from plc_interface.link import STATUS_READY, STATUS_RUNNING, STATUS_STOPPED, Feedback, Setpoints
 from plc_interface.regmap import RegisterCodec
-from hil.rig import load_rig
 
 RUNNING = int(STATUS_READY | STATUS_RUNNING)
 CYCLE = 0.01
