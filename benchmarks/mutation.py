@@ -46,8 +46,8 @@ SCOPES["full"].update({
     "planner/constraints.py": ["tests/test_constraints_table.py"],
     "hil/supervision.py": ["tests/test_supervision_checks.py"],
     "hil/stops.py": ["tests/test_safe_stop.py"],
-    "fmu/params.py": ["tests/test_plant_sets.py"],
-    "fmu/variables.py": ["tests/test_fmu_by_name.py"],
+    "fmu/params.py": ["tests/test_fmu_parameters.py"],
+    "fmu/variables.py": ["tests/test_fmu_parameters.py"],
 })
 
 
@@ -221,11 +221,13 @@ def main(argv=None) -> int:
                     help="mutate only this module of the scope (repeatable); the report is then printed, "
                          "not written, unless --out is given")
     ap.add_argument("--out", default=None, help=f"report file (default: {REPORT} for the whole full scope, none for fast)")
+    ap.add_argument("--workdir", default=None, metavar="DIR",
+                    help="scratch copy to run in (default: build/mutation-SCOPE); two runs at once need two")
     args = ap.parse_args(argv)
     if shutil.which("mutmut") is None:
         print("mutmut is not installed: pip install -e '.[test]'", file=sys.stderr)
         return 2
-    res = run(args.scope, only=args.module)
+    res = run(args.scope, Path(args.workdir) if args.workdir else None, only=args.module)
     text = report([res])
     out = Path(args.out) if args.out else (REPORT if args.scope == "full" and not args.module else None)
     if out is not None:
