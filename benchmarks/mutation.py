@@ -97,6 +97,15 @@ EQUIVALENT = [
          r"alpha = min\(1\.0, self\.cycle_s / window\)", r"alpha = min\(2\.0, self\.cycle_s / window\)",
          "hil.supervision.Supervisor._tracking: window = max(tracking_alarm_s, cycle_s) >= cycle_s, so "
          "cycle_s / window <= 1 and a cap of 2 equals the cap of 1."),
+    Rule("xml-encoding-case",
+         r'<\?xml version="1\.0" encoding="UTF-8"\?>', r'<\?xml version="1\.0" encoding="utf-8"\?>',
+         "fmu.variables: XML encoding names are case-insensitive (XML 1.0, section 4.3.3), so 'utf-8' and "
+         "'UTF-8' declare the same encoding to every parser."),
+    Rule("fmu-int-param-unit",
+         r'add\(name, "Integer", "parameter", unit, int\(get\(rig\)\), desc, bounds\)',
+         r'add\(name, "Integer", "parameter", None, int\(get\(rig\)\), desc, bounds\)',
+         "fmu.variables.variable_table: every row of RIG_INT_PARAMS has unit None (an FMI Integer carries "
+         "no unit), so passing None instead of the row's unit builds the same table."),
 ]
 
 

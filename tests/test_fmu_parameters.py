@@ -23,8 +23,6 @@ from logs.limits import Comparison
 from planner.surface import Surface
 
 RIG = load_rig()
-TABLE = fv.variable_table(RIG)
-BY_NAME = fv.by_name(TABLE)
 SECTIONS = ("structure", "material", "plant", "signal", "fmu", "limits", "dig")
 # FMU names that are not the rig key's own name: (section, key, index into a pair or None)
 ALIAS = {"start_teeth_y_m": ("dig", "start_y_m", None), "start_teeth_z_m": ("dig", "start_z_m", None),
@@ -35,6 +33,15 @@ CHOICES = {"resistance_law": fv.RESISTANCE_LAWS, "force_measurement": fv.FORCE_M
 # The FMU accepts 0 here ("no load growth", for studies), the rig file asks for a positive density.
 FMU_CLOSED_AT_ZERO = {"density_kg_m3"}
 RIG_PARAMS = [r[0] for r in fv.RIG_REAL_PARAMS + fv.RIG_INT_PARAMS]
+
+
+def table():
+    """The variable table, built in the test (not at import) so that what is tested is today's."""
+    return fv.variable_table(RIG)
+
+
+def by_name():
+    return fv.by_name(table())
 
 
 def locate(rig, name):
@@ -75,14 +82,16 @@ def rig_range(model, key):
 
 @pytest.mark.parametrize("name", RIG_PARAMS)
 def test_each_parameter_starts_at_the_rig_key_of_its_name(name):
-    assert BY_NAME[name].causality == "parameter"
-    assert BY_NAME[name].start == rig_value(RIG, name)
+    v = by_name()[name]
+    assert v.causality == "parameter" and v.type == ("Real" if name in [r[0] for r in fv.RIG_REAL_PARAMS] else "Integer")
+    assert v.start == rig_value(RIG, name) and v.description
+    assert v.unit is None if v.type == "Integer" else v.unit in fv.UNITS
     assert fv.parameter_values(RIG)[name] == rig_value(RIG, name)
 
 
 def test_a_rig_with_every_drive_value_distinct_reaches_the_fmu_by_name():
     # distinct values per drive, so a hoist key read for the crowd (or one key for another) shows
-    text = "\n".join(f"[drives.{d}]\ncurrent_lag_s = {0.002 + i * 0.001}\nanalog_filter_s = {0.01 + i * 0.003}\n"
+    text = '[material]\nresistance_field_enabled = true\n[signal]\nrange = "4-20mA"\n' + "\n".join(f"[drives.{d}]\ncurrent_lag_s = {0.002 + i * 0.001}\nanalog_filter_s = {0.01 + i * 0.003}\n"
                      f"coulomb_friction_Nm = {0.5 + i}\nviscous_friction_Nms = {0.002 + i * 0.001}\n"
                      f"backdriven_efficiency = {0.5 + i * 0.1}\nencoder_ppr = {1024 * (i + 1)}"
                      for i, d in enumerate(("hoist", "crowd")))
@@ -91,12 +100,13 @@ def test_a_rig_with_every_drive_value_distinct_reaches_the_fmu_by_name():
     for name in RIG_PARAMS:
         assert vals[name] == rig_value(rig, name), name
     assert vals["hoist_encoder_ppr"] == 1024 and vals["crowd_encoder_ppr"] == 2048
-    assert vals["signal_4_20mA"] is (rig.signal.range == "4-20mA")
+    assert vals["signal_4_20mA"] is True and vals["resistance_field_enabled"] is True
+    assert fv.by_name(fv.variable_table(rig))["signal_4_20mA"].start is True
 
 
 @pytest.mark.parametrize("name", [n for n in RIG_PARAMS if n not in CHOICES and n not in ALIAS])
 def test_the_range_the_fmu_enforces_is_the_rigs_on_every_side_it_bounds(name):
-    v = BY_NAME[name]
+    v = by_name()[name]
     lo, hi, lo_open, hi_open = rig_range(*locate(RIG, name)[:2])
     # every value the rig accepts, the FMU accepts
     assert v.lo < lo or (v.lo == lo and (lo_open or not v.lo_open)), (v, lo, lo_open)
@@ -108,13 +118,25 @@ def test_the_range_the_fmu_enforces_is_the_rigs_on_every_side_it_bounds(name):
         assert (v.hi, v.hi_open) == (hi, hi_open)
 
 
-def test_a_choice_is_an_integer_over_its_choices():
+def test_a_choice_is_an_integer_over_its_choices_and_the_scan_parameters_are_bounded():
+    b = by_name()
     for name, choices in CHOICES.items():
-        assert (BY_NAME[name].lo, BY_NAME[name].hi) == (0, len(choices) - 1)
-    assert BY_NAME["surface_k"].hi == fv.MAX_K and BY_NAME["scan_boulder_count"].hi == fv.MAX_SCAN_BOULDERS
+        assert (b[name].lo, b[name].hi) == (0, len(choices) - 1)
+    assert (b["surface_k"].lo, b["surface_k"].hi) == (0, fv.MAX_K)
+    assert (b["scan_boulder_count"].lo, b["scan_boulder_count"].hi) == (0, fv.MAX_SCAN_BOULDERS)
+    for scale in ("surface_x_s_m", "surface_y_s_m"):  # a zero scale would divide by zero in the model
+        assert (b[scale].lo, b[scale].lo_open, b[scale].start) == (0.0, True, 1.0)
+    assert b["surface_beta_37"].start == 0.0 and b["surface_beta_37"].unit == "m"
+    assert b["scan_boulder_7_z_m"].causality == "parameter" and b["scan_boulder_7_z_m"].unit == "m"
+    assert b["enable"].causality == "input" and b["enable"].start is True and b["enable"].type == "Boolean"
+    assert b["hoist_setpoint_mA"].unit == "mA" and b["status_word"].type == "Integer"
+    assert all(v.description for v in b.values())
+    assert fv.variable_table() == fv.variable_table(load_rig())  # the embedded rig by default
 
 
 def test_value_references_count_from_zero_per_type_in_table_order():
+    TABLE = table()
+    BY_NAME = fv.by_name(TABLE)
     names = [v.name for v in TABLE]
     assert len(set(names)) == len(names)
     for typ in ("Real", "Integer", "Boolean"):
@@ -133,7 +155,14 @@ def _parse_header(text):
 
 def test_the_c_header_names_every_variable_with_its_reference_start_and_range():
     guid = "{abc}"
-    defines, arrays = _parse_header(fv.c_header(TABLE, guid))
+    TABLE = table()
+    text = fv.c_header(TABLE, guid)
+    lines = text.splitlines()
+    assert lines[0].startswith("/* Generated by fmu/variables.py") and lines[0].endswith("Do not edit. */")
+    assert lines[1:4] == ["#ifndef SHOVEL_VARIABLES_H", "#define SHOVEL_VARIABLES_H", "#include <math.h>"]
+    for prefix, ctype in (("R", "double"), ("I", "int"), ("B", "int")):
+        assert f"static const {ctype} {prefix}_START[N_{prefix}] = " in text
+    defines, arrays = _parse_header(text)
     assert defines["MODEL_GUID"] == '"{abc}"' and defines["MAX_K"] == str(fv.MAX_K)
     assert defines["VR3_INT_BASE"] == f"{fv.VR3_INT_BASE}u" and defines["VR3_TIME"] == f"{fv.VR3_TIME}u"
     assert defines["MAX_SCAN_BOULDERS"] == str(fv.MAX_SCAN_BOULDERS) and defines["VR3_BOOL_BASE"] == f"{fv.VR3_BOOL_BASE}u"
@@ -152,11 +181,16 @@ def test_the_c_header_names_every_variable_with_its_reference_start_and_range():
             assert float(c.get(arrays[f"{prefix}_HI"][i], arrays[f"{prefix}_HI"][i])) == v.hi, v.name
             assert int(arrays[f"{prefix}_OPEN"][i]) == int(v.lo_open) + 2 * int(v.hi_open), v.name
             assert int(arrays[f"{prefix}_CAUSALITY"][i]) == ("parameter", "input", "output").index(v.causality)
-    assert fv.c_header(TABLE, guid).endswith("#endif\n")
+    assert text.endswith("#endif\n")
+    # the open-bounds flags: bit 0 the lower, bit 1 the upper end
+    one = (fv.Variable("x", "Real", "parameter", 0, "m", 1.0, "d", 0.0, 2.0, False, True),
+           fv.Variable("y", "Real", "parameter", 1, "m", 1.0, "d", 0.0, 2.0, True, False))
+    assert "static const unsigned char R_OPEN[N_R] = {2, 1};" in fv.c_header(one, guid)
 
 
 @pytest.mark.parametrize("version", ["2.0", "3.0"])
 def test_the_model_description_is_valid_fmi_and_says_what_the_table_says(tmp_path, version):
+    TABLE = table()
     if version == "2.0":
         xml = fv.model_description_xml(TABLE, "{guid-1}", step_s=0.02)
     else:
@@ -198,10 +232,37 @@ def test_the_model_description_is_valid_fmi_and_says_what_the_table_says(tmp_pat
     assert "s" in units
     root = ET.fromstring(xml.encode())
     assert {c.get("name") for c in root.iter("Category")} >= {"logStatusError", "logEvents"}
+    assert xml.startswith('<?xml version="1.0" encoding="UTF-8"?>')
+    assert '<Unit name="N"><BaseUnit kg="1" m="1" s="-2"/></Unit>' in xml  # factor 1 is not written
+    cs = root.find("CoSimulation")
+    for flag in ("canHandleVariableCommunicationStepSize",):
+        assert cs.get(flag) == "true"
+    for flag in ("canSerializeFMUState" if version == "3.0" else "canSerializeFMUstate",
+                 "canBeInstantiatedOnlyOncePerProcess",
+                 "providesDirectionalDerivatives" if version == "3.0" else "providesDirectionalDerivative"):
+        assert cs.get(flag) == "false", flag
+
+
+@pytest.mark.parametrize("version", ["2.0", "3.0"])
+def test_only_reals_carry_units_and_the_defaults_are_a_10_ms_step(tmp_path, version):
+    t = (fv.Variable("speed", "Real", "output", 0, "rpm", None, "a speed"),
+         fv.Variable("ratio", "Real", "parameter", 1, None, 2.0, "no unit"),
+         fv.Variable("count", "Integer", "output", 0, "rpm", None, "an integer with a unit in the table"))
+    xml = fv.model_description_xml(t, "{g}") if version == "2.0" else fv.model_description_xml3(t, "{g}")
+    path = tmp_path / "modelDescription.xml"
+    path.write_text(xml)
+    md = read_model_description(str(path), validate=True)
+    units = {v.name: v.unit for v in md.modelVariables}
+    assert units["speed"] == "rpm" and units["ratio"] is None and units["count"] is None
+    assert md.defaultExperiment.stepSize == "0.01"
+    if version == "3.0":
+        assert float(md.coSimulation.fixedInternalStepSize) == 0.001
 
 
 def test_the_build_description_lists_the_sources():
-    root = ET.fromstring(fv.build_description_xml3(("a.c", "b.c")).encode())
+    text = fv.build_description_xml3(("a.c", "b.c"))
+    assert '<SourceFile name="a.c"/>\n      <SourceFile name="b.c"/>\n' in text
+    root = ET.fromstring(text.encode())
     assert root.get("fmiVersion") == "3.0"
     assert root.find("BuildConfiguration").get("modelIdentifier") == fv.MODEL_IDENTIFIER
     assert root.find("BuildConfiguration/SourceFileSet").get("language") == "C99"
@@ -209,6 +270,7 @@ def test_the_build_description_lists_the_sources():
 
 
 def test_the_digest_changes_with_any_reference_start_or_range():
+    TABLE = table()
     d = fv.table_digest(TABLE)
     assert d == fv.table_digest(fv.variable_table(RIG)) and len(d) == 64
     t = list(TABLE)
@@ -224,8 +286,14 @@ def test_the_digest_changes_with_any_reference_start_or_range():
 def test_the_ideal_set_overrides_exactly_the_planner_model_parameters():
     ideal = parse_rig('[plant]\nset = "ideal"\n[fmu]\nsensor_noise_rpm = 3.0\n[signal]\ninverter_adc_bits = 10')
     vals = fv.parameter_values(ideal, boulders_yz=[(2.5, 0.3)])
-    over = fv.ideal_overrides(ideal)
+    over = fv.ideal_overrides()
     assert {k: vals[k] for k in over} == over
+    # the planner's model: all material enters, nothing spills, the load spread over the dipper,
+    # exact signals and readings
+    assert {k: over[k] for k in ("fill_efficiency", "fill_hindrance_exponent", "spill_time_s", "load_start_frac",
+                                 "load_end_frac", "sensor_noise_N", "analog_output_delay_s")} == {
+        "fill_efficiency": 1.0, "fill_hindrance_exponent": 0.0, "spill_time_s": 0.0, "load_start_frac": 0.0,
+        "load_end_frac": 1.0, "sensor_noise_N": 0.0, "analog_output_delay_s": 0.0}
     assert over["resistance_law"] == fv.RESISTANCE_LAWS.index("planner")
     assert over["force_measurement"] == fv.FORCE_MEASUREMENTS.index("load_cell")
     assert vals["sensor_noise_rpm"] == 0.0 and vals["inverter_adc_bits"] == 0 and vals["scan_boulder_count"] == 0
@@ -238,7 +306,7 @@ def test_the_ideal_set_overrides_exactly_the_planner_model_parameters():
     # everything else is the rig's in both sets
     assert all(vals[k] == machine[k] for k in vals if k not in over and k in RIG_PARAMS
                and k not in ("inverter_adc_bits", "sensor_noise_rpm"))
-    assert set(over) <= set(BY_NAME)
+    assert set(over) <= set(by_name())
 
 
 def test_start_pose_and_scan_boulders_reach_their_parameters():
@@ -250,7 +318,10 @@ def test_start_pose_and_scan_boulders_reach_their_parameters():
     few = fv.parameter_values(RIG, boulders_yz=[(3.0, 0.2)])
     assert few["scan_boulder_count"] == 1 and few["scan_boulder_0_y_m"] == 3.0
     assert few["scan_boulder_1_y_m"] == 0.0 and few["scan_boulder_7_z_m"] == 0.0
-    assert set(vals) == {v.name for v in TABLE if v.causality == "parameter"}
+    assert set(vals) == {v.name for v in table() if v.causality == "parameter"}
+    assert vals["surface_k"] == 0
+    pile = fv.parameter_values(RIG, surface=Surface(np.ones((2, 2)), 0.5, 2.0, 1.5, 3.0))
+    assert pile["surface_k"] == 2 and pile["surface_beta_11"] == 1.0 and pile["surface_y_c_m"] == 1.5
 
 
 def test_a_surface_reaches_the_fmu_coefficient_by_coefficient():
@@ -262,7 +333,7 @@ def test_a_surface_reaches_the_fmu_coefficient_by_coefficient():
     assert vals["surface_beta_12"] == 6.0 and vals["surface_beta_21"] == 8.0 and vals["surface_beta_33"] == 0.0
     none = fv.surface_values(None)
     assert none["surface_k"] == 0 and none["surface_x_s_m"] == 1.0 and none["surface_y_s_m"] == 1.0
-    assert none["surface_x_c_m"] == 0.0 and none["surface_beta_00"] == 0.0
+    assert none["surface_x_c_m"] == 0.0 and none["surface_y_c_m"] == 0.0 and none["surface_beta_00"] == 0.0
     with pytest.raises(PlantError, match="up to k = 10"):
         fv.surface_values(Surface(np.zeros((11, 11)), 0.0, 1.0, 0.0, 1.0))
     with pytest.raises(PlantError, match=r"shape \(2, 3\)"):
