@@ -303,3 +303,13 @@ def test_summary_of_runs_against_the_first(imperfect, tmp_path):
         "limits": {"V_n_m3": 0.16}}))
     assert b.plant_set == "ideal" and a.plant_set == "" and not b.truncated
     assert summarise_runs([]) == []
+
+
+def test_the_comparison_limits_refuse_what_no_run_could_meet_or_fail():
+    base = WIDE.model_dump()
+    for key, bad in (("speed_rmse_pct_max", 0.0), ("speed_lag_s_max", -0.1), ("overruns_pct_max", 100.5),
+                     ("overruns_pct_max", -1.0), ("error_events_max", -1), ("energy_error_pct_max", 0.0)):
+        with pytest.raises(ValueError, match=key):
+            Comparison(**{**base, key: bad})
+    assert Comparison(**{**base, "overruns_pct_max": 0.0, "error_events_max": 0}).error_events_max == 0
+    assert Comparison(**{**base, "overruns_pct_max": 100.0}).overruns_pct_max == 100.0
