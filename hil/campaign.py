@@ -1,4 +1,4 @@
-"""Campaigns: piles × planners × plant parameters × seeds as one command, on Dask.
+"""Campaigns: piles × planners × plant parameters × seeds × rig fragments × faults as one command, on Dask.
 
     hil campaign CAMPAIGN.toml --out DIR [--scheduler tcp://host:8786] [--workers N]
 
@@ -10,6 +10,9 @@ A campaign file names the axes; the cases are their product (plus any explicit `
     methods = ["ptp", "tvp", "ls"]
     seeds = [1, 2, 3]                             # material and noise seeds of the plant
     link = "fmu:"
+
+    rigs = ["base", "rigs/*.toml"]                # rig fragments over the campaign's rig: one more axis
+    faults = ["none", "builtin"]                  # fault suites: each fault of each suite is one case value
 
     [[vary]]                                      # a rig key over a list of values
     key = "material.K1_Pa"
@@ -62,6 +65,10 @@ log = logging.getLogger(__name__)
 
 METHODS = ("ptp", "tvp", "ls")
 SAMPLE = "sample"  # the bundled sample pile, as a cloud entry
+BASE_RIG = "base"  # the campaign's own rig, as a `rigs` entry
+NO_FAULT = "none"  # a run without faults, as a `faults` entry
+BUILTIN_SUITE = "builtin"  # the built-in fault suite (hil/fault_suite.toml), as a `faults` entry
+EMULATED = "emulated-plc"  # the link: an emulated PLC per case with the FMU behind it (hil.faults.EMULATED)
 # Rig keys a case's seed goes to (those the rig has): the material field and the sensor noise.
 SEED_KEYS = ("material.resistance_field_seed", "fmu.noise_seed")
 
@@ -85,6 +92,8 @@ class CampaignBody(Section):
     seeds: tuple[int, ...] = Field(default=(1,), min_length=1)
     link: str = "fmu:"
     rig: str = ""
+    rigs: tuple[str, ...] = ()  # rig fragments (files, globs, "base"), each over `rig`: an axis
+    faults: tuple[str, ...] = ()  # fault suites (files, globs, "builtin", "none"): each fault is a value of an axis
     settle_s: float = Field(default=1.0, ge=0.0, le=60.0)
     timeout_s: float = Field(default=300.0, gt=0.0, le=86400.0)
     infeasible: Literal["fail", "skip"] = "fail"
@@ -100,6 +109,7 @@ class CaseBody(Section):
     method: Literal["ptp", "tvp", "ls"] = "ptp"
     seed: int = 1
     set: dict[str, float | int | bool | str] = {}
+    rig: str = ""  # a rig fragment over the campaign's rig
     timeout_s: float | None = Field(default=None, gt=0.0, le=86400.0)  # this case's own (default: the campaign's)
 
 
@@ -123,11 +133,16 @@ class Case:
     params: dict[str, Any]  # the varied rig keys of this case
     rig_overrides: dict[str, Any]  # params + seed keys, applied over the base rig
     timeout_s: float | None = None  # None: the campaign's
+    rig_label: str = ""  # the rig fragment's name ("" = the campaign's rig)
+    fault_label: str = ""  # "SUITE: FAULT" ("" = no fault)
+    fault: dict | None = None  # the fault's table, as its suite has it
 
     @property
     def label(self) -> str:
         extra = "".join(f" {k.rsplit('.', 1)[-1]}={v}" for k, v in self.params.items())
-        return f"{self.cloud_label} {self.method} seed {self.seed}{extra}"
+        rig = f" rig={self.rig_label}" if self.rig_label else ""
+        fault = f" fault={self.fault_label}" if self.fault_label else ""
+        return f"{self.cloud_label} {self.method} seed {self.seed}{extra}{rig}{fault}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,6 +158,10 @@ class Campaign:
     infeasible: str
     limits: dict[str, float]
     vary_keys: list[str]
+    rigs: dict[str, Rig] = dataclasses.field(default_factory=dict)  # fragment name -> the rig it makes
+
+    def rig_of(self, case: Case) -> Rig:
+        return self.rigs[case.rig_label] if case.rig_label else self.rig
 
 
 def _set_key(data: dict, dotted: str, value, label: str) -> None:
@@ -223,6 +242,81 @@ def _generated_clouds(body: GenerateBody, out_dir: Path) -> list[Path]:
     return paths
 
 
+def _files(entries, base: Path, label: str, key: str, specials: tuple[str, ...]) -> list[tuple[str, str]]:
+    """(path or special, name) for each entry of a list of files or globs relative to `base`."""
+    out = []
+    for entry in entries:
+        if entry in specials:
+            out.append((entry, entry))
+            continue
+        pattern = entry if Path(entry).is_absolute() else str(base / entry)
+        hits = sorted(glob.glob(pattern)) if glob.has_magic(entry) else ([pattern] if Path(pattern).exists() else [])
+        if not hits:
+            raise CampaignError(f"{label}: campaign.{key}: {entry!r} matches no file (relative to {base})")
+        out += [(str(Path(h).resolve()), Path(h).stem) for h in hits]
+    return out
+
+
+def _fragment_rig(base_rig: Rig, path: str, where: str) -> Rig:
+    """`base_rig` with the rig fragment at `path` over it (keys it does not set stay the base's)."""
+    from hil.rig import _merge, read_toml
+
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CampaignError(f"{where}: cannot read the rig fragment: {exc}") from None
+    try:
+        data = _merge(base_rig.toml_dict(), read_toml(text, path), "", path)
+        return parse_rig(dump_toml(data), path, merge_default=False)
+    except RigError as exc:
+        raise CampaignError(f"{where}: {exc}") from None
+
+
+# Which links can carry which fault kinds (bus faults need the Modbus proxy in front of a PLC,
+# a PLC stop another Modbus client, plant faults the plant in the case's process; signal faults
+# and a lost heartbeat are the runner's and go anywhere).
+def _fault_fits_link(kind: str, link: str) -> str:
+    from hil.faults import BUS_KINDS, PLANT_KINDS
+
+    if kind in BUS_KINDS and not (link == EMULATED or link.startswith("modbus-tcp://")):
+        return f"a bus fault needs a Modbus TCP PLC (link = \"{EMULATED}\" or modbus-tcp://...)"
+    if kind == "plc_stop" and not (link == EMULATED or link.startswith("modbus-tcp://")):
+        return f"plc_stop needs a Modbus TCP PLC: another client writes its control word (link = \"{EMULATED}\")"
+    if kind in PLANT_KINDS and not (link == EMULATED or link.startswith("fmu")):
+        return f"a plant fault needs the plant in the case's process (link = \"{EMULATED}\" or fmu:)"
+    return ""
+
+
+def _suite_faults(entries, base: Path, label: str, link: str) -> list[tuple[str, dict | None]]:
+    """(label, fault table) for each fault of each suite; ("", None) for "none"."""
+    from hil.faults import FaultError, builtin_suite_path, parse_faults
+    from hil.rig import read_toml
+
+    out: list[tuple[str, dict | None]] = []
+    for path, name in _files(entries, base, label, "faults", (NO_FAULT, BUILTIN_SUITE)):
+        if path == NO_FAULT:
+            out.append(("", None))
+            continue
+        p = builtin_suite_path() if path == BUILTIN_SUITE else Path(path)
+        try:
+            items = read_toml(p.read_text(encoding="utf-8"), str(p), CampaignError).get("faults", [])
+        except (OSError, UnicodeDecodeError) as exc:
+            raise CampaignError(f"{label}: campaign.faults: {p}: {exc}") from None
+        try:
+            faults = parse_faults(items, str(p))
+        except FaultError as exc:
+            raise CampaignError(f"{label}: campaign.faults: {exc}") from None
+        if not faults:
+            raise CampaignError(f"{label}: campaign.faults: {p}: no [[faults]] in it")
+        for i, (fault, item) in enumerate(zip(faults, items, strict=True), start=1):
+            why = _fault_fits_link(fault.kind, link)
+            if why:
+                raise CampaignError(f"{label}: campaign.faults: {p}: faults[{i}] ({fault.label}): {why}; "
+                                    f"the campaign's link is {link}")
+            out.append((f"{name}: {fault.label}", dict(item)))
+    return out
+
+
 def load_campaign(path: str | Path, out_dir: str | Path | None = None) -> Campaign:
     """Read a campaign file and expand it into its cases (nothing runs yet)."""
     p = Path(path)
@@ -256,16 +350,7 @@ def load_campaign(path: str | Path, out_dir: str | Path | None = None) -> Campai
     except ValidationError as exc:
         raise CampaignError(_format_errors(f"{label}: limits", exc)) from None
 
-    clouds: list[tuple[str, str]] = []  # (path or "", label)
-    for entry in body.clouds:
-        if entry == SAMPLE:
-            clouds.append(("", SAMPLE))
-            continue
-        pattern = entry if Path(entry).is_absolute() else str(base / entry)
-        hits = sorted(glob.glob(pattern)) if glob.has_magic(entry) else ([pattern] if Path(pattern).exists() else [])
-        if not hits:
-            raise CampaignError(f"{label}: campaign.clouds: {entry!r} matches no file (relative to {base})")
-        clouds += [(str(Path(h).resolve()), Path(h).stem) for h in hits]
+    clouds = [("" if c == SAMPLE else c, n) for c, n in _files(body.clouds, base, label, "clouds", (SAMPLE,))]
     if body.generate is not None:
         gen_dir = Path(out_dir) if out_dir is not None else base
         clouds += [(str(q.resolve()), q.stem) for q in _generated_clouds(body.generate, gen_dir)]
@@ -279,30 +364,44 @@ def load_campaign(path: str | Path, out_dir: str | Path | None = None) -> Campai
         apply_overrides(rig, {v.key: v.values[0]}, f"{label}: vary {v.key} = {v.values[0]!r}")
         for value in v.values[1:]:
             check_override(rig, v.key, value, f"{label}: vary {v.key} = {value!r}")
+    # Rig fragments: each a rig of its own (the campaign's rig under it), checked now.
+    rigs: dict[str, Rig] = {}
+    rig_axis: list[str] = []
+    for fpath, name in _files(body.rigs, base, label, "rigs", (BASE_RIG,)):
+        if fpath == BASE_RIG:
+            rig_axis.append("")
+            continue
+        if name in rigs:
+            raise CampaignError(f"{label}: campaign.rigs: two fragments named {name!r}: give them different file names")
+        rigs[name] = _fragment_rig(rig, fpath, f"{label}: campaign.rigs: {fpath}")
+        rig_axis.append(name)
+    fault_axis = _suite_faults(body.faults, base, label, body.link)
     seed_keys = [k for k in SEED_KEYS if _has_key(rig, k)]
     stamp = _version_stamp()
-    rig_text = rig.to_toml()
-    common = {"rig": rig_text, "link": body.link, "settle_s": body.settle_s, "limits": cf.limits, "version": stamp}
+    common = {"link": body.link, "settle_s": body.settle_s, "limits": cf.limits, "version": stamp}
     sha_cache: dict[str, str] = {}
-
-    base_values = rig.toml_dict()
+    rig_texts = {"": rig.to_toml(), **{n: r.to_toml() for n, r in rigs.items()}}
+    base_values = {"": rig.toml_dict(), **{n: r.toml_dict() for n, r in rigs.items()}}
 
     def case(cloud: str, cloud_label: str, method: str, seed: int, params: dict,
-             timeout_s: float | None = None) -> Case:
+             timeout_s: float | None = None, rig_label: str = "", fault: tuple[str, dict | None] = ("", None)) -> Case:
         sha = _sha256_file(Path(cloud), sha_cache) if cloud else "sample"
         overrides = {**{k: seed for k in seed_keys}, **params}
         # The key follows the effective rig: a value equal to the base rig's changes nothing.
-        changed = {k: v for k, v in overrides.items() if _lookup(base_values, k) != v}
-        ident = {**common, "cloud": sha, "method": method, "overrides": changed}
+        changed = {k: v for k, v in overrides.items() if _lookup(base_values[rig_label], k) != v}
+        ident = {**common, "rig": rig_texts[rig_label], "cloud": sha, "method": method, "overrides": changed}
+        if fault[1] is not None:
+            ident["fault"] = fault[1]
         key = hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()[:16]
-        return Case(key, cloud, cloud_label, sha, method, seed, dict(params), overrides, timeout_s)
+        return Case(key, cloud, cloud_label, sha, method, seed, dict(params), overrides, timeout_s,
+                    rig_label, fault[0], fault[1])
 
     cases = []
     vary_keys = [v.key for v in cf.vary]
     grids = [[(v.key, x) for x in v.values] for v in cf.vary]
-    for (cloud, clabel), method, seed, combo in itertools.product(clouds, body.methods, body.seeds,
-                                                                  itertools.product(*grids)):
-        cases.append(case(cloud, clabel, method, seed, dict(combo)))
+    for (cloud, clabel), method, seed, rig_label, fault, combo in itertools.product(
+            clouds, body.methods, body.seeds, rig_axis or [""], fault_axis or [("", None)], itertools.product(*grids)):
+        cases.append(case(cloud, clabel, method, seed, dict(combo), rig_label=rig_label, fault=fault))
     for i, c in enumerate(cf.case):
         where = f"{label}: case[{i}]"
         if c.cloud == SAMPLE:
@@ -312,12 +411,21 @@ def load_campaign(path: str | Path, out_dir: str | Path | None = None) -> Campai
             if not q.exists():
                 raise CampaignError(f"{where}.cloud: {q} does not exist")
             cloud, clabel = str(q.resolve()), q.stem
-        apply_overrides(rig, dict(c.set), f"{where}.set")
+        rig_label = ""
+        if c.rig:
+            q = Path(c.rig) if Path(c.rig).is_absolute() else base / c.rig
+            if not q.exists():
+                raise CampaignError(f"{where}.rig: {q} does not exist")
+            rig_label = q.stem
+            if rig_label not in rigs:
+                rigs[rig_label] = _fragment_rig(rig, str(q), f"{where}.rig: {q}")
+                rig_texts[rig_label], base_values[rig_label] = rigs[rig_label].to_toml(), rigs[rig_label].toml_dict()
+        apply_overrides(rigs.get(rig_label, rig), dict(c.set), f"{where}.set")
         vary_keys += [k for k in c.set if k not in vary_keys]
-        cases.append(case(cloud, clabel, c.method, c.seed, dict(c.set), c.timeout_s))
+        cases.append(case(cloud, clabel, c.method, c.seed, dict(c.set), c.timeout_s, rig_label=rig_label))
     unique = list({c.key: c for c in cases}.values())
     return Campaign(body.name, label, base, rig, unique, body.link, body.settle_s, body.timeout_s, body.infeasible,
-                    dict(cf.limits), vary_keys)
+                    dict(cf.limits), vary_keys, rigs)
 
 
 def _lookup(data: dict, dotted: str):
@@ -345,9 +453,27 @@ def _scenario_text(campaign_name: str, case: dict, link: str, fmu_path: str | No
     lines = ["[scenario]", f"name = {json.dumps(campaign_name + ': ' + case['label'])}", 'rig = "rig.toml"',
              f"cloud = {json.dumps(case['cloud'])}", f"method = {json.dumps(case['method'])}",
              f"link = {json.dumps(link)}", f"realtime = {'true' if realtime else 'false'}",
-             f"settle_s = {case['settle_s']!r}", "", "[limits]"]
+             f"settle_s = {case['settle_s']!r}"]
+    fault = case.get("fault")
+    if fault is not None:
+        # As `hil faults` does: the run ends when the fault's reaction window has closed.
+        at_s = float(fault.get("at_s", 0.0))
+        lines.append(f"duration_s = {at_s + float(fault.get('within_s', 1.0)) + 0.2!r}")
+    lines += ["", "[limits]"]
     lines += [f"{k} = {float(v)!r}" for k, v in case["limits"].items()]
+    if fault is not None:
+        lines += ["", "[[faults]]"] + [f"{k} = {_toml_scalar(v)}" for k, v in fault.items()]
     return "\n".join(lines) + "\n"
+
+
+def _toml_scalar(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_scalar(x) for x in v) + "]"
+    if isinstance(v, float):
+        return repr(v)
+    return json.dumps(v)
 
 
 def execute_case(case: dict, case_dir: str, fmu_path: str | None = None) -> dict:
@@ -371,10 +497,17 @@ def execute_case(case: dict, case_dir: str, fmu_path: str | None = None) -> dict
     plan = planned.plan
     row.update(plan_feasible=True, J=plan.J, fill_planned=plan.fill_factor, t_f_s=plan.t_f_s,
                E_per_planned_kWh_m3=plan.E_per_kWh_m3)
-    shared_js = d.parent.parent / "plotly.min.js"  # one copy for the whole campaign (written by it)
-    plotly_js = os.path.relpath(shared_js, d) if shared_js.exists() else "directory"
-    result = run_session(scenario, d, planned=planned, progress=False,
-                         plant_fmu=Path(fmu_path) if fmu_path else None, plotly_js=plotly_js)
+    if scenario.faults:
+        return _fault_case(scenario, planned, d, row, t0)
+    if scenario.link == EMULATED:  # an emulated PLC of the case's own, with the FMU behind it
+        from hil.faults import run_with_faults
+
+        result = run_with_faults(scenario, [], d, planned=planned).session
+    else:
+        shared_js = d.parent.parent / "plotly.min.js"  # one copy for the whole campaign (written by it)
+        plotly_js = os.path.relpath(shared_js, d) if shared_js.exists() else "directory"
+        result = run_session(scenario, d, planned=planned, progress=False,
+                             plant_fmu=Path(fmu_path) if fmu_path else None, plotly_js=plotly_js)
     comp = result.report.get("comparison")
     if comp is not None:
         def val(name):
@@ -392,6 +525,27 @@ def execute_case(case: dict, case_dir: str, fmu_path: str | None = None) -> dict
     else:
         row["verdict"] = "PASS" if result.passed else "FAIL"
     row["report"] = str(result.report.get("html", ""))
+    row["case_wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def _fault_case(scenario, planned, d: Path, row: dict, t0: float) -> dict:
+    """A case with a fault: the run with the fault injected, as `hil run` runs a scenario with
+    [[faults]]; the verdict is the reaction's (the fault is meant to disturb the dig: a stop
+    within its window is the pass, not a failure)."""
+    from hil.faults import run_with_faults
+
+    run = run_with_faults(scenario, list(scenario.faults), d, planned=planned, report=False)
+    v = run.verdicts[0]
+    row.update(fault_expect=v.fault.expect, fault_reaction_s=v.reaction_s, fault_message=v.message)
+    if run.session is not None:
+        row["run_outcome"] = run.session.run.outcome
+    if v.passed is None:
+        row.update(verdict="ERROR", error=f"fault {v.fault.label}: {v.message}")
+    else:
+        row["verdict"] = "PASS" if v.passed else "FAIL"
+        if not v.passed:
+            row["failed_metrics"] = f"fault reaction ({v.fault.expect})"
     row["case_wall_s"] = time.perf_counter() - t0
     return row
 
@@ -563,15 +717,16 @@ class CampaignResult:
 
 
 def case_spec(campaign: Campaign, case: Case) -> dict:
-    rig = apply_overrides(campaign.rig, case.rig_overrides, f"{campaign.source}: {case.label}")
+    rig = apply_overrides(campaign.rig_of(case), case.rig_overrides, f"{campaign.source}: {case.label}")
     return {"campaign": campaign.name, "key": case.key, "label": case.label, "cloud": case.cloud,
             "method": case.method, "seed": case.seed, "params": case.params, "rig_toml": rig.to_toml(),
-            "link": campaign.link, "settle_s": campaign.settle_s, "limits": campaign.limits}
+            "link": campaign.link, "settle_s": campaign.settle_s, "limits": campaign.limits, "fault": case.fault}
 
 
 def _row_base(campaign: Campaign, case: Case, out: Path) -> dict:
     return {"campaign": campaign.name, "case": case.key, "label": case.label, "cloud": case.cloud_label,
             "cloud_path": case.cloud, "cloud_sha256": case.cloud_sha256, "method": case.method, "seed": case.seed,
+            "rig": case.rig_label or BASE_RIG, "fault": case.fault_label or NO_FAULT,
             **{f"param.{k}": case.params.get(k) for k in campaign.vary_keys},
             "case_dir": str(out / "cases" / case.key)}
 
@@ -651,7 +806,9 @@ def _run_pending(campaign: Campaign, pending: list[Case], out: Path, rows: dict,
     write_plotly_js(out / "plotly.min.js")  # the cases' interactive reports share it
     fmu = ensure_fmu()  # built here, once; each worker gets the file once
     fmu_bytes = fmu.read_bytes()
-    if not campaign.link.startswith("fmu") and (workers or 0) != 1:
+    # fmu: and the emulated PLC run in the case's own process (an emulated PLC per case on a
+    # free port); any other link is one device.
+    if not (campaign.link.startswith("fmu") or campaign.link == EMULATED) and (workers or 0) != 1:
         log.warning("campaign link %s is one device: its cases run one at a time", campaign.link)
         workers = 1
     cluster = None

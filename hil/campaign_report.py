@@ -17,12 +17,13 @@ import numpy as np
 # The fixed columns of results.parquet: name -> arrow type name.
 COLUMNS = {
     "campaign": "string", "case": "string", "label": "string", "cloud": "string", "cloud_path": "string",
-    "cloud_sha256": "string", "method": "string", "seed": "int64",
+    "cloud_sha256": "string", "method": "string", "seed": "int64", "rig": "string", "fault": "string",
     "verdict": "string", "plan_feasible": "bool", "J": "float64", "fill_planned": "float64",
     "fill_actual": "float64", "t_f_s": "float64", "E_per_planned_kWh_m3": "float64",
     "hoist_speed_rmse_pct": "float64", "crowd_speed_rmse_pct": "float64", "hoist_force_rmse_pct": "float64",
     "crowd_force_rmse_pct": "float64", "energy_planned_J": "float64", "energy_actual_J": "float64",
     "energy_error_pct": "float64", "failed_metrics": "string", "run_outcome": "string", "error": "string",
+    "fault_expect": "string", "fault_reaction_s": "float64", "fault_message": "string",
     "wall_s": "float64", "case_wall_s": "float64", "worker": "string", "isolated": "bool", "case_dir": "string",
     "report": "string",
 }
@@ -116,6 +117,8 @@ def _case_line(r: dict) -> str:
     for k in ("hoist_speed_rmse_pct", "crowd_speed_rmse_pct"):
         if r.get(k) is not None:
             parts.append(f"{k.split('_')[0]} speed RMSE {_num(r[k]):.2f} %")
+    if r.get("fault") not in (None, "", "none"):
+        parts.append(f"fault {r['fault']} (expect {r.get('fault_expect')}): {r.get('fault_message') or ''}".rstrip(": "))
     if r.get("failed_metrics"):
         parts.append(f"failed: {r['failed_metrics']}")
     if r.get("error"):
@@ -240,8 +243,10 @@ def write_summary(campaign, rows: list[dict], out: Path) -> Path:
             + (f"; case wall time median {np.median(walls):.2f} s, total {sum(walls):.0f} s" if walls else "")
             + "</p>"]
     head = ["value", "cases", "feasible plan", "PASS", "errors", "J median [p10–p90]", "actual fill median [p10–p90]"]
-    for col, title in (("method", "planner"), ("cloud", "pile"), ("seed", "seed"),
-                       *((f"param.{k}", k) for k in campaign.vary_keys)):
+    for col, title in (("method", "planner"), ("cloud", "pile"), ("seed", "seed"), ("rig", "rig fragment"),
+                       ("fault", "fault"), *((f"param.{k}", k) for k in campaign.vary_keys)):
+        if col in ("rig", "fault") and len({r.get(col) for r in rows}) < 2:
+            continue  # the axis was not used
         if len({r.get(col) for r in rows}) >= 1:
             body += [f"<h2>By {html.escape(title)}</h2>", _table(head, _axis_rows(rows, col))]
     if "table5" in plots:

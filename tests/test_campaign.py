@@ -174,3 +174,105 @@ def test_the_case_process_restarts_after_a_crash():
         assert err["verdict"] == "ERROR" and "KeyError" in err["error"]  # a new process, and a Python error is data
     finally:
         proc.close()
+
+
+SUITE = """
+[scenario]
+name = "site faults"
+
+[[faults]]
+name = "hoist setpoint stuck"
+kind = "stuck"
+signal = "hoist"
+at_s = 1.0
+duration_s = 2.0
+expect = "alarm"
+event = "tracking"
+within_s = 1.6
+
+[[faults]]
+name = "tiny offset"                 # too small to be noticed: its expected alarm never comes
+kind = "offset"
+signal = "hoist"
+value = 0.01
+at_s = 1.0
+duration_s = 1.0
+expect = "alarm"
+event = "tracking"
+within_s = 0.5
+"""
+
+
+def test_rig_fragments_and_fault_suites_are_axes(tmp_path):
+    (tmp_path / "heavy.toml").write_text("[material]\nK1_Pa = 60000.0\n")
+    (tmp_path / "site.toml").write_text(SUITE)
+    path = write_campaign(tmp_path, """
+[campaign]
+name = "fragments x faults"
+clouds = ["sample"]
+methods = ["ptp"]
+rigs = ["base", "heavy.toml"]
+faults = ["site.toml"]
+settle_s = 0.2
+""")
+    camp = load_campaign(path)
+    assert len(camp.cases) == 4 and len({c.key for c in camp.cases}) == 4
+    result = run_campaign(camp, tmp_path / "out", workers=2, progress=False)
+    rows = {(r["rig"], r["fault"]): r for r in result.rows}
+    assert set(rows) == {(rig, f) for rig in ("base", "heavy") for f in ("site: hoist setpoint stuck", "site: tiny offset")}
+    # The fragment took effect: the heavier material plans another dig, and its rig file says so.
+    assert rows[("base", "site: tiny offset")]["J"] != rows[("heavy", "site: tiny offset")]["J"]
+    assert "K1_Pa = 60000.0" in (Path(rows[("heavy", "site: tiny offset")]["case_dir"]) / "rig.toml").read_text()
+    for rig in ("base", "heavy"):
+        stuck, tiny = rows[(rig, "site: hoist setpoint stuck")], rows[(rig, "site: tiny offset")]
+        # A fault case's verdict is its reaction's: the stuck setpoint is caught in time ...
+        assert stuck["verdict"] == "PASS" and 0 < stuck["fault_reaction_s"] <= 1.6, stuck
+        # ... and an expected reaction that never comes fails the case.
+        assert tiny["verdict"] == "FAIL" and tiny["failed_metrics"] == "fault reaction (alarm)", tiny
+        # The case folder reruns by hand: its scenario carries the fault.
+        from hil.scenario import load_scenario
+
+        sc = load_scenario(Path(stuck["case_dir"]) / "scenario.toml")
+        assert [f.label for f in sc.faults] == ["hoist setpoint stuck"]
+    t = pq.read_table(tmp_path / "out" / "results.parquet")
+    assert {"rig", "fault", "fault_expect", "fault_reaction_s"} <= set(t.column_names)
+    html = (tmp_path / "out" / "summary.html").read_text()
+    assert "By rig fragment" in html and "By fault" in html
+    root = ET.parse(tmp_path / "out" / "junit.xml").getroot()
+    assert int(root.get("failures")) == sum(r["verdict"] == "FAIL" for r in result.rows) >= 2
+    assert result.exit_code == 1
+
+
+@pytest.mark.parametrize("files, body, message", [
+    ({}, 'rigs = ["nope/*.toml"]', "campaign.rigs: 'nope/\\*.toml' matches no file"),
+    ({"bad.toml": "[material]\nK1_Pax = 1.0\n"}, 'rigs = ["bad.toml"]', "material.K1_Pax: unknown key"),
+    ({"bad.toml": "[material]\nK1_Pa = -1.0\n"}, 'rigs = ["bad.toml"]', "material.K1_Pa"),
+    ({}, 'faults = ["nope.toml"]', "campaign.faults: 'nope.toml' matches no file"),
+    ({"bus.toml": '[[faults]]\nkind = "latency"\nat_s = 1.0\ndelay_s = 0.01\nexpect = "alarm"\n'},
+     'faults = ["bus.toml"]', "faults\\[1\\].*needs a Modbus TCP PLC.*link is fmu:"),
+    ({"bad.toml": '[[faults]]\nkind = "offsett"\nat_s = 1.0\nexpect = "alarm"\n'},
+     'faults = ["bad.toml"]', "bad.toml: faults\\[1\\].*offsett"),
+    ({"empty.toml": '[scenario]\nname = "x"\n'}, 'faults = ["empty.toml"]', "no \\[\\[faults\\]\\]"),
+])
+def test_bad_fragments_and_suites_name_the_file_and_key(tmp_path, files, body, message):
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    with pytest.raises(CampaignError, match=message):
+        load_campaign(write_campaign(tmp_path, f"[campaign]\n{body}\n"))
+
+
+def test_the_builtin_suite_is_an_axis_on_the_emulated_plc(tmp_path):
+    camp = load_campaign(write_campaign(tmp_path, '[campaign]\nlink = "emulated-plc"\nfaults = ["builtin"]\n'))
+    from hil.faults import builtin_suite_path
+    from hil.scenario import load_scenario
+
+    names = [f.label for f in load_scenario(builtin_suite_path()).faults]
+    assert [c.fault_label for c in camp.cases] == [f"builtin: {n}" for n in names]
+    # "none" is a case without a fault beside them, keyed apart from each.
+    both = load_campaign(write_campaign(tmp_path, '[campaign]\nlink = "emulated-plc"\nfaults = ["none", "builtin"]\n'))
+    assert both.cases[0].fault is None and both.cases[0].fault_label == ""
+    assert len({c.key for c in both.cases}) == len(names) + 1
+    assert {c.key for c in camp.cases} <= {c.key for c in both.cases}
+    # The built-in suite has bus faults: through fmu: it is refused before anything runs.
+    with pytest.raises(CampaignError, match="needs a Modbus TCP PLC"):
+        load_campaign(write_campaign(tmp_path, '[campaign]\nfaults = ["builtin"]\n'))

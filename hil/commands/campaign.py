@@ -18,7 +18,7 @@ from hil.commands.run import _on_sigterm
 
 
 def register(sub) -> None:
-    p = sub.add_parser("campaign", help="run a campaign of cases (piles x planners x seeds x rig keys) on Dask")
+    p = sub.add_parser("campaign", help="run a campaign of cases (piles x planners x seeds x rig keys x rig fragments x faults) on Dask")
     p.add_argument("campaign", metavar="CAMPAIGN.toml", help="the campaign file (docs/campaigns.md)")
     p.add_argument("--out", metavar="DIR", required=True, help="output folder (rerun with the same folder to resume)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (tcp://host:8786); "
