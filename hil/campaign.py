@@ -812,6 +812,11 @@ def _run_pending(campaign: Campaign, pending: list[Case], out: Path, rows: dict,
         log.warning("campaign link %s is one device: its cases run one at a time", campaign.link)
         workers = 1
     cluster = None
+    # The scheduler of a LocalCluster lives in this process: its INFO lines (state, ports, a
+    # dashboard URL it does not serve) would bury the progress line.
+    for name in ("distributed", "bokeh", "tornado"):
+        if logging.getLogger(name).getEffectiveLevel() < logging.WARNING:
+            logging.getLogger(name).setLevel(logging.WARNING)
     # Workers may have children (each runs its cases in one child process of its own); a case
     # that crashes its process fails alone, so the scheduler need not retry it elsewhere.
     dask.config.set({"distributed.worker.daemon": False, "distributed.scheduler.allowed-failures": 0,

@@ -203,7 +203,7 @@ within_s = 0.5
 """
 
 
-def test_rig_fragments_and_fault_suites_are_axes(tmp_path):
+def test_rig_fragments_and_fault_suites_are_axes(tmp_path, capfd):
     (tmp_path / "heavy.toml").write_text("[material]\nK1_Pa = 60000.0\n")
     (tmp_path / "site.toml").write_text(SUITE)
     path = write_campaign(tmp_path, """
@@ -217,7 +217,12 @@ settle_s = 0.2
 """)
     camp = load_campaign(path)
     assert len(camp.cases) == 4 and len({c.key for c in camp.cases}) == 4
-    result = run_campaign(camp, tmp_path / "out", workers=2, progress=False)
+    assert hil_main(["campaign", str(path), "--out", str(tmp_path / "out"), "--workers", "2"]) == 1
+    cap = capfd.readouterr()
+    assert "4 of 4 cases finished" in cap.out + cap.err
+    assert "INFO distributed" not in cap.err  # the scheduler's chatter does not bury the command's lines
+    result = run_campaign(camp, tmp_path / "out", workers=1, progress=False)  # resumed: the rows
+    assert result.ran == 0
     rows = {(r["rig"], r["fault"]): r for r in result.rows}
     assert set(rows) == {(rig, f) for rig in ("base", "heavy") for f in ("site: hoist setpoint stuck", "site: tiny offset")}
     # The fragment took effect: the heavier material plans another dig, and its rig file says so.
