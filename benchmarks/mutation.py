@@ -106,6 +106,16 @@ EQUIVALENT = [
          r'add\(name, "Integer", "parameter", None, int\(get\(rig\)\), desc, bounds\)',
          "fmu.variables.variable_table: every row of RIG_INT_PARAMS has unit None (an FMI Integer carries "
          "no unit), so passing None instead of the row's unit builds the same table."),
+    Rule("fmu-scan-boulder-bounds",
+         r'add\(name, "Real", "parameter", unit, start, desc, bounds\)$',
+         r'add\(name, "Real", "parameter", unit, start, desc, (None)?\s*\)$',
+         "fmu.variables.variable_table: this loop adds SCAN_BOULDER_REAL, whose rows all have bounds {} "
+         "(a boulder may lie anywhere), and add() treats None and {} alike (`bounds or {}`)."),
+    Rule("fmu-description-text",
+         r'add\("(surface_k|scan_boulder_count)", "Integer", "parameter", None, 0, "[^"]+"',
+         r'add\("(surface_k|scan_boulder_count)", "Integer", "parameter", None, 0, "(XX[^"]+XX|[^"a-z]+|[^"A-Z]+)"',
+         "fmu.variables.variable_table: a changed description text of one of these two variables changes "
+         "only the words FMI tools show beside it; name, reference, start, range and the model are the same."),
 ]
 
 

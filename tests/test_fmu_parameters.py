@@ -33,6 +33,13 @@ CHOICES = {"resistance_law": fv.RESISTANCE_LAWS, "force_measurement": fv.FORCE_M
 # The FMU accepts 0 here ("no load growth", for studies), the rig file asks for a positive density.
 FMU_CLOSED_AT_ZERO = {"density_kg_m3"}
 RIG_PARAMS = [r[0] for r in fv.RIG_REAL_PARAMS + fv.RIG_INT_PARAMS]
+SANITY_CAP = 100.0  # the rig file's bounds from here on keep typos out; they are not the machine's
+# Names carry units: the unit a name's suffix says (longest suffix first)
+SUFFIX_UNIT = {"_per_deg": "1",  # a coefficient per degree: the FMU declares it dimensionless
+               "_rpm_s": "rpm/s", "_rad_s": "rad/s", "_m_s2": "m/s2", "_m_s": "m/s", "_kg_m3": "kg/m3",
+               "_kgm2": "kg.m2", "_Nms": "N.m.s", "_Nm": "N.m", "_rpm": "rpm", "_m3": "m3", "_mA": "mA",
+               "_kg": "kg", "_Pa": "Pa", "_deg": "deg", "_rad": "rad", "_N": "N", "_W": "W", "_J": "J",
+               "_m": "m", "_s": "s"}
 
 
 def table():
@@ -116,6 +123,11 @@ def test_the_range_the_fmu_enforces_is_the_rigs_on_every_side_it_bounds(name):
         assert (v.lo, v.lo_open or name in FMU_CLOSED_AT_ZERO) == (lo, lo_open)
     if math.isfinite(v.hi):
         assert (v.hi, v.hi_open) == (hi, hi_open)
+    # and every physical bound of the rig (not its sanity caps of 100 and more) the FMU enforces too
+    if abs(lo) < SANITY_CAP:
+        assert v.lo == lo, (name, v.lo, lo)
+    if abs(hi) < SANITY_CAP:
+        assert v.hi == hi, (name, v.hi, hi)
 
 
 def test_a_choice_is_an_integer_over_its_choices_and_the_scan_parameters_are_bounded():
@@ -131,6 +143,11 @@ def test_a_choice_is_an_integer_over_its_choices_and_the_scan_parameters_are_bou
     assert b["enable"].causality == "input" and b["enable"].start is True and b["enable"].type == "Boolean"
     assert b["hoist_setpoint_mA"].unit == "mA" and b["status_word"].type == "Integer"
     assert all(v.description for v in b.values())
+    assert b["surface_k"].start == 0 and b["scan_boulder_count"].start == 0  # no pile, no boulders unless set
+    for v in b.values():
+        suffix = next((x for x in SUFFIX_UNIT if v.name.endswith(x)), None)
+        if v.type == "Real" and suffix is not None:
+            assert v.unit == SUFFIX_UNIT[suffix], v.name
     assert fv.variable_table() == fv.variable_table(load_rig())  # the embedded rig by default
 
 
