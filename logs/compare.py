@@ -17,6 +17,7 @@ passes or fails; a limited metric whose data the recording lacks is reported as 
 
 from __future__ import annotations
 
+import logging
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -24,9 +25,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import signal as sps
 
+from logs import columns as cols
+from logs.columns import Derived, Diff, Interpolated, is_spilled, pieces
 from logs.limits import Comparison
 from logs.reader import Recording
 from planner.objective import J_PER_KWH, normalise
+
+log = logging.getLogger(__name__)
 
 SPEEDS = ("hoist_speed_rpm", "crowd_speed_rpm")
 FORCES = ("hoist_force_N", "crowd_force_N")
@@ -122,7 +127,10 @@ def _check(name: str, value: float | None, unit: str, limit: float | None, note:
 # -- signal metrics (arrays in, numbers out) ----------------------------------------------------
 def align(t_plan: np.ndarray, y_plan: np.ndarray, t_act: np.ndarray, y_act: np.ndarray):
     """(t, planned, actual) at the feedback times that lie within the plan's span, the plan
-    linearly interpolated onto them. Non-finite samples are dropped."""
+    linearly interpolated onto them. Non-finite samples are dropped. Spilled columns in, spilled
+    columns out (read a block at a time)."""
+    if is_spilled(t_plan, y_plan, t_act, y_act):
+        return _align_spilled(t_plan, y_plan, t_act, y_act)
     t_plan, y_plan = np.asarray(t_plan, float), np.asarray(y_plan, float)
     t_act, y_act = np.asarray(t_act, float), np.asarray(y_act, float)
     # Copies only where needed: on an hour at 1 kHz each copy is 29 MB.
@@ -140,6 +148,42 @@ def align(t_plan: np.ndarray, y_plan: np.ndarray, t_act: np.ndarray, y_act: np.n
         return t_act, np.interp(t_act, t_plan, y_plan), y_act
     t = t_act[ok]
     return t, np.interp(t, t_plan, y_plan), y_act[ok]
+
+
+def _align_spilled(t_plan, y_plan, t_act, y_act):
+    """`align` a block at a time: the plan's finite samples are copied out in time order, then
+    each block of the feedback is interpolated on the stretch of the plan that brackets it."""
+    spill = cols.spill_dir_of(t_plan, y_plan, t_act, y_act)
+    tp, yp = spill.column("plan t_s"), spill.column("plan value")
+    last, ordered = -math.inf, True
+    for tb, yb in pieces(t_plan, y_plan):
+        ok = np.isfinite(tb) & np.isfinite(yb)
+        tb, yb = tb[ok], yb[ok]
+        if len(tb):
+            ordered = ordered and tb[0] >= last and not np.any(tb[1:] < tb[:-1])
+            last = tb[-1]
+            tp.extend(tb)
+            yp.extend(yb)
+    if len(tp) < 2:
+        return np.empty(0), np.empty(0), np.empty(0)
+    if not ordered:  # not what the recorder writes: sorted in memory, as the whole-column align does
+        log.warning("the plan's t_s is not in time order: sorting it in memory")
+        t_all, y_all = tp[:], yp[:]
+        order = np.argsort(t_all, kind="stable")
+        tp, yp = cols.spill_blocks(spill, "plan t_s", [t_all[order]]), cols.spill_blocks(spill, "plan value", [y_all[order]])
+        del t_all, y_all, order
+    lo, hi = tp[0], tp[len(tp) - 1]
+    plan = Interpolated(None, 0, tp, yp)
+    t_out, p_out, a_out = spill.column("t_s"), spill.column("planned"), spill.column("actual")
+    for tb, ab in pieces(t_act, y_act):
+        ok = np.isfinite(tb) & np.isfinite(ab) & (tb >= lo) & (tb <= hi)
+        t = tb[ok]
+        if len(t):
+            tw, yw = plan.window(float(t.min()), float(t.max()))
+            t_out.extend(t)
+            p_out.extend(np.interp(t, tw, yw))
+            a_out.extend(ab[ok])
+    return t_out, p_out, a_out
 
 
 def rmse(planned: np.ndarray, actual: np.ndarray) -> float:
@@ -175,6 +219,8 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     less than MIN_LAG_FIT_R2 of the actual's variance."""
     if len(t) < 8:
         return math.nan
+    if is_spilled(t, planned, actual):
+        return _lag_s_spilled(t, planned, actual, max_lag_s)
     dt = float(np.median(np.diff(t)))
     if not dt > 0:
         return math.nan
@@ -196,6 +242,45 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     enter, leave = a[m : m + lags - 1], a[: lags - 1]
     s1 = np.concatenate([[a[:m].sum()], enter - leave]).cumsum()
     s2 = np.concatenate([[np.dot(a[:m], a[:m])], enter * enter - leave * leave]).cumsum()
+    return _best_lag(num, s1, s2, norm_p, m, k, dt)
+
+
+def _lag_s_spilled(t, planned, actual, max_lag_s: float) -> float:
+    """`lag_s` a block at a time: the uniform grid is generated as np.arange would (start + i·step),
+    the plan and the actual interpolated onto each block of it, and the sums the fit needs are
+    added up over the blocks."""
+    dt = cols.median(Diff(t))
+    if not dt > 0:
+        return math.nan
+    t0, stop = t[0], t[len(t) - 1] + dt / 2
+    n = max(0, math.ceil((stop - t0) / dt))  # np.arange's length
+    step = (t0 + dt) - t0  # and the step its values are built with
+
+    def grid(i0, i1):
+        return t0 + np.arange(i0, i1) * step
+
+    k = max(1, min(int(round(max_lag_s / dt)), n // 4))
+    m = n - 2 * k
+    if m < 4:
+        return math.nan
+    a = Interpolated(grid, n, t, actual)
+    p_core = Interpolated(lambda i0, i1: grid(k + i0, k + i1), m, t, planned)
+    mean_p = cols.total(p_core) / m
+    core = Derived(lambda v: v - mean_p, p_core)
+    norm_p = float(np.sqrt(cols.dot(core, core)))
+    if norm_p == 0.0:
+        return math.nan
+    num = _sliding_dot(a, core)
+    lags = 2 * k + 1
+    head = cols.Rows(a, 0, m)
+    enter, leave = a[m : m + lags - 1], a[: lags - 1]
+    s1 = np.concatenate([[cols.total(head)], enter - leave]).cumsum()
+    s2 = np.concatenate([[cols.dot(head, head)], enter * enter - leave * leave]).cumsum()
+    return _best_lag(num, s1, s2, norm_p, m, k, dt)
+
+
+def _best_lag(num, s1, s2, norm_p: float, m: int, k: int, dt: float) -> float:
+    """The lag of the smallest residual of the fit actual ≈ g·planned + b (see `lag_s`)."""
     # Residual of the best affine fit a ≈ g·core + b over each window, with g > 0. Its noise
     # part is the same at every lag; maximising the Pearson r instead would favour windows
     # that hold more signal variance.
@@ -228,11 +313,11 @@ def _sliding_dot(a: np.ndarray, core: np.ndarray) -> np.ndarray:
     blocks of `core` so that an hour at 1 kHz does not need FFTs the length of the run (the
     block sums are the same sum, regrouped)."""
     lags = len(a) - len(core) + 1
-    if len(core) <= 4 * CORRELATE_BLOCK:
+    if len(core) <= 4 * CORRELATE_BLOCK and not is_spilled(a, core):
         return sps.correlate(a, core, mode="valid", method="auto")
     num = np.zeros(lags)
     for b0 in range(0, len(core), CORRELATE_BLOCK):
-        block = core[b0 : b0 + CORRELATE_BLOCK]
+        block = np.asarray(core[b0 : b0 + CORRELATE_BLOCK])
         num += sps.correlate(a[b0 : b0 + len(block) + lags - 1], block, mode="valid", method="fft")
     return num
 
@@ -248,6 +333,8 @@ class SignalStats:
 
 
 def signal_stats(t_plan, y_plan, t_act, y_act, max_lag_s: float = 2.0) -> SignalStats:
+    if is_spilled(t_plan, y_plan, t_act, y_act):
+        return _signal_stats_spilled(t_plan, y_plan, t_act, y_act, max_lag_s)
     t, p, a = align(t_plan, y_plan, t_act, y_act)
     if len(t) == 0:
         return SignalStats(math.nan, math.nan, math.nan, math.nan, math.nan, 0)
@@ -261,6 +348,31 @@ def signal_stats(t_plan, y_plan, t_act, y_act, max_lag_s: float = 2.0) -> Signal
         r2=r_squared(p, a),
         samples=len(t),
     )
+
+
+def _signal_stats_spilled(t_plan, y_plan, t_act, y_act, max_lag_s: float) -> SignalStats:
+    """`signal_stats` a block at a time: sums of squares, the largest error and the plan's peak
+    are added up over the blocks; R² takes a second pass for Σ(a-ā)²."""
+    t, p, a = align(t_plan, y_plan, t_act, y_act)
+    n = len(t)
+    if n == 0:
+        return SignalStats(math.nan, math.nan, math.nan, math.nan, math.nan, 0)
+    sse, max_err, sum_a = 0.0, 0.0, 0.0
+    for pb, ab in pieces(p, a):
+        e = ab - pb
+        sse += float(np.dot(e, e))
+        max_err = max(max_err, float(np.max(np.abs(e))))
+        sum_a += float(np.sum(ab))
+    e = math.sqrt(sse / n)
+    ext = cols.nan_extrema(y_plan)
+    peak = max(abs(ext[0]), abs(ext[1])) if ext else 0.0
+    r2 = math.nan
+    if n >= 2:
+        mean_a = sum_a / n
+        ss_tot = sum(float(np.sum((ab - mean_a) ** 2)) for (ab,) in pieces(a))
+        r2 = 1.0 - sse / ss_tot if ss_tot != 0.0 else math.nan
+    return SignalStats(rmse=e, rmse_pct=100.0 * e / peak if peak > 0 else math.nan, max_error=max_err,
+                       lag_s=lag_s(t, p, a, max_lag_s), r2=r2, samples=n)
 
 
 # -- recording helpers ------------------------------------------------------------------------
@@ -301,8 +413,7 @@ def nominal_volume_m3(rec: Recording) -> float | None:
 def _last_finite(x: np.ndarray | None) -> tuple[int, float] | None:
     if x is None or not len(x):
         return None
-    idx = np.flatnonzero(np.isfinite(x))
-    return (int(idx[-1]), float(x[idx[-1]])) if len(idx) else None
+    return cols.last_finite(x)
 
 
 def _actual_at_end(rec: Recording, name: str) -> tuple[float, float] | None:
@@ -316,6 +427,8 @@ def _actual_at_end(rec: Recording, name: str) -> tuple[float, float] | None:
 
 def _planned_at(rec: Recording, name: str, t_s: float) -> float | None:
     plan = rec.plan
+    if name in plan and "t_s" in plan and is_spilled(plan[name]):
+        return cols.interp_at(plan["t_s"], plan[name], t_s)
     if name in plan and "t_s" in plan:
         ok = np.isfinite(plan[name]) & np.isfinite(plan["t_s"])
         if np.count_nonzero(ok) >= 2:
@@ -343,6 +456,25 @@ def fill_factors(rec: Recording) -> tuple[float | None, float | None]:
     return planned, actual
 
 
+def _integral_J(t, power_W, t_end: float | None = None) -> tuple[float, float] | None:
+    """(t_end, ∫power dt up to t_end, or to the last sample) by the trapezoidal rule over the
+    finite samples; None with fewer than two."""
+    if is_spilled(t, power_W):
+        return cols.cumulative_at(t, power_W, t_end)
+    tc, e = _cumulative(t, power_W)
+    if len(tc) < 2:
+        return None
+    return (t_end, float(np.interp(t_end, tc, e))) if t_end is not None else (float(tc[-1]), float(e[-1]))
+
+
+def _product_sum(*pairs):
+    """Σ x·y over the (x, y) column pairs, elementwise (a power from forces and speeds)."""
+    flat = [c for pair in pairs for c in pair]
+    if is_spilled(*flat):
+        return Derived(lambda *v: sum(v[i] * v[i + 1] for i in range(0, len(v), 2)), *flat)
+    return sum(x * y for x, y in pairs)
+
+
 def _cumulative(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(t, ∫y dt) by the trapezoidal rule over the finite samples."""
     ok = np.isfinite(t) & np.isfinite(y)
@@ -363,10 +495,9 @@ def _planned_energy_J(rec: Recording, t_end: float) -> float | None:
     need = ("t_s", "hoist_force_N", "rope_speed_m_s", "crowd_force_N", "handle_speed_m_s")
     if not all(k in plan for k in need):
         return None
-    t = plan["t_s"]
-    power_W = plan["hoist_force_N"] * plan["rope_speed_m_s"] + plan["crowd_force_N"] * plan["handle_speed_m_s"]
-    tc, e = _cumulative(t, power_W)
-    return float(np.interp(t_end, tc, e)) if len(tc) >= 2 else None
+    power_W = _product_sum((plan["hoist_force_N"], plan["rope_speed_m_s"]), (plan["crowd_force_N"], plan["handle_speed_m_s"]))
+    end = _integral_J(plan["t_s"], power_W, t_end)
+    return end[1] if end else None
 
 
 def _drive_power_W(rec: Recording) -> np.ndarray | None:
@@ -379,14 +510,19 @@ def _drive_power_W(rec: Recording) -> np.ndarray | None:
     drives = _attached_rig(rec).get("drives", {})
     if not all(k in fb for k in names) or not all(d in drives for d in ("hoist", "crowd")):
         return None
-    total = np.zeros(len(fb["t_s"]))
     try:
-        for d in ("hoist", "crowd"):
-            rope_m_s = fb[f"{d}_speed_rpm"] * (2 * math.pi / 60) * float(drives[d]["radius_m"]) / float(drives[d]["gear_ratio"])
-            total = total + fb[f"{d}_force_N"] * rope_m_s
+        scale = [(2 * math.pi / 60) * float(drives[d]["radius_m"]) / float(drives[d]["gear_ratio"]) for d in ("hoist", "crowd")]
     except (KeyError, TypeError, ValueError, ZeroDivisionError):
         return None
-    return total
+
+    def power(h_rpm, h_N, c_rpm, c_N):
+        total = np.zeros(len(h_rpm))
+        for rpm, force_N, s in ((h_rpm, h_N, scale[0]), (c_rpm, c_N, scale[1])):
+            total = total + force_N * (rpm * s)
+        return total
+
+    args = (fb["hoist_speed_rpm"], fb["hoist_force_N"], fb["crowd_speed_rpm"], fb["crowd_force_N"])
+    return Derived(power, *args) if is_spilled(*args) else power(*args)
 
 
 def _actual_energy_J(rec: Recording) -> tuple[float, float] | None:
@@ -403,15 +539,14 @@ def _actual_energy_J(rec: Recording) -> tuple[float, float] | None:
     fb = rec.feedback
     need = ("t_s", "hoist_force_N", "crowd_force_N", "extra.rope_speed_m_s", "extra.handle_speed_m_s")
     if all(k in fb for k in need):
-        power_W = fb["hoist_force_N"] * fb["extra.rope_speed_m_s"] + fb["crowd_force_N"] * fb["extra.handle_speed_m_s"]
-        tc, e = _cumulative(fb["t_s"], power_W)
-        if len(tc) >= 2:
-            return float(tc[-1]), float(e[-1])
+        power_W = _product_sum((fb["hoist_force_N"], fb["extra.rope_speed_m_s"]),
+                               (fb["crowd_force_N"], fb["extra.handle_speed_m_s"]))
+        end = _integral_J(fb["t_s"], power_W)
+        if end:
+            return end
     power_W = _drive_power_W(rec) if "t_s" in fb else None
     if power_W is not None:
-        tc, e = _cumulative(fb["t_s"], power_W)
-        if len(tc) >= 2:
-            return float(tc[-1]), float(e[-1])
+        return _integral_J(fb["t_s"], power_W)
     return None
 
 
@@ -435,9 +570,11 @@ def other_energies_J(rec: Recording) -> dict[str, float]:
         if all(e is not None for e in ends):
             out[metric] = sum(e[1] for e in ends)
         elif powers and all(f"extra.{p}" in fb for p in powers) and "t_s" in fb:
-            tc, e = _cumulative(fb["t_s"], sum(fb[f"extra.{p}"] for p in powers))
-            if len(tc) >= 2:
-                out[metric] = float(e[-1])
+            p_cols = [fb[f"extra.{p}"] for p in powers]
+            power_W = Derived(lambda *v: sum(v), *p_cols) if is_spilled(*p_cols) else sum(p_cols)
+            end = _integral_J(fb["t_s"], power_W)
+            if end:
+                out[metric] = end[1]
     return out
 
 
@@ -467,7 +604,7 @@ def cycle_s(rec: Recording) -> float | None:
         return v
     t = rec.feedback.get("t_s")
     if t is not None and len(t) > 2:
-        return float(np.median(np.diff(t)))
+        return cols.median(Diff(t)) if is_spilled(t) else float(np.median(np.diff(t)))
     return None
 
 
@@ -532,21 +669,21 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
 
     tm = rec.timing
     late = tm.get("lateness_s")
-    if late is not None and np.any(np.isfinite(late)):
-        lt = late[np.isfinite(late)]
-        metrics.append(_check("timing.lateness_p50_s", float(np.percentile(lt, 50)), "s", None))
-        metrics.append(_check("timing.lateness_p99_s", float(np.percentile(lt, 99)), "s", limits.timing_p99_lateness_s_max))
-        metrics.append(_check("timing.lateness_max_s", float(np.max(lt)), "s", None))
+    if late is not None and cols.finite_count(late):
+        metrics.append(_check("timing.lateness_p50_s", cols.percentile(late, 50), "s", None))
+        metrics.append(_check("timing.lateness_p99_s", cols.percentile(late, 99), "s", limits.timing_p99_lateness_s_max))
+        metrics.append(_check("timing.lateness_max_s", cols.nan_extrema(late)[1], "s", None))
     else:
         metrics.append(_check("timing.lateness_p99_s", None, "s", limits.timing_p99_lateness_s_max, "no /timing messages"))
     for rtt in ("write_rtt_s", "read_rtt_s"):
         x = tm.get(rtt)
-        if x is not None and np.any(np.isfinite(x)):
-            metrics.append(_check(f"timing.{rtt[:-2]}_p99_s", float(np.nanpercentile(x, 99)), "s", None))
+        if x is not None and cols.finite_count(x):
+            metrics.append(_check(f"timing.{rtt[:-2]}_p99_s", cols.percentile(x, 99), "s", None))
     over = tm.get("overrun")
-    pct = 100.0 * np.count_nonzero(over) / len(over) if over is not None and len(over) else None
+    n_over = sum(int(np.count_nonzero(b)) for (b,) in pieces(over)) if over is not None and len(over) else 0
+    pct = 100.0 * n_over / len(over) if over is not None and len(over) else None
     metrics.append(_check("timing.overruns_pct", pct, "%", limits.overruns_pct_max,
-                          f"{int(np.count_nonzero(over))} of {len(over)} cycles" if pct is not None
+                          f"{n_over} of {len(over)} cycles" if pct is not None
                           else "no /timing messages"))
 
     levels = [e.get("level") for e in rec.events]

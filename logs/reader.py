@@ -43,6 +43,7 @@ import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.records import Attachment, Channel, Metadata, Statistics
 
+from logs.columns import SpillColumn, SpillDir, nan_extrema, pieces
 from planner.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -111,6 +112,18 @@ class Recording:
     cut_reason: str = ""  # why reading stopped early, for a truncated file
     damage: list[Damage] = field(default_factory=list)  # parts that failed a checksum or did not parse
     counts: dict[str, int] = field(default_factory=dict)  # messages per topic, also of topics not kept
+    spill: SpillDir | None = None  # where spilled columns live (read_recording(..., spill=True))
+
+    def close(self) -> None:
+        """Remove the spilled columns' files (nothing to do for columns in memory)."""
+        if self.spill is not None:
+            self.spill.close()
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def topic(self, name: str) -> dict[str, np.ndarray]:
         return self.topics.get(name, {})
@@ -171,10 +184,18 @@ class Recording:
         cyc, t = fb.get("cycle"), fb.get("t_s")
         if cyc is None or t is None or len(cyc) < 2:
             return []
-        ok = np.isfinite(cyc)
-        c, tt = cyc[ok].astype(np.int64), t[ok]
-        jumps = np.flatnonzero(np.diff(c) > 1)
-        return [Gap(int(c[i] + 1), int(c[i + 1] - 1), float(tt[i]), float(tt[i + 1])) for i in jumps]
+        out: list[Gap] = []
+        prev = None  # (cycle, t_s) of the last finite cycle of the block before
+        for cb, tb in pieces(cyc, t):
+            ok = np.isfinite(cb)
+            c, tt = cb[ok].astype(np.int64), tb[ok]
+            if prev is not None and len(c):
+                c, tt = np.concatenate([[prev[0]], c]), np.concatenate([[prev[1]], tt])
+            jumps = np.flatnonzero(np.diff(c) > 1)
+            out += [Gap(int(c[i] + 1), int(c[i + 1] - 1), float(tt[i]), float(tt[i + 1])) for i in jumps]
+            if len(c):
+                prev = (c[-1], tt[-1])
+        return out
 
     def damage_line(self) -> str:
         """What failed its checks and what it cost ("" for an undamaged file)."""
@@ -196,7 +217,8 @@ class Recording:
         damage = f"; {self.damage_line()}" if self.damage else ""
         if self.truncated:
             fb = self.feedback.get("t_s")
-            until = f" up to t = {np.nanmax(fb):.3f} s" if fb is not None and len(fb) and np.any(np.isfinite(fb)) else ""
+            span = nan_extrema(fb) if fb is not None and len(fb) else None
+            until = f" up to t = {span[1]:.3f} s" if span else ""
             return (
                 f"{self.path}: CUT OFF — the recording was not finished (crash or kill); "
                 f"recovered {self.messages_read} messages{until} ({counts}); {self.cut_reason}{damage}"
@@ -276,9 +298,10 @@ class _Column:
 class _TopicColumns:
     """The columns of one topic, filled a chunk at a time."""
 
-    def __init__(self, keep: frozenset[str] | None, compact: bool, expected: int = 0):
+    def __init__(self, keep: frozenset[str] | None, compact: bool, expected: int = 0, spill: SpillDir | None = None):
         self.keep = keep
         self.compact = compact
+        self.spill = spill  # columns go to files here instead of memory
         self.expected = expected  # messages the summary says the topic has: the columns' size
         self.n = 0
         self.cols: dict[str, _Column] = {}
@@ -289,7 +312,10 @@ class _TopicColumns:
     def _put(self, name: str, start: int, values: np.ndarray) -> None:
         col = self.cols.get(name)
         if col is None:
-            col = self.cols[name] = _Column(values.dtype, self.expected if values.dtype.kind in "fi" else 0)
+            if self.spill is not None:
+                col = self.cols[name] = self.spill.column(name)
+            else:
+                col = self.cols[name] = _Column(values.dtype, self.expected if values.dtype.kind in "fi" else 0)
         col.put(start, values)
 
     def add(self, rows: list[dict], log_times: list[int]) -> None:
@@ -331,7 +357,8 @@ class _TopicColumns:
     def columns(self) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {}
         for name in list(self.cols):
-            out[name] = self.cols.pop(name).array(self.n)  # one column at a time: peak = columns + one
+            col = self.cols.pop(name)  # one column at a time: peak = columns + one
+            out[name] = col.finish(self.n) if isinstance(col, SpillColumn) else col.array(self.n)
         return out
 
 
@@ -543,11 +570,14 @@ def _messages(raw: bytes):
 
 
 def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None = None,
-                   compact: bool = False) -> Recording:
+                   compact: bool = False, spill: bool | str | Path = False) -> Recording:
     """Read a recording, complete, cut off or damaged. `fields` ({topic: column names}) keeps
     only those columns and topics (`/events` is always read whole); `compact` stores measured
-    values as float32. Raises RecordingError for a file that is not an MCAP recording at all
-    (missing, empty, wrong magic)."""
+    values as float32. `spill` (True, or a folder for the temporary files) keeps the columns
+    (but /events) on disk as float64 `SpillColumn`s read back in blocks: memory then does not
+    grow with the run's length; close the recording (or use it as a context manager) to remove
+    the files. Raises RecordingError for a file that is not an MCAP recording at all (missing,
+    empty, wrong magic)."""
     path = Path(path)
     try:
         with path.open("rb") as f:
@@ -559,6 +589,7 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
         raise RecordingError(f"{path}: {what} (no MCAP magic); nothing was recorded or this is another file")
 
     keep = None if fields is None else {t: frozenset(v) for t, v in fields.items()}
+    spill_dir = SpillDir(None if spill is True else spill) if spill else None
     channels: dict[int, str] = {}
     skipped: dict[int, str] = {}  # channels of topics not kept: counted, not decoded
     counts: dict[str, int] = {}
@@ -576,7 +607,8 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
             channels[c.id] = c.topic
             builders.setdefault(c.topic, _TopicColumns(None if keep is None or c.topic == "/events"
                                                        else keep[c.topic], compact and c.topic != "/events",
-                                                       expected.get(c.id, 0)))
+                                                       expected.get(c.id, 0),
+                                                       None if c.topic == "/events" else spill_dir))
 
     def decode(batch: dict[int, tuple[list[bytes], list[int]]]) -> None:
         nonlocal n
@@ -670,6 +702,7 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
         cut_reason="" if complete else walk.cut_reason or "the file ends without a footer",
         damage=walk.damage,
         counts=counts,
+        spill=spill_dir,
     )
     if not rec.intact:
         log.info("%s", rec.status_line())
