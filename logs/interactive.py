@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from logs.columns import finite_count, is_spilled, pieces
 from logs.reader import Recording
 
 ROWS = (
@@ -30,8 +31,11 @@ ROWS = (
 _LEVEL_COLOUR = {"info": "#888888", "warning": "#e69f00", "error": "#d62728"}
 
 
-def envelope(t: np.ndarray, y: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """(t, y) reduced to at most `max_points` by each bucket's min and max, in time order."""
+def envelope(t, y, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) reduced to at most `max_points` by each bucket's min and max, in time order.
+    Spilled columns are read a block at a time, to the same points."""
+    if is_spilled(t, y):
+        return _envelope_blocks(t, y, max_points)
     ok = np.isfinite(t) & np.isfinite(y)
     t, y = t[ok], y[ok]
     n = len(t)
@@ -48,6 +52,40 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int) -> tuple[np.ndarray,
         idx.extend(sorted({i, j}))
     idx = np.asarray(idx)
     return t[idx], y[idx]
+
+
+def _envelope_blocks(t, y, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """`envelope` over blocks: a bucket that spans two blocks keeps its first minimum and first
+    maximum across both, as argmin and argmax over the whole bucket would."""
+    n = finite_count(t, y)
+    finite = ((tb[np.isfinite(tb) & np.isfinite(yb)], yb[np.isfinite(tb) & np.isfinite(yb)]) for tb, yb in pieces(t, y))
+    if n <= max_points:
+        parts = list(finite)
+        return np.concatenate([p[0] for p in parts] or [np.empty(0)]), np.concatenate([p[1] for p in parts] or [np.empty(0)])
+    edges = np.linspace(0, n, max(1, max_points // 2) + 1).astype(int)
+    out: list[tuple[int, float, float]] = []  # (index among the finite samples, t, y)
+    cur: list | None = None  # [bucket, (lo index, t, y), (hi index, t, y)]
+    g = 0
+    for tb, yb in finite:
+        i = 0
+        while i < len(tb):
+            b = int(np.searchsorted(edges, g + i, side="right")) - 1
+            end = min(int(edges[b + 1]) - g, len(tb))
+            seg = yb[i:end]
+            j, k = i + int(np.argmin(seg)), i + int(np.argmax(seg))
+            lo, hi = (g + j, tb[j], yb[j]), (g + k, tb[k], yb[k])
+            if cur is None or cur[0] != b:
+                if cur is not None:
+                    out += sorted({cur[1], cur[2]})
+                cur = [b, lo, hi]
+            else:
+                cur[1] = lo if lo[2] < cur[1][2] else cur[1]
+                cur[2] = hi if hi[2] > cur[2][2] else cur[2]
+            i = end
+        g += len(tb)
+    if cur is not None:
+        out += sorted({cur[1], cur[2]})
+    return np.array([p[1] for p in out]), np.array([p[2] for p in out])
 
 
 def write_interactive(rec: Recording, path: str | Path, max_points: int = 20000,

@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from logs.columns import BLOCK, blocks, is_spilled, nan_extrema, percentile, pieces  # noqa: E402
 from logs.reader import Recording  # noqa: E402
 
 _PANELS_SPEED = (("hoist_speed_rpm", "(a) hoist motor speed", "speed / rpm"),
@@ -23,21 +24,31 @@ _PANELS_FORCE = (("hoist_force_N", "(a) hoist force", "force / N"),
 MAX_POINTS = 20_000  # per line: far more than a figure's pixels, far less than an hour at 1 kHz
 
 
-def thin(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+def thin(t, y, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
     """(t, y) reduced to about max_points for drawing: per bucket of samples its minimum and
-    maximum, so peaks and spikes stay visible while a long run costs a bounded figure."""
-    t, y = np.asarray(t), np.asarray(y)
+    maximum, so peaks and spikes stay visible while a long run costs a bounded figure. Spilled
+    columns are read a block at a time (blocks of whole buckets), to the same points."""
     n = len(t)
     if n <= max_points:
-        return t, y
+        return np.asarray(t[:]), np.asarray(y[:], dtype=np.float64) if is_spilled(y) else np.asarray(y)
     step = -(-n // (max_points // 2))
     m = (n // step) * step
-    tb, yb = t[:m].reshape(-1, step), y[:m].reshape(-1, step).astype(np.float64)
+    if not is_spilled(t, y):
+        t, y = np.asarray(t), np.asarray(y)
+        tt, yy = _buckets(t[:m], y[:m], step)
+        return np.concatenate([tt, t[m:]]), np.concatenate([yy, y[m:]])
+    per_block = max(1, BLOCK // step) * step
+    parts = [_buckets(t[i0:i1], y[i0:i1], step) for i0, i1 in blocks(m, per_block)]
+    parts.append((t[m:n], y[m:n]))
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def _buckets(t: np.ndarray, y: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per bucket of `step` samples: (first t, last t) and (min y, max y), interleaved."""
+    tb, yb = t.reshape(-1, step), y.reshape(-1, step).astype(np.float64)
     with np.errstate(invalid="ignore"):
         lo, hi = np.fmin.reduce(yb, axis=1), np.fmax.reduce(yb, axis=1)
-    tt = np.column_stack([tb[:, 0], tb[:, -1]]).ravel()
-    yy = np.column_stack([lo, hi]).ravel()
-    return np.concatenate([tt, t[m:]]), np.concatenate([yy, y[m:]])
+    return np.column_stack([tb[:, 0], tb[:, -1]]).ravel(), np.column_stack([lo, hi]).ravel()
 
 
 def _planned_vs_actual(rec: Recording, panels, title: str, path: Path) -> Path:
@@ -113,16 +124,22 @@ def timing_histogram(rec: Recording, path: str | Path, cycle_s: float | None = N
                 ("read_rtt_s", "read RTT", "tab:red"))))
     xlabels = ("lateness of the cycle's start / ms", "time per cycle / ms")
     for (ax, title, series), xlabel in zip(panels, xlabels):
-        data = [(label, colour, x[np.isfinite(x)] * 1e3) for name, label, colour in series
-                if (x := tm.get(name)) is not None and np.any(np.isfinite(x))]
+        # Each series as a histogram of its finite values in ms (counted a block at a time, so a
+        # long run's /timing need not be in memory) with its p50 and p99.
+        data = [(label, colour, x) for name, label, colour in series
+                if (x := tm.get(name)) is not None and nan_extrema(x) is not None]
         if data:
             # One set of bins per panel, so the histograms overlaid on it compare bar for bar.
-            lo = min(float(ms.min()) for _, _, ms in data)
-            hi = max(float(ms.max()) for _, _, ms in data)
+            lo = min(nan_extrema(x)[0] * 1e3 for _, _, x in data)
+            hi = max(nan_extrema(x)[1] * 1e3 for _, _, x in data)
             bins = np.linspace(lo, hi if hi > lo else lo + 1e-3, 61)
-            for label, colour, ms in data:
-                p50, p99 = np.percentile(ms, [50, 99])
-                ax.hist(ms, bins=bins, color=colour, alpha=0.5, log=True, label=f"{label}: p50 {p50:.3f} ms")
+            for label, colour, x in data:
+                counts = np.zeros(len(bins) - 1)
+                for (b,) in pieces(x):
+                    counts += np.histogram(b[np.isfinite(b)] * 1e3, bins=bins)[0]
+                p50, p99 = (percentile(x, q) * 1e3 for q in (50, 99))
+                ax.hist(bins[:-1], bins=bins, weights=counts, color=colour, alpha=0.5, log=True,
+                        label=f"{label}: p50 {p50:.3f} ms")
                 ax.axvline(p99, color=colour, ls="--", lw=1, label=f"{label} p99 {p99:.3f} ms")
             if cycle_s:
                 ax.axvline(cycle_s * 1e3, color="black", lw=1, label=f"cycle {cycle_s * 1e3:g} ms")

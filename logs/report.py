@@ -15,9 +15,9 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
 
 from logs import plots
+from logs.columns import first_last_finite
 from logs.compare import SIGNALS, RunComparison, RunSummary, cycle_s, summarise_runs
 from logs.interactive import write_interactive
 from logs.junit import write_junit
@@ -133,10 +133,8 @@ def plant_of(rec: Recording) -> str:
 def run_span_s(rec: Recording) -> float:
     """The span of the run's recorded cycles (s): last minus first /feedback t_s."""
     t = rec.feedback.get("t_s")
-    if t is None or not len(t):
-        return 0.0
-    t = t[np.isfinite(t)]
-    return float(t[-1] - t[0]) if len(t) else 0.0
+    ends = first_last_finite(t) if t is not None and len(t) else None
+    return ends[1] - ends[0] if ends else 0.0
 
 
 def run_start_iso(rec: Recording) -> str | None:

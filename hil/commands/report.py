@@ -6,8 +6,10 @@ intact recording; 1 a limit exceeded; 2 the recording cannot be read at all; 4 t
 cut off (no footer: a killed run, a full disk) or damaged (a chunk failed its checksum), whatever
 the metrics say: the report is written, for what could be recovered.
 
-The recording is read with the columns the report needs only, measured values as float32
-(`REPORT_FIELDS`), so an hour at 1 kHz reports in bounded memory.
+The recording is read with the columns the report needs only (`REPORT_FIELDS`), kept on disk in
+temporary files and read back a block at a time (`read_recording(..., spill=True)`): memory does
+not grow with the run's length (an hour at 1 kHz reports in well under 500 MB,
+benchmarks/bench_report.py), and the metrics are those of the whole columns.
 Limits come from --rig, else from the rig file attached to the recording, else the default rig;
 the [limits] of the scenario attached to the recording override them, as they did in the run.
 """
@@ -21,7 +23,7 @@ from pydantic import ValidationError
 
 from hil.commands.run import print_limited_metrics
 from hil.rig import RigError, load_rig, parse_rig, read_toml
-from logs.compare import SIGNALS, compare_run
+from logs.compare import OTHER_ENERGIES, SIGNALS, compare_run
 from logs.limits import Comparison
 from logs.reader import Recording, read_recording
 from logs.report import write_report
@@ -35,7 +37,9 @@ _ENERGY = ("hoist_energy_J", "crowd_energy_J", "volume_m3", "fill_factor")
 REPORT_FIELDS = {
     "/plan": ("t_s", *SIGNALS, *_ENERGY, "rope_speed_m_s", "handle_speed_m_s"),
     "/feedback": ("t_s", "cycle", *SIGNALS, *(f"extra.{n}" for n in _ENERGY), "extra.hoist_power_W",
-                  "extra.crowd_power_W"),
+                  "extra.crowd_power_W", "extra.rope_speed_m_s", "extra.handle_speed_m_s",
+                  *(f"extra.{n}" for _m, cumulative, _p, _note in OTHER_ENERGIES for n in cumulative)),
+    "/setpoint": ("t_s", "hoist_setpoint_mA", "crowd_setpoint_mA"),
     "/timing": ("lateness_s", "write_rtt_s", "read_rtt_s", "work_s", "overrun"),
 }
 
@@ -83,7 +87,11 @@ def limits_for(rec: Recording, rig_path: str | None) -> tuple[Comparison, str]:
 
 
 def _run(args) -> int:
-    rec = read_recording(args.recording, fields=REPORT_FIELDS, compact=True)
+    with read_recording(args.recording, fields=REPORT_FIELDS, spill=True) as rec:
+        return _report(rec, args)
+
+
+def _report(rec: Recording, args) -> int:
     limits, source = limits_for(rec, args.rig)
     comp = compare_run(rec, limits)
     out = Path(args.out) if args.out else rec.path.with_name(rec.path.stem + "_report")
