@@ -12,7 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from logs.columns import BLOCK, blocks, is_spilled, nan_extrema, percentile, pieces  # noqa: E402
+from logs import columns  # noqa: E402
+from logs.columns import blocks, is_spilled, nan_extrema, percentile, pieces  # noqa: E402
 from logs.reader import Recording  # noqa: E402
 
 _PANELS_SPEED = (("hoist_speed_rpm", "(a) hoist motor speed", "speed / rpm"),
@@ -37,7 +38,7 @@ def thin(t, y, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
         t, y = np.asarray(t), np.asarray(y)
         tt, yy = _buckets(t[:m], y[:m], step)
         return np.concatenate([tt, t[m:]]), np.concatenate([yy, y[m:]])
-    per_block = max(1, BLOCK // step) * step
+    per_block = max(1, columns.BLOCK // step) * step
     parts = [_buckets(t[i0:i1], y[i0:i1], step) for i0, i1 in blocks(m, per_block)]
     parts.append((t[m:n], y[m:n]))
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
