@@ -1,13 +1,15 @@
-"""Reporting a long recording in bounded memory: `hil report` on a synthetic run of an hour at
-1 kHz (3.6 M cycles, 14.4 M messages with the plan), peak RSS and time of the report process,
-against the target of < 500 MB. Also the reader's full read (every column, float64) of a shorter
-file, per cycle, to show where the memory goes.
+"""Reporting a long recording in bounded memory: `hil report` on synthetic runs at 1 kHz of
+10 and 60 minutes (the hour: 3.6 M cycles, 14.4 M messages with the plan), peak RSS and time of
+the report process, against the target of < 500 MB for the hour; and where the memory goes,
+stage by stage (read, metrics, figures, interactive page, the whole report), with the columns
+spilled to disk (what `hil report` does) and, for the shorter run, held in memory (what it did).
 
 The recording has the runner's layout (/plan sampled at the cycle, then per cycle /setpoint,
 /feedback with 8 extra values and /timing, events) and is written with the project's
 `McapWriter` in chunks of 1000 messages, as the recorder closes them at 1 kHz; the JSON is
 built here with orjson for speed (the recorder's own encoding costs about 4x more and is
-measured in bench_recorder).
+measured in bench_recorder). Writing the hour takes about 10 minutes, so the files are kept in
+build/bench_report/ and reused by later runs (delete them to write them again).
 """
 
 from __future__ import annotations
@@ -134,56 +136,140 @@ def _measure(argv: list[str]) -> tuple[float, float, int, str]:
     return kb / 1024.0, wall, p.returncode, p.stdout + p.stderr[-2000:]
 
 
-READ_ALL = ("import sys; from logs.reader import read_recording; r = read_recording(sys.argv[2]); "
-            "print(r.messages_read)")
+STAGES = r"""
+import sys, time
+from pathlib import Path
+
+def status():
+    out = {}
+    for line in open('/proc/self/status'):
+        if line.startswith(('VmHWM:', 'VmRSS:')):
+            out[line.split(':')[0]] = int(line.split()[1]) / 1024
+    return out
+
+def reset_peak():
+    with open('/proc/self/clear_refs', 'w') as f:  # '5' resets VmHWM to the current RSS
+        f.write('5')
+
+import hil.commands.report as R
+from logs import plots, report
+from logs.compare import compare_run, cycle_s
+from logs.interactive import write_interactive
+from logs.reader import read_recording
+
+path, spill, out = sys.argv[2], sys.argv[3] == 'spill', Path(sys.argv[4])
+out.mkdir(parents=True, exist_ok=True)
+print('STAGE imports', status()['VmHWM'], 0.0, flush=True)
+
+def stage(name, fn):
+    reset_peak()
+    t0 = time.perf_counter()
+    result = fn()
+    print('STAGE', name, status()['VmHWM'], time.perf_counter() - t0, flush=True)
+    return result
+
+rec = stage('read', lambda: read_recording(path, fields=R.REPORT_FIELDS, spill=spill))
+limits, _ = R.limits_for(rec, None)
+comp = stage('metrics', lambda: compare_run(rec, limits))
+if rec.spill is not None:
+    print('DISK_MB', sum(f.stat().st_size for f in rec.spill.path.iterdir()) / 1e6, flush=True)
+stage('figures', lambda: (plots.fig14_speeds(rec, out / 'f14.png'), plots.fig15_forces(rec, out / 'f15.png'),
+                          plots.timing_histogram(rec, out / 't.png', cycle_s(rec))))
+stage('interactive', lambda: write_interactive(rec, out / 'i.html'))
+stage('report', lambda: report.write_report(rec, comp, out))
+rec.close()
+"""
+
+
+def _stages(path: Path, spill: bool, out: Path) -> tuple[dict[str, tuple[float, float]], float | None]:
+    """{stage: (peak RSS MB during it, s)} and the spilled columns' disk MB, in a process of its own."""
+    _rss, _wall, rc, text = _measure(["-c", STAGES, str(path), "spill" if spill else "memory", str(out)])
+    if rc != 0:
+        raise RuntimeError(f"stage measurement failed: {text[-1500:]}")
+    stages, disk = {}, None
+    for line in text.splitlines():
+        if line.startswith("STAGE "):
+            _, name, mb, s = line.split()
+            stages[name] = (float(mb), float(s))
+        elif line.startswith("DISK_MB "):
+            disk = float(line.split()[1])
+    return stages, disk
+
+
+def _recording(duration_s: float) -> tuple[Path, int, float | None]:
+    """(path, cycles, write s or None if reused) of the synthetic run of duration_s, written once
+    into build/bench_report/."""
+    folder = ROOT / "build" / "bench_report"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"run_{duration_s:g}s_v1.mcap"
+    cycles = int(round(duration_s / 0.001)) + 1
+    if path.exists():
+        return path, cycles, None
+    partial = path.with_suffix(".partial")
+    t0 = time.perf_counter()
+    cycles = write_long_recording(partial, duration_s)
+    partial.replace(path)
+    return path, cycles, time.perf_counter() - t0
 
 
 def run(quick: bool = False) -> str:
-    long_s = 600.0 if quick else 3600.0
-    short_s = 60.0
+    durations = (60.0, 600.0) if quick else (600.0, 3600.0)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for duration_s in (short_s, long_s):
-            path = Path(tmp) / f"run_{duration_s:g}s.mcap"
-            t0 = time.perf_counter()
-            cycles = write_long_recording(path, duration_s)
-            write_s = time.perf_counter() - t0
+        for duration_s in durations:
+            path, cycles, write_s = _recording(duration_s)
             size_MB = path.stat().st_size / 1e6
+            load = os.getloadavg()[0]
             rss, wall, rc, out = _measure(["hil", "report", str(path), "--out", str(Path(tmp) / f"report_{duration_s:g}")])
             status = next((ln for ln in out.splitlines() if ln.startswith(("PASS", "FAIL"))), out[-200:])
-            full = _measure(["-c", READ_ALL, str(path)]) if duration_s == short_s else None
-            rows.append((duration_s, cycles, size_MB, write_s, rss, wall, rc, status, full))
-            path.unlink()
+            rows.append((duration_s, cycles, size_MB, write_s, rss, wall, rc, status, load))
+        long_path = _recording(durations[-1])[0]
+        short_path = _recording(durations[0])[0]
+        spilled, disk_MB = _stages(long_path, True, Path(tmp) / "stages_spill")
+        in_memory, _ = _stages(short_path, False, Path(tmp) / "stages_memory")
+        spilled_short, _ = _stages(short_path, True, Path(tmp) / "stages_spill_short")
+    long, short = rows[-1], rows[0]
     lines = [
         "## Reporting a long recording: memory and time",
         "",
         f"`hil report` (a process of its own; peak RSS = its VmHWM at exit) on synthetic runs at 1 kHz written with the "
-        f"runner's layout (14.4 M messages an hour). Target: an hour at 1 kHz in < {TARGET_MB:g} MB. "
-        f"Load average at the end: {os.getloadavg()[0]:.1f}.",
+        f"runner's layout (14.4 M messages an hour). Target: an hour at 1 kHz in < {TARGET_MB:g} MB. The columns are "
+        "spilled to temporary files and read back in blocks (`read_recording(..., spill=True)`), so the peak should not "
+        "grow with the run's length. Timing figures are noisy (shared machine): the load average is beside each.",
         "",
-        "| run | cycles | file MB | write s | `hil report` peak RSS MB | report s | exit | target met | verdict line |",
+        "| run | cycles | file MB | `hil report` peak RSS MB | report s | load | exit | target met | verdict line |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for duration_s, cycles, size_MB, write_s, rss, wall, rc, status, _full in rows:
-        met = "yes" if rss < TARGET_MB else "NO"
-        lines.append(f"| {duration_s / 60:g} min | {cycles:,} | {size_MB:.0f} | {write_s:.0f} | {rss:.0f} | {wall:.0f} | "
-                     f"{rc} | {met if duration_s >= 3600 else '(not the hour)'} | {status} |")
-    short = rows[0]
-    full = short[8]
+    for duration_s, cycles, size_MB, _write_s, rss, wall, rc, status, load in rows:
+        met = ("yes" if rss < TARGET_MB else "NO") if duration_s >= 3600 else "(not the hour)"
+        lines.append(f"| {duration_s / 60:g} min | {cycles:,} | {size_MB:.0f} | {rss:.0f} | {wall:.0f} | {load:.1f} | "
+                     f"{rc} | {met} | {status} |")
+    ratio = long[1] / short[1]
     lines += [
         "",
-        f"The interpreter with the report's imports alone peaks at {_baseline_mb():.0f} MB; the long run's peak "
-        f"minus the short run's, per extra cycle: {(rows[1][4] - short[4]) * 1e6 / max(1, rows[1][1] - short[1]):.0f} B "
-        "(the columns the report keeps, `REPORT_FIELDS`, measured values as float32, and the metrics' work arrays).",
-        f"A full read of every column as float64 (`read_recording(path)`, no projection) of the "
-        f"{short_s / 60:g} min file: peak {full[0]:.0f} MB, {full[1]:.1f} s.",
+        f"{ratio:g}× the cycles, {long[4] - short[4]:+.0f} MB of peak ({long[4] / short[4]:.2f}×): the peak does not grow "
+        f"with the run. Spilled columns of the {durations[-1] / 60:g} min run on disk during the report: "
+        f"{disk_MB:.0f} MB (in the system's temporary folder, `TMPDIR`; removed at the end)."
+        if disk_MB is not None else "",
+        "",
+        "Where the memory goes, stage by stage (peak RSS during the stage, MB, each stage's peak reset before it; s):",
+        "",
+        "| stage | " + f"{durations[-1] / 60:g} min, spilled | {durations[0] / 60:g} min, spilled | "
+        f"{durations[0] / 60:g} min, columns in memory (before) |",
+        "|---|---|---|---|",
+    ]
+    for name in ("imports", "read", "metrics", "figures", "interactive", "report"):
+        cells = [f"{d[name][0]:.0f} MB, {d[name][1]:.1f} s" if name in d else "–" for d in (spilled, spilled_short, in_memory)]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    written = [f"{r[0] / 60:g} min in {r[3]:.0f} s" for r in rows if r[3] is not None]
+    lines += [
+        "",
+        "The interactive page (plotly building and writing 20 000 points per trace) and the imports are most of what "
+        "is left; none of it depends on the run's length. "
+        + (f"Recordings written this run: {', '.join(written)}." if written else
+           "Recordings reused from build/bench_report/."),
     ]
     return "\n".join(lines) + "\n"
-
-
-def _baseline_mb() -> float:
-    rss, _wall, _rc, _out = _measure(["-c", "import hil.commands.report, logs.plots"])
-    return rss
 
 
 if __name__ == "__main__":

@@ -201,7 +201,7 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
     from logs.compare import compare_run
     from logs.reader import read_recording
     from logs.recorder import Recorder, profile_csv
-    from logs.report import write_report
+    from logs.report import REPORT_FIELDS, write_report
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -251,9 +251,11 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
             result = runner.run()
         finally:
             link.close()
-    recorded = read_recording(recording)
-    comparison = compare_run(recorded, scenario.limits)
-    report: dict = dict(write_report(recorded, comparison, out, plotly_js=plotly_js)) if report else {}
+    # Read as `hil report` reads (columns spilled to disk): a long run reports in bounded memory,
+    # and the verdict is the one `hil report` gives for the same file.
+    with read_recording(recording, fields=REPORT_FIELDS, spill=True) as recorded:
+        comparison = compare_run(recorded, scenario.limits)
+        report: dict = dict(write_report(recorded, comparison, out, plotly_js=plotly_js)) if report else {}
     report["comparison"] = comparison
     passed = comparison.passed if result.outcome == FINISHED else None
     return SessionResult(result, out, recording, plan_json, report, passed)

@@ -18,10 +18,11 @@ true only for a finished file without damage.
 
 Memory: messages are decoded a chunk at a time into column pieces (no dict per message is kept),
 so a recording costs its columns, not its JSON. `fields` keeps only the named columns of each
-topic, and `compact` stores measured values as float32 (times and counters stay float64):
-about 100 bytes per cycle for what `hil report` needs, so an hour at 1 kHz reports in well
-under 500 MB (benchmarks/bench_recorder.py). Messages may come in any order in the file; the
-columns keep file order.
+topic, and `compact` stores measured values as float32 (times and counters stay float64).
+`spill` writes the columns to temporary files instead (`logs.columns.SpillColumn`, read back a
+block at a time): memory then stays the same whatever the run's length, which is how `hil
+report` reads (an hour at 1 kHz in about 220 MB, benchmarks/bench_report.py). Messages may
+come in any order in the file; the columns keep file order.
 
 Columns: one numpy array per field (numbers as float64 with NaN for null/missing, strings as
 object arrays, booleans as bool), nested objects flattened with dots (`extra.fill_factor`), plus

@@ -15,13 +15,25 @@ import json
 import math
 from pathlib import Path
 
-
 from logs import plots
 from logs.columns import first_last_finite
-from logs.compare import SIGNALS, RunComparison, RunSummary, cycle_s, summarise_runs
+from logs.compare import OTHER_ENERGIES, SIGNALS, RunComparison, RunSummary, cycle_s, summarise_runs
 from logs.interactive import write_interactive
 from logs.junit import write_junit
 from logs.reader import Recording
+
+_ENERGY = ("hoist_energy_J", "crowd_energy_J", "volume_m3", "fill_factor")
+# What compare_run and the figures read (`hil report`, `hil run`): a recording's other columns are
+# skipped while reading.
+REPORT_FIELDS = {
+    "/plan": ("t_s", *SIGNALS, *_ENERGY, "rope_speed_m_s", "handle_speed_m_s"),
+    "/feedback": ("t_s", "cycle", "log_time_ns", *SIGNALS, *(f"extra.{n}" for n in _ENERGY), "extra.hoist_power_W",
+                  "extra.crowd_power_W", "extra.rope_speed_m_s", "extra.handle_speed_m_s",
+                  *(f"extra.{n}" for _m, cumulative, _p, _note in OTHER_ENERGIES for n in cumulative)),
+    "/setpoint": ("t_s", "hoist_setpoint_mA", "crowd_setpoint_mA"),
+    "/timing": ("lateness_s", "write_rtt_s", "read_rtt_s", "work_s", "overrun"),
+}
+
 
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;color:#222}

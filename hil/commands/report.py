@@ -23,26 +23,14 @@ from pydantic import ValidationError
 
 from hil.commands.run import print_limited_metrics
 from hil.rig import RigError, load_rig, parse_rig, read_toml
-from logs.compare import OTHER_ENERGIES, SIGNALS, compare_run
+from logs.compare import compare_run
 from logs.limits import Comparison
 from logs.reader import Recording, read_recording
-from logs.report import write_report
+from logs.report import REPORT_FIELDS, write_report
 
 log = logging.getLogger(__name__)
 
 EXIT_PASS, EXIT_LIMIT, EXIT_UNREADABLE, EXIT_NOT_INTACT = 0, 1, 2, 4
-
-_ENERGY = ("hoist_energy_J", "crowd_energy_J", "volume_m3", "fill_factor")
-# What compare_run and the figures read: a recording's other columns are skipped while reading.
-REPORT_FIELDS = {
-    "/plan": ("t_s", *SIGNALS, *_ENERGY, "rope_speed_m_s", "handle_speed_m_s"),
-    "/feedback": ("t_s", "cycle", *SIGNALS, *(f"extra.{n}" for n in _ENERGY), "extra.hoist_power_W",
-                  "extra.crowd_power_W", "extra.rope_speed_m_s", "extra.handle_speed_m_s",
-                  *(f"extra.{n}" for _m, cumulative, _p, _note in OTHER_ENERGIES for n in cumulative)),
-    "/setpoint": ("t_s", "hoist_setpoint_mA", "crowd_setpoint_mA"),
-    "/timing": ("lateness_s", "write_rtt_s", "read_rtt_s", "work_s", "overrun"),
-}
-
 
 def register(sub) -> None:
     p = sub.add_parser("report", help="report one recorded run: metrics, limits, figures, JUnit XML")
