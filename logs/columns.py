@@ -64,9 +64,15 @@ class SpillColumn(BlockColumn):
     def __init__(self, spill: SpillDir, path: Path, name: str = ""):
         self.spill = spill
         self.name = name
+        self.path = path
         self._fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
         self._close = weakref.finalize(self, os.close, self._fd)
         self.n = 0
+
+    def discard(self) -> None:
+        """Remove the file now (a temporary column done with), not when the SpillDir goes."""
+        self._close()
+        self.path.unlink(missing_ok=True)
 
     def __len__(self) -> int:
         return self.n

@@ -169,6 +169,8 @@ def _align_spilled(t_plan, y_plan, t_act, y_act):
     if not ordered:  # not what the recorder writes: sorted in memory, as the whole-column align does
         log.warning("the plan's t_s is not in time order: sorting it in memory")
         t_all, y_all = tp[:], yp[:]
+        tp.discard()
+        yp.discard()
         order = np.argsort(t_all, kind="stable")
         tp, yp = cols.spill_blocks(spill, "plan t_s", [t_all[order]]), cols.spill_blocks(spill, "plan value", [y_all[order]])
         del t_all, y_all, order
@@ -183,6 +185,8 @@ def _align_spilled(t_plan, y_plan, t_act, y_act):
             t_out.extend(t)
             p_out.extend(np.interp(t, tw, yw))
             a_out.extend(ab[ok])
+    tp.discard()
+    yp.discard()
     return t_out, p_out, a_out
 
 
@@ -371,8 +375,11 @@ def _signal_stats_spilled(t_plan, y_plan, t_act, y_act, max_lag_s: float) -> Sig
         mean_a = sum_a / n
         ss_tot = sum(float(np.sum((ab - mean_a) ** 2)) for (ab,) in pieces(a))
         r2 = 1.0 - sse / ss_tot if ss_tot != 0.0 else math.nan
+    lag = lag_s(t, p, a, max_lag_s)
+    for col in (t, p, a):
+        col.discard()  # about 8 bytes per sample each, on disk
     return SignalStats(rmse=e, rmse_pct=100.0 * e / peak if peak > 0 else math.nan, max_error=max_err,
-                       lag_s=lag_s(t, p, a, max_lag_s), r2=r2, samples=n)
+                       lag_s=lag, r2=r2, samples=n)
 
 
 # -- recording helpers ------------------------------------------------------------------------

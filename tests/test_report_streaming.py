@@ -134,3 +134,26 @@ def test_an_error_on_the_block_boundaries_shows_in_the_streamed_metrics(tmp_path
     err = fb["crowd_speed_rpm"] - np.interp(fb["t_s"], plan["t_s"], plan["crowd_speed_rpm"])
     per_block = np.mean([np.sqrt(np.mean(err[i : i + BLOCK] ** 2)) for i in range(0, n, BLOCK)])
     assert not math.isclose(per_block, whole["crowd_speed.rmse"].value, rel_tol=0.1)
+
+
+def test_streamed_signal_stats_of_a_shuffled_plan_with_gaps(small_blocks):
+    """A plan out of time order and NaN in both columns: the streamed figures are still the whole
+    columns' (the plan is sorted, non-finite samples dropped, as `align` does)."""
+    rng = np.random.default_rng(3)
+    t = np.arange(4000) * 0.001
+    y = 500 * np.sin(2 * np.pi * t / 3) + 100
+    actual = np.interp(t - 0.005, t, y) + rng.normal(0, 2, len(t))
+    actual[rng.integers(0, len(t), 50)] = np.nan
+    order = rng.permutation(len(t))
+    t_plan, y_plan = t[order], y[order].copy()
+    y_plan[rng.integers(0, len(t), 50)] = np.nan
+    spill = columns.SpillDir()
+    cols = [spill.column(name) for name in ("t_plan", "y_plan", "t", "actual")]
+    for col, values in zip(cols, (t_plan, y_plan, t + 0.0005, actual)):
+        col.extend(values)
+    whole = compare.signal_stats(t_plan, y_plan, t + 0.0005, actual)
+    streamed = compare.signal_stats(*cols)
+    spill.close()
+    assert streamed.samples == whole.samples and whole.lag_s == pytest.approx(0.0055, abs=5e-4)
+    for name in ("rmse", "rmse_pct", "max_error", "lag_s", "r2"):
+        assert getattr(streamed, name) == pytest.approx(getattr(whole, name), rel=1e-9, abs=1e-9), name
