@@ -223,11 +223,11 @@ def run(quick: bool = False) -> str:
             rss, wall, rc, out = _measure(["hil", "report", str(path), "--out", str(Path(tmp) / f"report_{duration_s:g}")])
             status = next((ln for ln in out.splitlines() if ln.startswith(("PASS", "FAIL"))), out[-200:])
             rows.append((duration_s, cycles, size_MB, write_s, rss, wall, rc, status, load))
-        long_path = _recording(durations[-1])[0]
+        # Stage by stage on the shorter run only (the hour's stages would double the bench's time;
+        # its whole-process peak above is the figure that counts).
         short_path = _recording(durations[0])[0]
-        spilled, disk_MB = _stages(long_path, True, Path(tmp) / "stages_spill")
+        spilled, disk_MB = _stages(short_path, True, Path(tmp) / "stages_spill")
         in_memory, _ = _stages(short_path, False, Path(tmp) / "stages_memory")
-        spilled_short, _ = _stages(short_path, True, Path(tmp) / "stages_spill_short")
     long, short = rows[-1], rows[0]
     lines = [
         "## Reporting a long recording: memory and time",
@@ -247,19 +247,19 @@ def run(quick: bool = False) -> str:
     ratio = long[1] / short[1]
     lines += [
         "",
-        f"{ratio:g}× the cycles, {long[4] - short[4]:+.0f} MB of peak ({long[4] / short[4]:.2f}×): the peak does not grow "
-        f"with the run. Spilled columns of the {durations[-1] / 60:g} min run on disk during the report: "
-        f"{disk_MB:.0f} MB (in the system's temporary folder, `TMPDIR`; removed at the end)."
-        if disk_MB is not None else "",
+        f"{ratio:.0f}× the cycles, {long[4] - short[4]:+.0f} MB of peak ({long[4] / short[4]:.2f}×): the peak does not "
+        f"grow with the run. Spilled columns on disk during the report of the {durations[0] / 60:g} min run: "
+        f"{disk_MB:.0f} MB, about {disk_MB * 1e6 / short[1]:.0f} bytes per cycle (in the system's temporary folder, "
+        "`TMPDIR`; removed at the end)." if disk_MB is not None else "",
         "",
         "Where the memory goes, stage by stage (peak RSS during the stage, MB, each stage's peak reset before it; s):",
         "",
-        "| stage | " + f"{durations[-1] / 60:g} min, spilled | {durations[0] / 60:g} min, spilled | "
-        f"{durations[0] / 60:g} min, columns in memory (before) |",
-        "|---|---|---|---|",
+        f"| stage | {durations[0] / 60:g} min, spilled (`hil report`) | {durations[0] / 60:g} min, columns in memory "
+        "(float64, no spill: how the report grew with the run) |",
+        "|---|---|---|",
     ]
     for name in ("imports", "read", "metrics", "figures", "interactive", "report"):
-        cells = [f"{d[name][0]:.0f} MB, {d[name][1]:.1f} s" if name in d else "–" for d in (spilled, spilled_short, in_memory)]
+        cells = [f"{d[name][0]:.0f} MB, {d[name][1]:.1f} s" if name in d else "–" for d in (spilled, in_memory)]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     written = [f"{r[0] / 60:g} min in {r[3]:.0f} s" for r in rows if r[3] is not None]
     lines += [
