@@ -7,11 +7,14 @@ blocks of `BLOCK` samples (`col[i0:i1]`, like an array slice). `Derived` is an e
 function of other columns, computed block by block (a power F·v from a force and a speed column).
 
 The helpers below take an array or a column and give the same result for both (the array is
-simply one block): `blocks`, `finite_count`, `last_finite`, `nan_extrema`, `percentile` (exact,
-numpy's linear method, by narrowing a histogram over a few passes and then selecting among the
-few values left), `interp_at` (np.interp at one point) and `cumulative_at` (∫y dt by the
-trapezoidal rule up to a time). Each keeps across a block boundary what the next block needs
+simply one block): `pieces` (columns side by side, a block at a time), `finite_count`,
+`last_finite`, `first_last_finite`, `nan_extrema`, `total`, `dot`, `percentile` and `median`
+(exact, numpy's linear method, by narrowing a histogram over a few passes and then selecting
+among the few values left), `interp_at` (np.interp at one point) and `cumulative_at` (∫y dt by
+the trapezoidal rule up to a time). Each keeps across a block boundary what the next block needs
 (the last finite sample, the running sum), so the blocks add up to the whole-column result.
+`Diff`, `Interpolated` (np.interp onto a column of times, reading only the stretch of the plan
+that brackets each block) and `Rows` are columns computed from others, also a block at a time.
 """
 
 from __future__ import annotations
@@ -74,15 +77,22 @@ class SpillColumn(BlockColumn):
         self._close()
         self.path.unlink(missing_ok=True)
 
-    def __len__(self) -> int:
-        return self.n
-
     def __repr__(self) -> str:
         return f"SpillColumn({self.name!r}, {self.n} rows)"
 
+    def _write(self, values: np.ndarray, start: int) -> None:
+        data = values.tobytes()
+        try:
+            written = os.pwrite(self._fd, data, start * 8)
+        except OSError as exc:
+            raise OSError(exc.errno, f"{self.path}: cannot write a spilled column ({exc.strerror}); set TMPDIR to "
+                          "a folder with room (a report spills about 400 bytes per cycle)") from None
+        if written != len(data):
+            raise OSError(f"{self.path}: short write of a spilled column (disk full?)")
+
     def _fill_nan(self, start: int, end: int) -> None:
         for i0 in range(start, end, BLOCK):
-            os.pwrite(self._fd, np.full(min(BLOCK, end - i0), np.nan).tobytes(), i0 * 8)
+            self._write(np.full(min(BLOCK, end - i0), np.nan), i0)
 
     def put(self, start: int, values) -> None:
         v = np.asarray(values)
@@ -91,7 +101,7 @@ class SpillColumn(BlockColumn):
         v = np.ascontiguousarray(v, dtype=np.float64)
         if start > self.n:
             self._fill_nan(self.n, start)
-        os.pwrite(self._fd, v.tobytes(), start * 8)
+        self._write(v, start)
         self.n = max(self.n, start + len(v))
 
     def extend(self, values) -> None:
@@ -129,9 +139,6 @@ class Derived(BlockColumn):
     def __init__(self, fn: Callable[..., np.ndarray], *cols):
         self.fn, self.cols = fn, cols
         self.n = len(cols[0])
-
-    def __len__(self) -> int:
-        return self.n
 
     def __getitem__(self, key):
         if isinstance(key, slice):
@@ -206,13 +213,13 @@ def nan_extrema(x) -> tuple[float, float] | None:
     return (lo, hi) if lo <= hi else None
 
 
-def percentile(x, q: float, finite: bool = True) -> float:
+def percentile(x, q: float) -> float:
     """np.percentile(x[finite], q) (linear method), exact, in memory bounded by SELECT_MAX values
     whatever the column's length: the two order statistics it needs are found by narrowing a
     value range with histograms (a pass each) until few enough values are left to select from."""
     if not is_spilled(x):
         x = np.asarray(x)
-        return float(np.percentile(x[np.isfinite(x)] if finite else x, q))
+        return float(np.percentile(x[np.isfinite(x)], q))
     n = finite_count(x)
     if n == 0:
         raise ValueError("percentile of no values")
@@ -339,9 +346,6 @@ class Diff(BlockColumn):
         self.x = x
         self.n = max(0, len(x) - 1)
 
-    def __len__(self) -> int:
-        return self.n
-
     def __getitem__(self, key):
         i0, i1, _ = key.indices(self.n)
         return np.diff(self.x[i0 : i1 + 1]) if i1 > i0 else np.empty(0)
@@ -356,9 +360,6 @@ class Interpolated(BlockColumn):
     def __init__(self, x, n: int, tp, yp):
         self.x, self.n, self.tp, self.yp = x, n, tp, yp
         self.coarse = np.array([tp[i] for i in range(0, len(tp), BLOCK)]) if len(tp) else np.empty(0)
-
-    def __len__(self) -> int:
-        return self.n
 
     def window(self, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
         """(tp, yp) from the last sample <= lo (or the first) to the first sample >= hi (or the last)."""
