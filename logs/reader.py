@@ -591,6 +591,16 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
 
     keep = None if fields is None else {t: frozenset(v) for t, v in fields.items()}
     spill_dir = SpillDir(None if spill is True else spill) if spill else None
+    try:
+        return _read(path, keep, compact, spill_dir)
+    except BaseException:
+        if spill_dir is not None:  # a failed read leaves no files behind
+            spill_dir.close()
+        raise
+
+
+def _read(path: Path, keep: dict[str, frozenset[str]] | None, compact: bool, spill_dir: SpillDir | None) -> Recording:
+    """The body of `read_recording`: the walk over the file, a chunk at a time."""
     channels: dict[int, str] = {}
     skipped: dict[int, str] = {}  # channels of topics not kept: counted, not decoded
     counts: dict[str, int] = {}

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import tempfile
 import time
 
 import numpy as np
@@ -157,3 +158,19 @@ def test_streamed_signal_stats_of_a_shuffled_plan_with_gaps(small_blocks):
     assert streamed.samples == whole.samples and whole.lag_s == pytest.approx(0.0055, abs=5e-4)
     for name in ("rmse", "rmse_pct", "max_error", "lag_s", "r2"):
         assert getattr(streamed, name) == pytest.approx(getattr(whole, name), rel=1e-9, abs=1e-9), name
+
+
+def test_a_full_temporary_disk_is_a_one_line_error_naming_the_file(tmp_path, monkeypatch, capsys):
+    path = record_synthetic_run(tmp_path / "run.mcap", synthetic_profile(1.0))
+
+    def full(fd, data, offset):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(columns.os, "pwrite", full)
+    spills = tmp_path / "tmp"
+    spills.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(spills))
+    assert hil_main(["report", str(path), "--out", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "No space left on device" in err and "TMPDIR" in err and str(spills) in err
+    assert not any(spills.iterdir())  # and leaves no temporary files behind
