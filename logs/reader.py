@@ -18,8 +18,7 @@ true only for a finished file without damage.
 
 Memory: messages are decoded a chunk at a time into column pieces (no dict per message is kept),
 so a recording costs its columns, not its JSON. `fields` keeps only the named columns of each
-topic, and `compact` stores measured values as float32 (times and counters stay float64).
-`spill` writes the columns to temporary files instead (`logs.columns.SpillColumn`, read back a
+topic. `spill` writes the columns to temporary files instead (`logs.columns.SpillColumn`, read back a
 block at a time): memory then stays the same whatever the run's length, which is how `hil
 report` reads (an hour at 1 kHz in about 220 MB, benchmarks/bench_report.py). Messages may
 come in any order in the file; the columns keep file order.
@@ -63,11 +62,6 @@ _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, com
 # "zstd", the records' byte length.
 _ZSTD_CHUNK_PREFIX = 1 + 8 + _CHUNK_HEAD.size + 4 + 8
 MAX_CHUNK_BYTES = 1 << 30  # a chunk claiming more is damaged (the recorder writes about 1 s)
-
-# Columns that keep float64 in compact mode: times need the digits (float32 resolves 0.24 ms at
-# t = 3600 s). Cycle numbers and counters are exact in float32 up to 2**24 (4.6 h at 1 kHz).
-_EXACT = frozenset({"t_s", "scheduled_s", "log_time_ns"})
-
 
 class RecordingError(UserError, ValueError):
     """A file that is not a readable run recording (the message names the file)."""
@@ -299,9 +293,8 @@ class _Column:
 class _TopicColumns:
     """The columns of one topic, filled a chunk at a time."""
 
-    def __init__(self, keep: frozenset[str] | None, compact: bool, expected: int = 0, spill: SpillDir | None = None):
+    def __init__(self, keep: frozenset[str] | None, expected: int = 0, spill: SpillDir | None = None):
         self.keep = keep
-        self.compact = compact
         self.spill = spill  # columns go to files here instead of memory
         self.expected = expected  # messages the summary says the topic has: the columns' size
         self.n = 0
@@ -337,7 +330,7 @@ class _TopicColumns:
                 else:
                     vals = [r.get(name) for r in rows]
                 if any(v is not None for v in vals):  # a field this topic does not carry is no column
-                    self._put(name, n0, _piece(vals, self._float_dtype(name)))
+                    self._put(name, n0, _piece(vals))
             self.n += len(rows)
             return
         first = rows[0]
@@ -349,11 +342,8 @@ class _TopicColumns:
             if not self._want(name):
                 continue
             vals = [r.get(name) for r in rows]
-            self._put(name, n0, _piece(vals, self._float_dtype(name)))
+            self._put(name, n0, _piece(vals))
         self.n += len(rows)
-
-    def _float_dtype(self, name: str):
-        return np.float32 if self.compact and name not in _EXACT else np.float64
 
     def columns(self) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {}
@@ -372,7 +362,7 @@ def _pick(value, path: str):
     return None if type(value) is dict else value
 
 
-def _piece(vals: list, float_dtype) -> np.ndarray:
+def _piece(vals: list) -> np.ndarray:
     """One column's values of one chunk -> array: strings as objects, booleans as bool, the rest
     as floats (None -> NaN)."""
     sample = next((v for v in vals if v is not None), None)
@@ -383,10 +373,10 @@ def _piece(vals: list, float_dtype) -> np.ndarray:
         if all(isinstance(v, bool) for v in vals if v is not None):
             return np.asarray([bool(v) for v in vals], dtype=bool)
     try:
-        return np.asarray(vals, dtype=float_dtype)
+        return np.asarray(vals, dtype=np.float64)
     except (TypeError, ValueError):
         return np.asarray([v if isinstance(v, (int, float)) and not isinstance(v, bool) else np.nan for v in vals],
-                          dtype=float_dtype)
+                          dtype=np.float64)
 
 
 # -- the record walk --------------------------------------------------------------------------------
@@ -571,10 +561,9 @@ def _messages(raw: bytes):
 
 
 def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None = None,
-                   compact: bool = False, spill: bool | str | Path = False) -> Recording:
+                   spill: bool | str | Path = False) -> Recording:
     """Read a recording, complete, cut off or damaged. `fields` ({topic: column names}) keeps
-    only those columns and topics (`/events` is always read whole); `compact` stores measured
-    values as float32. `spill` (True, or a folder for the temporary files) keeps the columns
+    only those columns and topics (`/events` is always read whole). `spill` (True, or a folder for the temporary files) keeps the columns
     (but /events) on disk as float64 `SpillColumn`s read back in blocks: memory then does not
     grow with the run's length; close the recording (or use it as a context manager) to remove
     the files. Raises RecordingError for a file that is not an MCAP recording at all (missing,
@@ -592,14 +581,14 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
     keep = None if fields is None else {t: frozenset(v) for t, v in fields.items()}
     spill_dir = SpillDir(None if spill is True else spill) if spill else None
     try:
-        return _read(path, keep, compact, spill_dir)
+        return _read(path, keep, spill_dir)
     except BaseException:
         if spill_dir is not None:  # a failed read leaves no files behind
             spill_dir.close()
         raise
 
 
-def _read(path: Path, keep: dict[str, frozenset[str]] | None, compact: bool, spill_dir: SpillDir | None) -> Recording:
+def _read(path: Path, keep: dict[str, frozenset[str]] | None, spill_dir: SpillDir | None) -> Recording:
     """The body of `read_recording`: the walk over the file, a chunk at a time."""
     channels: dict[int, str] = {}
     skipped: dict[int, str] = {}  # channels of topics not kept: counted, not decoded
@@ -617,7 +606,7 @@ def _read(path: Path, keep: dict[str, frozenset[str]] | None, compact: bool, spi
         else:
             channels[c.id] = c.topic
             builders.setdefault(c.topic, _TopicColumns(None if keep is None or c.topic == "/events"
-                                                       else keep[c.topic], compact and c.topic != "/events",
+                                                       else keep[c.topic],
                                                        expected.get(c.id, 0),
                                                        None if c.topic == "/events" else spill_dir))
 
