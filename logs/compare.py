@@ -191,7 +191,11 @@ def _align_spilled(t_plan, y_plan, t_act, y_act):
 
 
 def rmse(planned: np.ndarray, actual: np.ndarray) -> float:
-    return float(np.sqrt(np.mean((actual - planned) ** 2))) if len(planned) else math.nan
+    if not len(planned):
+        return math.nan
+    if is_spilled(planned, actual):
+        return math.sqrt(sum(float(np.dot(a - p, a - p)) for p, a in pieces(planned, actual)) / len(planned))
+    return float(np.sqrt(np.mean((actual - planned) ** 2)))
 
 
 def r_squared(planned: np.ndarray, actual: np.ndarray) -> float:
@@ -764,7 +768,8 @@ def summarise_runs(recs: list[Recording]) -> list[RunSummary]:
         _, e_a = energies_J(rec)
         t_f = _meta_float(rec, "t_f_s")
         if t_f is None and rec.plan.get("t_s") is not None and len(rec.plan["t_s"]):
-            t_f = float(np.nanmax(rec.plan["t_s"]))
+            span = cols.nan_extrema(rec.plan["t_s"])
+            t_f = span[1] if span else math.nan
         j_act = objective_J(t_f, vol, e_a, _attached_rig(rec)) if None not in (t_f, vol, e_a) else None
         rm = {}
         fb = rec.feedback
@@ -772,6 +777,9 @@ def summarise_runs(recs: list[Recording]) -> list[RunSummary]:
             if name in fb and name in ref and "t_s" in fb and "t_s" in ref:
                 t, p, a = align(ref["t_s"], ref[name], fb["t_s"], fb[name])
                 rm[name] = rmse(p, a)
+                for col in (t, p, a):
+                    if isinstance(col, cols.SpillColumn):
+                        col.discard()
         out.append(RunSummary(rec.label, _meta_float(rec, "J"), j_act, vol, ff, t_f,
                               e_a / J_PER_KWH / vol if e_a is not None and vol else None, rm, not rec.intact,
                               rec.metadata.get("plant_set", "")))

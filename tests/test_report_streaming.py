@@ -67,6 +67,17 @@ def test_streamed_report_equals_the_whole_columns_on_a_recorded_run(tmp_path, sm
         spill = rec.spill.path
         assert any(spill.iterdir())
     assert not spill.exists()  # closing the recording removes its files
+    # Runs side by side (`hil compare`): the Table 5 columns and the RMSE against the first run.
+    other = record_synthetic_run(tmp_path / "other.mcap", profile, Response(speed_gain=0.9, seed=5))
+    want = compare.summarise_runs([whole_rec, read_recording(other)])
+    with read_recording(path, fields=REPORT_FIELDS, spill=True) as a, \
+            read_recording(other, fields=REPORT_FIELDS, spill=True) as b:
+        got = compare.summarise_runs([a, b])
+    for w, g in zip(want, got):
+        assert g.rmse_vs_reference == pytest.approx(w.rmse_vs_reference, rel=1e-9)
+        assert (g.V_m3, g.fill_factor, g.t_f_s) == (w.V_m3, w.fill_factor, w.t_f_s)
+        assert g.energy_per_volume_kWh_m3 == pytest.approx(w.energy_per_volume_kWh_m3, rel=1e-9)
+    assert got[1].rmse_vs_reference["hoist_speed_rpm"] > 10
     # The command end to end: the same metrics in metrics.json, the same exit code.
     assert hil_main(["report", str(path), "--rig", str(_rig(tmp_path)), "--out", str(tmp_path / "rep")]) == 1
     doc = json.loads((tmp_path / "rep" / "metrics.json").read_text())

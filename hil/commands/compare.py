@@ -15,8 +15,8 @@ from pathlib import Path
 
 from hil.commands.report import limits_for
 from logs.compare import compare_run, summarise_runs
-from logs.reader import read_recording
-from logs.report import SUMMARY_HEAD, run_labels, summary_rows, write_compare_report
+from logs.reader import Recording, read_recording
+from logs.report import REPORT_FIELDS, SUMMARY_HEAD, run_labels, summary_rows, write_compare_report
 from planner.errors import UserError
 
 
@@ -30,7 +30,19 @@ def register(sub) -> None:
 
 
 def _run(args) -> int:
-    recs = [read_recording(p) for p in args.recordings]
+    # Read as `hil report` reads: columns spilled to disk, so several long runs side by side cost
+    # the memory of one block each, not their columns.
+    recs = []
+    try:
+        for p in args.recordings:
+            recs.append(read_recording(p, fields=REPORT_FIELDS, spill=True))
+        return _compare(recs, args)
+    finally:
+        for rec in recs:
+            rec.close()
+
+
+def _compare(recs: list[Recording], args) -> int:
     if args.label and len(args.label) != len(recs):
         raise UserError(f"{len(args.label)} --label given for {len(recs)} recordings")
     labels = args.label or run_labels(recs)
