@@ -86,7 +86,7 @@ class SpillColumn(BlockColumn):
             written = os.pwrite(self._fd, data, start * 8)
         except OSError as exc:
             raise OSError(exc.errno, f"{self.path}: cannot write a spilled column ({exc.strerror}); set TMPDIR to "
-                          "a folder with room (a report spills about 400 bytes per cycle)") from None
+                          "a folder with room (a report spills about 250 bytes per cycle)") from None
         if written != len(data):
             raise OSError(f"{self.path}: short write of a spilled column (disk full?)")
 
