@@ -13,6 +13,11 @@ limit: the plan has no losses to compare them with), timing (lateness
 p50/p99/max, overruns), error events and completeness. A metric with a limit in `Comparison`
 passes or fails; a limited metric whose data the recording lacks is reported as not evaluated
 (`passed=None`), never as a pass.
+
+A recording's columns may be arrays or columns spilled to disk (`read_recording(...,
+spill=True)`, `logs.columns`): for spilled ones every metric is computed a block at a time
+(running sums, the trapezoidal sum carried over block boundaries, exact percentiles), to the
+figures of the arrays; memory then does not grow with the run's length.
 """
 
 from __future__ import annotations
