@@ -211,7 +211,7 @@ def test_demo_runs_the_whole_loop(tmp_path):
     p = subprocess.run(HIL + ["demo", "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert "serving Modbus TCP on 127.0.0.1:" in p.stdout, p.stdout + p.stderr
     for name in ("plan.json", "setpoints.csv", "run.mcap", "metrics.json", "report.html", "junit.xml"):
-        assert (out / name).exists(), name
+        assert (out / name).exists(), f"{name} missing; the demo said:\n{p.stdout[-3000:]}{p.stderr[-3000:]}"
     rec = read_recording(out / "run.mcap")
     assert rec.metadata["link"].startswith("modbus-tcp://127.0.0.1:") and not rec.truncated
     # The plant behind the emulated PLC is named by its hash, and the run announced is the run made.
