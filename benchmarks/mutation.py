@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import re
 import shutil
@@ -35,9 +36,20 @@ REPORT = Path(__file__).resolve().parent / "MUTATION.md"
 SCOPES: dict[str, dict[str, list[str]]] = {
     "fast": {
         "planner/signal.py": ["tests/test_signal_chain.py", "tests/test_export.py"],
+        # PLC side: the scan logic (state machine, watchdog, NE43, fault latch) and the write-path
+        # range check of the emulated PLC, each with transport-free tests that run in milliseconds.
+        "plc_interface/plc_logic.py": ["tests/test_plc_logic.py"],
+        "plc_interface/write_check.py": ["tests/test_plc_write_check.py"],
     },
 }
 SCOPES["full"] = {**SCOPES["fast"]}
+# PLC side: the register map and codec, the Link seam and the Modbus link's error handling.
+SCOPES["full"].update({
+    "plc_interface/registers.py": ["tests/test_registers.py"],
+    "plc_interface/regmap.py": ["tests/test_registers.py"],
+    "plc_interface/link.py": ["tests/test_link_seam.py", "tests/test_link_errors.py"],
+    "plc_interface/modbus_link.py": ["tests/test_modbus_link.py", "tests/test_link_errors.py"],
+})
 
 
 @dataclass(frozen=True)
@@ -56,14 +68,51 @@ EQUIVALENT = [
          "np.asarray(x, dtype=float) -> np.asarray(x): every numeric input (int, bool, float, arrays of "
          "them) is promoted to float64 by the arithmetic that follows (division by a float, np.clip with "
          "float bounds, np.where with a float branch), so values and dtypes of the results are the same."),
+    # PLC side
+    Rule("plc-first-scan-overwrites-heartbeat-state",
+         r"^self\._(last_heartbeat: int \| None = None|heartbeat_change_s = 0\.0|armed = False)$",
+         r"^self\._(last_heartbeat: int \| None = \"\"|heartbeat_change_s = (None|1\.0)|armed = (None|True))$",
+         "PlcLogic.__init__'s watchdog state before the first scan: the first scan always sees the heartbeat "
+         "change (no int equals None or \"\"), which sets _last_heartbeat and _heartbeat_change_s to that scan's "
+         "values before anything reads them, and _armed is then assigned from the control word; a start of "
+         "None or True for _armed changes nothing, because with the timer just set the watchdog cannot trip "
+         "in that scan (now - now = 0 is not > watchdog_s)."),
+    Rule("plc-initial-control-word-without-reset-bit",
+         r"^self\._prev_control = 0$", r"^self\._prev_control = 1$",
+         "PlcLogic.__init__'s previous control word is only read for its FAULT_RESET bit (bit 2, value 4) to "
+         "find a rising edge; 1 is the ENABLE bit, so 'reset bit was clear before the first scan' holds for 0 "
+         "and 1 alike."),
+    Rule("plc-status-word-first-bit",
+         r"^word \|= Status\.(READY|FAULT)$", r"^word = Status\.(READY|FAULT)$",
+         "PlcLogic.status_word starts from word = 0 and READY (no fault) or FAULT (a fault) is the first bit "
+         "set on each branch: 0 | bit == bit, so `word = bit` gives the same word."),
 ]
 
 
-def _diff(name: str, cwd: Path) -> tuple[str, str]:
-    out = subprocess.run(["mutmut", "show", name], cwd=cwd, capture_output=True, text=True).stdout
+def _split_diff(out: str) -> tuple[str, str]:
     removed = " ".join(line[1:].strip() for line in out.splitlines() if line.startswith("-") and not line.startswith("---"))
     added = " ".join(line[1:].strip() for line in out.splitlines() if line.startswith("+") and not line.startswith("+++"))
     return removed, added
+
+
+# One process for every survivor's diff: `mutmut show` per survivor costs about a second each
+# (it loads every mutated file), which would dominate the fast scope once survivors are
+# equivalent ones. Falls back to `mutmut show` if mutmut's internals move.
+_DIFFS = """
+import json, sys
+from mutmut.mutation.diff_apply import get_diff_for_mutant
+print(json.dumps({n: get_diff_for_mutant(n) for n in json.load(sys.stdin)}))
+"""
+
+
+def _diffs(names: list[str], cwd: Path) -> dict[str, tuple[str, str]]:
+    if not names:
+        return {}
+    r = subprocess.run([sys.executable, "-c", _DIFFS], cwd=cwd, input=json.dumps(names), capture_output=True, text=True)
+    if r.returncode == 0:
+        return {n: _split_diff(d) for n, d in json.loads(r.stdout).items()}
+    return {n: _split_diff(subprocess.run(["mutmut", "show", n], cwd=cwd, capture_output=True, text=True).stdout)
+            for n in names}
 
 
 def explain(removed: str, added: str) -> Rule | None:
@@ -122,12 +171,14 @@ def run(scope: str, workdir: Path | None = None, only: list[str] | None = None) 
         if m:
             mutants[m.group(1)] = m.group(2).strip()
     explained, unexplained = {}, {}
-    for name, status in mutants.items():
-        if status in ("survived", "timeout", "no tests", "suspicious"):
-            removed, added = _diff(name, work)
-            rule = explain(removed, added)
-            (explained if rule and status == "survived" else unexplained)[name] = (status, removed, added,
-                                                                                 rule.name if rule else "")
+    open_ = [n for n, s in mutants.items() if s in ("survived", "timeout", "no tests", "suspicious")]
+    diffs = _diffs(open_, work)
+    for name in open_:
+        status = mutants[name]
+        removed, added = diffs[name]
+        rule = explain(removed, added)
+        (explained if rule and status == "survived" else unexplained)[name] = (status, removed, added,
+                                                                             rule.name if rule else "")
     return {"scope": scope, "modules": modules, "mutants": mutants, "explained": explained,
             "unexplained": unexplained, "wall_s": wall}
 

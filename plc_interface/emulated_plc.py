@@ -46,6 +46,7 @@ from planner.errors import UserError
 from plc_interface.modbus_link import quiet_pymodbus
 from plc_interface.plc_logic import PlcLogic, ScanResult
 from plc_interface.regmap import RegisterCodec
+from plc_interface.write_check import FC_READ_HOLDING, WRITE_FCS, feedback_fc, refusal
 
 if TYPE_CHECKING:
     from hil.rig import Rig
@@ -53,11 +54,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 quiet_pymodbus()
 
-FC_READ_HOLDING = 3
-FC_READ_INPUT = 4
-# Every function code that writes holding registers: each one passes the same range check.
-WRITE_FCS = (6, 16, 22, 23)
-BIT_FCS = (1, 2, 5, 15)  # coils and discrete inputs: the map defines none
 MAX_CONNECTIONS = 4
 IDLE_TIMEOUT_S = 60.0
 
@@ -315,22 +311,14 @@ class EmulatedPLC(ServerThread):
         return SimDevice(id=0, simdata=[SimData(0, count=65535, values=0, datatype=DataType.REGISTERS)], action=refuse)
 
     async def _on_access(self, function_code, start_address, address, count, registers, set_values):
-        """Access hook: coils and discrete inputs are not in the map (exception 2, as
-        docs/registers.md says of every undefined address); for every function code that writes
-        holding registers (FC22 passes the masked result): refuse setpoint values above
-        plc.setpoint_max_mA (exception 3), then a write from a client that does not control
-        (exception 6)."""
-        if function_code in BIT_FCS or (function_code == FC_READ_INPUT and self._feedback_fc != FC_READ_INPUT):
-            return ExcCodes.ILLEGAL_ADDRESS
+        """Access hook: what plc_interface/write_check.py refuses (exception 2 for coils and
+        discrete inputs, exception 3 for a setpoint above plc.setpoint_max_mA through any write
+        function code), then a write from a client that does not control (exception 6)."""
+        code = refusal(self.codec, function_code, address, set_values)
+        if code is not None:
+            return ExcCodes(code)
         if function_code not in WRITE_FCS or not set_values:
             return None
-        r = self.codec.registers
-        limit = self.codec.setpoint_register_max()
-        for i, value in enumerate(set_values):
-            if address + i in (r.hoist_setpoint_uA, r.crowd_setpoint_uA) and int(value) > limit:
-                log.warning("refused setpoint write %d at register %d (FC%d, max %d)", value, address + i,
-                            function_code, limit)
-                return ExcCodes.ILLEGAL_VALUE
         client = _CLIENT.get()
         if client is not None and not self._may_write(client):
             self.refused_writes += 1
@@ -441,7 +429,7 @@ class EmulatedPLC(ServerThread):
 
     @property
     def _feedback_fc(self) -> int:
-        return FC_READ_HOLDING if self.codec.registers.feedback_table == "holding" else FC_READ_INPUT
+        return feedback_fc(self.codec)
 
     async def _read_holding(self) -> dict[int, int]:
         image: dict[int, int] = {}

@@ -87,7 +87,6 @@ class PlcLogic:
     def __init__(self, rig: Rig, plant: Plant, *, plant_fault_mask: int = 0):
         """plant_fault_mask: bits of the plant's `status_word` output that are a PLANT fault
         (for the FMU: its geometry fault, the motion left the modelled envelope)."""
-        self.rig = rig
         self.plant = plant
         self.plant_fault_mask = int(plant_fault_mask)
         self.signal = rig.signal

@@ -157,3 +157,119 @@ def test_cycle_counter_wraps_at_16_bits():
     plc.cycle_counter = 0xFFFE
     assert plc.scan(Setpoints(0, 0, 0), 0, 0).feedback.cycle_counter == 0xFFFF
     assert plc.scan(Setpoints(0, 0, 0), 0, 0).feedback.cycle_counter == 0
+
+
+# -- boundaries and paths the mutation tests (docs/mutation.md) showed unguarded -------------------
+class ScriptedPlant:
+    """A plant whose step() returns the given outputs (or raises, or returns None)."""
+
+    def __init__(self, outputs, fail_from=None):
+        self.outputs, self.fail_from, self.steps = outputs, fail_from, 0
+        self.inputs = None
+
+    def set_inputs(self, hoist_setpoint_mA, crowd_setpoint_mA, enable=True):
+        self.inputs = (hoist_setpoint_mA, crowd_setpoint_mA, enable)
+
+    def step(self):
+        self.steps += 1
+        if self.fail_from is not None and self.steps >= self.fail_from:
+            raise RuntimeError("fmi2DoStep returned fmi2Error")
+        return self.outputs
+
+
+def test_a_fresh_plc_is_stopped_and_ready_before_its_first_scan():
+    plc, _ = make()
+    assert plc.state is PlcState.STOPPED and plc.fault is FaultCode.NONE
+    assert plc.status_word() == STATUS_READY | STATUS_STOPPED
+
+
+@pytest.mark.parametrize("watchdog_s", [0.2, 0.25, 0.5])
+def test_the_watchdog_trips_just_after_the_configured_time_not_at_it(watchdog_s):
+    rig = parse_rig(f"[plc]\nwatchdog_s = {watchdog_s}\ntimeout_s = 0.01\n", "wd.toml")
+    plc, _ = make(rig)
+    assert plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 5, 0.0).state == PlcState.READY
+    # Exactly watchdog_s after the last change: the heartbeat is not yet older than the limit.
+    assert plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 5, watchdog_s).state == PlcState.READY
+    res = plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 5, watchdog_s + 1e-6)
+    assert res.state == PlcState.FAULT and res.feedback.fault_code == FaultCode.WATCHDOG
+
+
+def test_a_fault_reset_gives_a_fresh_watchdog_period_even_with_the_heartbeat_still_frozen():
+    plc, _ = make()
+    plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 9, 0.0)
+    assert plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 9, 0.3).feedback.fault_code == FaultCode.WATCHDOG
+    res = plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE | CTRL_FAULT_RESET), 9, 1.0)
+    assert res.state == PlcState.READY and res.feedback.fault_code == 0
+    assert plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 9, 1.2).state == PlcState.READY
+    assert plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 9, 1.21).feedback.fault_code == FaultCode.WATCHDOG
+
+
+def test_the_fault_latch_holds_without_an_explicit_reset_and_logs_the_fault_and_the_reset(caplog):
+    plc, _ = make()
+    with caplog.at_level("INFO", logger="plc_interface.plc_logic"):
+        plc.scan(Setpoints(10.0, 5.0, RUN), 1, 0.0)
+        res = plc.scan(Setpoints(10.0, 5.0, RUN), 1, 0.25)
+        assert res.feedback.fault_code == FaultCode.WATCHDOG
+        # The cause gone (live heartbeat, stop, enable again): still latched.
+        for k, cw in enumerate((RUN, CTRL_STOP, 0, CTRL_ENABLE, RUN)):
+            assert plc.scan(Setpoints(10.0, 5.0, cw), 2 + k, 0.26 + 0.01 * k).state == PlcState.FAULT
+        plc.scan(Setpoints(0.0, 0.0, CTRL_FAULT_RESET), 10, 0.4)
+    assert [r.getMessage() for r in caplog.records] == ["PLC fault WATCHDOG (1) at 0.250 s", "PLC fault WATCHDOG reset"]
+    assert [r.levelname for r in caplog.records] == ["WARNING", "INFO"]
+
+
+def test_ne43_is_checked_only_on_what_the_plc_drives_while_running():
+    rig = parse_rig('[signal]\nrange = "4-20mA"\n', "ne43.toml")
+    plc, plant = make(rig)
+    # Enabled (not running) with setpoints at a wire-break level: the outputs sit at 4 mA, no fault.
+    res = plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 1, 0.0)
+    assert res.state == PlcState.READY and res.feedback.fault_code == 0
+    assert (res.hoist_output_mA, res.crowd_output_mA) == (4.0, 4.0)
+    res = plc.scan(Setpoints(12.0, 8.0, RUN), 2, 0.01)
+    assert res.state == PlcState.RUNNING and (res.hoist_output_mA, res.crowd_output_mA) == (12.0, 8.0)
+    res = plc.scan(Setpoints(12.0, 1.0, RUN), 3, 0.02)
+    assert res.feedback.fault_code == FaultCode.CROWD_WIRE_BREAK
+    assert res.feedback.status_word == STATUS_FAULT | STATUS_WIRE_BREAK | STATUS_STOPPED
+
+
+def test_plant_status_bits_fault_the_plc_only_where_the_mask_says():
+    outputs = {"hoist_speed_rpm": 1.0, "crowd_speed_rpm": 2.0, "hoist_force_N": 3.0, "crowd_force_N": 4.0,
+               "status_word": 0b0110}
+    plc = PlcLogic(load_rig(), ScriptedPlant(outputs))  # no mask: plant bits are data, not faults
+    assert plc.scan(Setpoints(5.0, 5.0, RUN), 1, 0.0).state == PlcState.RUNNING
+    plc = PlcLogic(load_rig(), ScriptedPlant(outputs), plant_fault_mask=0b1001)  # mask misses the bits
+    res = plc.scan(Setpoints(5.0, 5.0, RUN), 1, 0.0)
+    assert res.state == PlcState.RUNNING and res.feedback.extra["plant_status_word"] == 6.0
+    no_word = {k: v for k, v in outputs.items() if k != "status_word"}
+    plc = PlcLogic(load_rig(), ScriptedPlant(no_word), plant_fault_mask=0b1)  # a plant without the word
+    assert plc.scan(Setpoints(5.0, 5.0, RUN), 1, 0.0).state == PlcState.RUNNING
+    plant = ScriptedPlant(outputs)
+    plc = PlcLogic(load_rig(), plant, plant_fault_mask=0b0100)
+    res = plc.scan(Setpoints(5.0, 5.0, RUN), 1, 0.02)
+    assert res.state == PlcState.FAULT and res.feedback.fault_code == FaultCode.PLANT
+    res = plc.scan(Setpoints(5.0, 5.0, RUN), 2, 0.03)
+    assert res.state == PlcState.FAULT and plant.inputs == (0.0, 0.0, False)
+
+
+def test_a_plant_that_fails_on_its_first_step_is_a_plant_fault_with_zero_feedback(caplog):
+    plc = PlcLogic(load_rig(), ScriptedPlant({}, fail_from=1), plant_fault_mask=0b1)
+    with caplog.at_level("WARNING", logger="plc_interface.plc_logic"):
+        res = plc.scan(Setpoints(5.0, 5.0, RUN), 1, 0.0)
+    assert res.state == PlcState.FAULT and res.feedback.fault_code == FaultCode.PLANT
+    assert (res.feedback.hoist_speed_rpm, res.feedback.crowd_force_N) == (0.0, 0.0)
+    assert "plant step failed: fmi2DoStep returned fmi2Error" in [r.getMessage() for r in caplog.records]
+
+
+def test_feedback_carries_each_plant_output_once_and_never_a_non_finite_value():
+    outputs = {"hoist_speed_rpm": float("nan"), "crowd_speed_rpm": -12.5, "hoist_force_N": float("inf"),
+               "mode": "digging", "teeth_y_m": 2.5, "status_word": 3}
+    res = PlcLogic(load_rig(), ScriptedPlant(outputs)).scan(Setpoints(1.0, 1.0, RUN), 4, 0.0)
+    fb = res.feedback
+    assert (fb.hoist_speed_rpm, fb.crowd_speed_rpm, fb.hoist_force_N, fb.crowd_force_N) == (0.0, -12.5, 0.0, 0.0)
+    # The four measured values are not repeated in extra; the plant's own status word is renamed
+    # so it cannot be taken for the PLC's; a non-numeric output is skipped, not the ones after it.
+    assert fb.extra == {"teeth_y_m": 2.5, "plant_status_word": 3.0}
+    assert fb.status_word == STATUS_READY | STATUS_RUNNING and fb.heartbeat_echo == 4
+    # No outputs at all (a plant that has not stepped): zeros.
+    empty = PlcLogic(load_rig(), ScriptedPlant({})).feedback(None, 70000)
+    assert (empty.hoist_speed_rpm, empty.crowd_force_N, empty.extra, empty.heartbeat_echo) == (0.0, 0.0, {}, 70000 & 0xFFFF)
