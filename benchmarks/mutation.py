@@ -39,12 +39,13 @@ SCOPES: dict[str, dict[str, list[str]]] = {
         # PLC side: the scan logic (state machine, watchdog, NE43, fault latch) and the write-path
         # range check of the emulated PLC, each with transport-free tests that run in milliseconds.
         "plc_interface/plc_logic.py": ["tests/test_plc_logic.py"],
-        "plc_interface/write_check.py": ["tests/test_plc_write_check.py"],
+        "plc_interface/write_check.py": ["tests/test_write_check.py"],
     },
 }
 SCOPES["full"] = {**SCOPES["fast"]}
 # PLC side: the register map and codec, the Link seam and the Modbus link's error handling.
 SCOPES["full"].update({
+    "plc_interface/write_check.py": ["tests/test_write_check.py", "tests/test_plc_write_check.py"],
     "plc_interface/registers.py": ["tests/test_registers.py"],
     "plc_interface/regmap.py": ["tests/test_registers.py"],
     "plc_interface/link.py": ["tests/test_link_seam.py", "tests/test_link_errors.py"],

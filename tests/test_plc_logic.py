@@ -261,15 +261,17 @@ def test_a_plant_that_fails_on_its_first_step_is_a_plant_fault_with_zero_feedbac
 
 
 def test_feedback_carries_each_plant_output_once_and_never_a_non_finite_value():
-    outputs = {"hoist_speed_rpm": float("nan"), "crowd_speed_rpm": -12.5, "hoist_force_N": float("inf"),
-               "mode": "digging", "teeth_y_m": 2.5, "status_word": 3}
-    res = PlcLogic(load_rig(), ScriptedPlant(outputs)).scan(Setpoints(1.0, 1.0, RUN), 4, 0.0)
-    fb = res.feedback
-    assert (fb.hoist_speed_rpm, fb.crowd_speed_rpm, fb.hoist_force_N, fb.crowd_force_N) == (0.0, -12.5, 0.0, 0.0)
+    outputs = {"hoist_speed_rpm": 730.5, "crowd_speed_rpm": -12.5, "hoist_force_N": 3.1e5, "mode": "digging",
+               "crowd_force_N": -2.2e4, "teeth_y_m": 2.5, "status_word": 3}
+    fb = PlcLogic(load_rig(), ScriptedPlant(outputs)).scan(Setpoints(1.0, 1.0, RUN), 4, 0.0).feedback
+    assert (fb.hoist_speed_rpm, fb.crowd_speed_rpm, fb.hoist_force_N, fb.crowd_force_N) == (730.5, -12.5, 3.1e5, -2.2e4)
     # The four measured values are not repeated in extra; the plant's own status word is renamed
     # so it cannot be taken for the PLC's; a non-numeric output is skipped, not the ones after it.
     assert fb.extra == {"teeth_y_m": 2.5, "plant_status_word": 3.0}
     assert fb.status_word == STATUS_READY | STATUS_RUNNING and fb.heartbeat_echo == 4
+    bad = {"hoist_speed_rpm": float("nan"), "crowd_speed_rpm": float("-inf"), "hoist_force_N": float("inf")}
+    fb = PlcLogic(load_rig(), ScriptedPlant(bad)).scan(Setpoints(1.0, 1.0, RUN), 4, 0.0).feedback
+    assert (fb.hoist_speed_rpm, fb.crowd_speed_rpm, fb.hoist_force_N, fb.crowd_force_N) == (0.0, 0.0, 0.0, 0.0)
     # No outputs at all (a plant that has not stepped): zeros.
     empty = PlcLogic(load_rig(), ScriptedPlant({})).feedback(None, 70000)
     assert (empty.hoist_speed_rpm, empty.crowd_force_N, empty.extra, empty.heartbeat_echo) == (0.0, 0.0, {}, 70000 & 0xFFFF)
