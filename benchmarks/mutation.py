@@ -145,7 +145,7 @@ def run(scope: str, workdir: Path | None = None, only: list[str] | None = None) 
     work.mkdir(parents=True)
     # A scratch copy with its own mutmut settings, so the project's tree and any running test
     # session are left alone.
-    for item in ("planner", "plc_interface", "fmu", "hil", "logs", "tests"):
+    for item in ("planner", "plc_interface", "fmu", "hil", "logs", "tests", "docs"):
         shutil.copytree(ROOT / item, work / item, ignore=shutil.ignore_patterns("__pycache__", "build"))
     py = tomllib.loads((ROOT / "pyproject.toml").read_text())
     pytest_ini = py.get("tool", {}).get("pytest", {}).get("ini_options", {})
@@ -154,7 +154,7 @@ def run(scope: str, workdir: Path | None = None, only: list[str] | None = None) 
         'source_paths = ["planner", "plc_interface", "hil", "logs", "fmu"]\n'
         f"only_mutate = {sorted(modules)!r}\n".replace("'", '"')
         + f"pytest_add_cli_args_test_selection = {tests!r}\n".replace("'", '"')
-        + 'also_copy = ["planner", "plc_interface", "hil", "logs", "fmu"]\n'
+        + 'also_copy = ["planner", "plc_interface", "hil", "logs", "fmu", "docs"]\n'
         "[tool.pytest.ini_options]\n"
         f"markers = {pytest_ini.get('markers', [])!r}\n".replace("'", '"')
     )

@@ -186,8 +186,8 @@ class ModbusLink(Link):
     def _feedback_reader(self):
         """FC4 for feedback in input registers, FC3 when the PLC publishes it in holding registers."""
         if self.feedback_kind == "holding":
-            return self.client.read_holding_registers
-        return self.client.read_input_registers
+            return self._open_client().read_holding_registers
+        return self._open_client().read_input_registers
 
     def close(self) -> None:
         if self.client is not None:
@@ -209,9 +209,13 @@ class ModbusLink(Link):
         cls = WrongUnitId if code in (10, 11) else ModbusExceptionError
         return cls(msg, code)
 
-    def _request(self, what: str, fn, *args, **kwargs):
+    def _open_client(self):
+        """The client, or LinkLost when the link is not open (never closed or closed since)."""
         if self.client is None:
             raise LinkLost(f"{self.device}: link is not open")
+        return self.client
+
+    def _request(self, what: str, fn, *args, **kwargs):
         for attempt in (0, 1):
             try:
                 rr = fn(*args, device_id=self.unit_id, **kwargs)
@@ -238,7 +242,7 @@ class ModbusLink(Link):
         for start, values in self.codec.image_to_blocks(image, self.codec.holding_runs):
             self._request(
                 f"writing holding registers {start}..{start + len(values) - 1}",
-                self.client.write_registers,
+                self._open_client().write_registers,
                 start,
                 values,
             )
@@ -255,7 +259,7 @@ class ModbusLink(Link):
         # no write since the previous one goes out on its own.
         if not self._wrote_since_heartbeat:
             addr = self.codec.registers.heartbeat
-            self._request(f"writing heartbeat register {addr}", self.client.write_register, addr, value)
+            self._request(f"writing heartbeat register {addr}", self._open_client().write_register, addr, value)
         self._wrote_since_heartbeat = False
 
     def _read_blocks(self, kind: str, runs, fn) -> list[tuple[int, list[int]]]:
@@ -276,7 +280,7 @@ class ModbusLink(Link):
 
     def read_holding(self) -> tuple[Setpoints, int]:
         """Read back what the PLC holds (setpoints, control word, heartbeat) - for `hil link check`."""
-        blocks = self._read_blocks("holding", self.codec.holding_runs, self.client.read_holding_registers)
+        blocks = self._read_blocks("holding", self.codec.holding_runs, self._open_client().read_holding_registers)
         return self.codec.decode_setpoints(self.codec.blocks_to_image(blocks))
 
     # -- URL ------------------------------------------------------------------------------------

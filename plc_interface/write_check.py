@@ -48,11 +48,11 @@ def refusal(codec: RegisterCodec, function_code: int, address: int, set_values: 
     store there, in order (empty or None for a read)."""
     if function_code in BIT_FCS or (function_code == FC_READ_INPUT and feedback_fc(codec) != FC_READ_INPUT):
         return ILLEGAL_ADDRESS
-    if function_code not in WRITE_FCS or not set_values:
+    if function_code not in WRITE_FCS:
         return None
     r = codec.registers
     limit = codec.setpoint_register_max()
-    for i, value in enumerate(set_values):
+    for i, value in enumerate(set_values or ()):
         if address + i in (r.hoist_setpoint_uA, r.crowd_setpoint_uA) and int(value) > limit:
             log.warning("refused setpoint write %d at register %d (FC%d, max %d)", value, address + i,
                         function_code, limit)

@@ -68,3 +68,70 @@ def raw_write(client: RawModbus, fc: int, address: int, value: int):
     if fc == 23:
         return client.read_write(0, 4, address, [value])
     raise AssertionError(fc)
+
+
+class StillPlant:
+    """A plant that stands still and records what the PLC drives, so an emulated PLC starts in
+    milliseconds (no FMU) for tests of the registers and the link rather than of the machine."""
+
+    def __init__(self):
+        self.inputs = (0.0, 0.0, False)
+
+    def set_inputs(self, hoist_setpoint_mA, crowd_setpoint_mA, enable=True):
+        self.inputs = (hoist_setpoint_mA, crowd_setpoint_mA, enable)
+
+    def step(self):
+        return {"hoist_speed_rpm": 0.0, "crowd_speed_rpm": 0.0, "hoist_force_N": 0.0, "crowd_force_N": 0.0}
+
+
+class FakeDevice:
+    """A Modbus TCP device on 127.0.0.1 whose every answer is decided by `answer(unit, pdu)`:
+    the response PDU (bytes), None for no answer at all, or "close" to drop the connection.
+    Frames MBAP by hand, so it can misbehave in ways a real server will not."""
+
+    def __init__(self, answer):
+        import threading
+
+        self.answer = answer
+        self.requests: list[bytes] = []
+        self.srv = socket.socket()
+        self.srv.bind(("127.0.0.1", 0))
+        self.srv.listen(4)
+        self.port = self.srv.getsockname()[1]
+        self._conns: list[socket.socket] = []
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self):
+        import threading
+
+        while True:
+            try:
+                conn, _ = self.srv.accept()
+            except OSError:
+                return
+            self._conns.append(conn)
+            threading.Thread(target=self._talk, args=(conn,), daemon=True).start()
+
+    def _talk(self, conn):
+        try:
+            while True:
+                head = conn.recv(7)
+                if len(head) < 7:
+                    return
+                tid, _proto, length, unit = struct.unpack(">HHHB", head)
+                pdu = conn.recv(length - 1)
+                self.requests.append(pdu)
+                out = self.answer(unit, pdu)
+                if out == "close":
+                    conn.close()
+                    return
+                if out is not None:
+                    conn.sendall(struct.pack(">HHHB", tid, 0, len(out) + 1, unit) + out)
+        except OSError:
+            return
+
+    def close(self):
+        self.srv.close()
+        for c in self._conns:
+            c.close()

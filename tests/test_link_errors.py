@@ -1,1 +1,475 @@
-def test_placeholder(): pass
+"""How links fail, each one way a bench engineer can act on: URL options out of bounds, schemes
+and installed links that cannot load, the base Link's cycle and exit, and the Modbus link's
+error paths (unreachable, no answer, connection lost and the one reconnect, every exception
+code with its name and hint, short answers, extras not served).
+
+Fast on purpose (no FMU; a PLC that stands still or a device framed by hand on 127.0.0.1): the
+mutation tests (docs/mutation.md) run these per mutant of plc_interface/link.py and
+plc_interface/modbus_link.py. tests/test_modbus_link.py runs the link against the real plant.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+import time
+from importlib.metadata import EntryPoint
+
+import pytest
+from modbus_raw import FakeDevice, StillPlant
+
+from hil.rig import load_rig, parse_rig
+from plc_interface import link as link_mod
+from plc_interface.emulated_plc import EmulatedPLC
+from plc_interface.link import (
+    Control,
+    Feedback,
+    Link,
+    LinkContext,
+    LinkError,
+    LinkLost,
+    LinkTimeout,
+    Setpoints,
+    Status,
+    link_class,
+    link_schemes,
+    open_link,
+    url_option,
+)
+from plc_interface.modbus_link import (
+    EXCEPTION_NAMES,
+    LinkUnreachable,
+    ModbusExceptionError,
+    ModbusRtuLink,
+    ModbusTcpLink,
+    WrongUnitId,
+)
+from plc_interface.regmap import SetpointOutOfRange
+
+RIG = load_rig()
+URL = "x://h"
+
+
+# -- url_option ----------------------------------------------------------------------------------
+def test_url_option_parses_bounds_and_names_the_option():
+    q = {"n": "5", "hex": "0x10", "oct": "0o17", "t": "0.25"}
+    assert url_option(q, "n", 1, int, 0, 10, URL) == 5 and "n" not in q  # taken from the query
+    assert url_option(q, "hex", 1, int, 0, 127, URL) == 16
+    assert url_option(q, "oct", 1, int, 0, 127, URL) == 15
+    assert url_option(q, "t", 1.0, float, 0.001, 60, URL, " s") == 0.25
+    assert url_option(q, "absent", 7, int, 0, 10, URL) == 7
+    assert url_option({"n": "0"}, "n", 1, int, 0, 10, URL) == 0  # both bounds are allowed
+    assert url_option({"n": "10"}, "n", 1, int, 0, 10, URL) == 10
+    with pytest.raises(LinkError, match=r"^link 'x://h': n=11 is outside 0\.\.10$"):
+        url_option({"n": "11"}, "n", 1, int, 0, 10, URL)
+    with pytest.raises(LinkError, match=r"^link 'x://h': n=-1 is outside 0\.\.10$"):
+        url_option({"n": "-1"}, "n", 1, int, 0, 10, URL)
+    with pytest.raises(LinkError, match=r"^link 'x://h': t=61 is outside 0\.001\.\.60 s$"):
+        url_option({"t": "61"}, "t", 1.0, float, 0.001, 60, URL, " s")
+    for text in ("nan", "inf"):
+        with pytest.raises(LinkError, match=f"t={text} is outside"):
+            url_option({"t": text}, "t", 1.0, float, 0.0, 1e300, URL)
+    with pytest.raises(LinkError, match=r"^link 'x://h': n='1\.5' is not an integer$"):
+        url_option({"n": "1.5"}, "n", 1, int, 0, 10, URL)
+    with pytest.raises(LinkError, match=r"^link 'x://h': t='fast' is not a number$"):
+        url_option({"t": "fast"}, "t", 1.0, float, 0, 10, URL)
+
+
+# -- the base Link -------------------------------------------------------------------------------
+class Recording(Link):
+    def __init__(self, rig=None, stop_error=None):
+        super().__init__(rig)
+        self.events: list = []
+        self.stop_error = stop_error
+
+    def open(self):
+        self.events.append("open")
+
+    def close(self):
+        self.events.append("close")
+
+    def write(self, setpoints):
+        if self.stop_error is not None and setpoints.control_word == Control.STOP:
+            raise self.stop_error
+        self.events.append(("write", setpoints, self._heartbeat))
+
+    def read(self):
+        self.events.append("read")
+        return Feedback(1.0, 2.0, 3.0, 4.0, int(Status.READY), 0, self._heartbeat, 9)
+
+
+def test_a_cycle_writes_then_advances_the_heartbeat_then_reads():
+    link = Recording(RIG)
+    hb, fb = link.cycle(Setpoints(5.0, 6.0))
+    assert hb == 1 and fb.heartbeat_echo == 1
+    assert link.events == [("write", Setpoints(5.0, 6.0), 0), "read"]
+    link._heartbeat = 0xFFFF
+    assert link.heartbeat() == 0  # 16 bits wrap
+    assert link.last_write_rtt_s == 0.0 and link.last_read_rtt_s == 0.0 and link.notices == []
+
+
+def test_exit_stops_at_the_rigs_zero_and_always_closes():
+    rig = parse_rig('[signal]\nrange = "4-20mA"\n', "ne43.toml")
+    with Recording(rig) as link:
+        assert link.events == ["open"]
+    assert link.events[1:] == [("write", Setpoints(4.0, 4.0, Control.STOP), 0), "close"]
+    with Recording(RIG, stop_error=LinkLost("gone")) as link:  # a stop that cannot be sent: closed anyway
+        pass
+    assert link.events == ["open", "close"]
+    with pytest.raises(ValueError, match="bug"), Recording(RIG, stop_error=ValueError("bug")) as link:
+        pass  # anything but a LinkError is not swallowed, and the link is still closed
+    assert link.events == ["open", "close"]
+
+
+def test_a_link_without_a_rig_zeroes_at_0_mA_and_runs_on_its_own_clock():
+    link = Recording()
+    assert link.rig is None and link.zero_mA == 0.0
+    link.stop()
+    assert link.events == [("write", Setpoints(0.0, 0.0, Control.STOP), 0)]
+    assert link.lockstep is False and link.plant_step_s is None
+
+    class Lockstep(Recording):
+        cycle_s = 0.004
+
+        @property
+        def lockstep(self):
+            return True
+
+    assert Lockstep(RIG).plant_step_s == 0.004
+    pre = Recording.__new__(Recording)
+    pre.rig = RIG  # a subclass that set its rig before calling the base keeps it
+    Link.__init__(pre)
+    assert pre.rig is RIG
+    with pytest.raises(LinkError, match="link 'x:': Recording cannot be opened from a URL"):
+        Recording.from_url("x:", LinkContext(RIG))
+
+
+def test_status_names_and_the_context_passed_to_a_link():
+    assert Status.names(Status.FAULT | Status.WIRE_BREAK) == ["fault", "wire break"]
+    assert Status.names(0) == []
+    ctx = LinkContext.make(RIG, cycle_s=0.01, fmu_path="/x.fmu")
+    assert ctx.plant_kwargs() == {"cycle_s": 0.01, "fmu_path": "/x.fmu"}
+    assert LinkContext(RIG).plant_kwargs() == {}
+
+
+# -- schemes and installed links -------------------------------------------------------------------
+class Legacy(Recording):
+    got = None
+
+    @classmethod
+    def from_url(cls, url, rig, **kw):  # the older signature: (url, rig, **plant arguments)
+        Legacy.got = (url, rig, kw)
+        return cls(rig)
+
+
+class Modern(Recording):
+    @classmethod
+    def from_url(cls, url, ctx):
+        return cls(ctx.rig)
+
+
+def entry_points(monkeypatch, **eps):
+    monkeypatch.setattr(link_mod.importlib_metadata, "entry_points",
+                        lambda group: [EntryPoint(n, v, group) for n, v in eps.items()]
+                        if group == link_mod.ENTRY_POINT_GROUP else [])
+
+
+def test_installed_links_load_once_and_bad_ones_are_named(monkeypatch):
+    monkeypatch.setattr(link_mod, "_REGISTRY", dict(link_mod._REGISTRY))
+    entry_points(monkeypatch, acme=f"{__name__}:Modern", old=f"{__name__}:Legacy", gone="no_such_pkg_zz:X",
+                 wrong="math:pi", typo=f"{__name__}:Nope")
+    assert {"acme", "old", "gone", "modbus-tcp", "fmu"} <= set(link_schemes())
+    link = open_link("acme://unit/1", RIG, cycle_s=0.02)
+    assert type(link) is Modern and Modern.scheme == "acme" and link.rig is RIG
+    assert link_class("acme") is Modern and link_mod._REGISTRY["acme"] is Modern  # loaded once
+    assert type(open_link("old://x", RIG, cycle_s=0.02, fmu_path="/p.fmu")) is Legacy
+    assert Legacy.got == ("old://x", RIG, {"cycle_s": 0.02, "fmu_path": "/p.fmu"})
+    with pytest.raises(LinkError, match=r"^link 'gone://x': the installed link 'no_such_pkg_zz:X' cannot be loaded"):
+        open_link("gone://x", RIG)
+    with pytest.raises(LinkError, match=r"^link 'typo:': the installed link .* cannot be loaded"):
+        link_class("typo")
+    with pytest.raises(LinkError, match=r"^link 'wrong://x': entry point 'math:pi' is not a Link class$"):
+        open_link("wrong://x", RIG)
+    with pytest.raises(LinkError, match=r"^link 'nope://x': unknown scheme 'nope'; known: acme, canopen, fmu, gone"):
+        open_link("nope://x", RIG)
+
+
+def test_a_built_in_link_whose_package_is_missing_says_which(monkeypatch):
+    monkeypatch.setitem(link_mod.LINKS, "ghost", "no_such_pkg_zz.ghost_link")
+    with pytest.raises(LinkError, match=r"^link 'ghost://a': needs the Python package 'no_such_pkg_zz' "
+                                        r"\(no_such_pkg_zz\.ghost_link\); install it$"):
+        open_link("ghost://a", RIG)
+    with pytest.raises(LinkError, match=r"^link 'ghost:': needs"):
+        link_class("ghost")
+    monkeypatch.setitem(link_mod.LINKS, "empty", "plc_interface.registers")  # imports, registers nothing
+    with pytest.raises(LinkError, match="unknown scheme 'empty'"):
+        link_class("empty")
+
+
+# -- Modbus URLs ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("url, message", [
+    ("modbus-tcp://127.0.0.1:1502?colour=red", r"unknown option\(s\) colour$"),
+    ("modbus-tcp://127.0.0.1:1502?b=1&a=2", r"unknown option\(s\) a, b$"),
+    ("modbus-tcp://:1502", r"no host \(modbus-tcp://HOST:PORT\)$"),
+    ("modbus-tcp://127.0.0.1:0", r"port 0 is outside 1\.\.65535 \(none given: 502\)$"),
+    ("modbus-tcp://127.0.0.1:99999", r"not a valid URL"),
+    ("modbus-tcp://[::1", r"not a valid URL"),
+    ("modbus-tcp://127.0.0.1?unit=256", r"unit=256 is outside 0\.\.255$"),
+    ("modbus-tcp://127.0.0.1?retries=11", r"retries=11 is outside 0\.\.10$"),
+    ("modbus-tcp://127.0.0.1?timeout=0", r"timeout=0 is outside 0\.001\.\.60 s$"),
+    ("modbus-tcp://127.0.0.1?timeout=61", r"timeout=61 is outside 0\.001\.\.60 s$"),
+    ("modbus-rtu://", r"no serial port \(modbus-rtu:///dev/ttyX\?baud=\.\.\.\)$"),
+    ("modbus-rtu:///dev/ttyS0?parity=X", r"parity 'X': use N, E or O$"),
+    ("modbus-rtu:///dev/ttyS0?baud=49", r"baud=49 is outside 50\.\.4e\+06 bit/s$"),
+    ("modbus-rtu:///dev/ttyS0?baud=4000001", r"baud=4000001 is outside"),
+    ("modbus-rtu:///dev/ttyS0?stopbits=3", r"stopbits=3 is outside 1\.\.2$"),
+    ("modbus-rtu:///dev/ttyS0?stopbits=0", r"stopbits=0 is outside 1\.\.2$"),
+    ("modbus-rtu:///dev/ttyS0?speed=9600", r"unknown option\(s\) speed$"),
+])
+def test_bad_modbus_urls_are_refused_naming_the_option(url, message):
+    with pytest.raises(LinkError, match=message) as info:
+        open_link(url, RIG)
+    assert str(info.value).startswith(f"link {url!r}: ")
+
+
+def test_modbus_url_defaults_and_options():
+    tcp = open_link("modbus-tcp://plc.local", RIG)
+    assert (tcp.host, tcp.port, tcp.unit_id, tcp.timeout_s, tcp.retries) == (
+        "plc.local", 502, RIG.plc.unit_id, RIG.plc.timeout_s, RIG.plc.retries)
+    assert tcp.device == "modbus-tcp://plc.local unit 1" and tcp.scheme == "modbus-tcp"
+    tcp = open_link("modbus-tcp://127.0.0.1:65535?unit=0&timeout=0.05&retries=0", RIG)
+    assert (tcp.port, tcp.unit_id, tcp.timeout_s, tcp.retries) == (65535, 0, 0.05, 0)
+    assert open_link("modbus-tcp://127.0.0.1:1", RIG).port == 1
+    rtu = open_link("modbus-rtu:///dev/ttyUSB0", RIG)
+    assert (rtu.port, rtu.baudrate, rtu.parity, rtu.stopbits) == ("/dev/ttyUSB0", 19200, "N", 1)
+    assert rtu.device == "/dev/ttyUSB0 (19200 N1) unit 1"
+    for text, parity in (("e", "E"), ("Even", "E"), ("odd", "O"), ("O", "O"), ("none", "N"), ("n", "N")):
+        assert open_link(f"modbus-rtu:///dev/ttyS1?parity={text}&baud=50&stopbits=2", RIG).parity == parity
+    rtu = open_link("modbus-rtu:///dev/ttyS1?parity=E&baud=4000000&stopbits=2&unit=0x11", RIG)
+    assert rtu.device == "/dev/ttyS1 (4000000 E2) unit 17"
+
+
+# -- Modbus errors against a PLC and devices on 127.0.0.1 -------------------------------------------
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def plc():
+    p = EmulatedPLC(RIG, StillPlant).start()
+    yield p
+    p.stop()
+
+
+def exception_pdu(code):
+    return lambda unit, pdu: bytes([pdu[0] | 0x80, code])
+
+
+def test_unreachable_devices_say_why(tmp_path):
+    port = free_port()
+    link = open_link(f"modbus-tcp://127.0.0.1:{port}?timeout=0.2", RIG)
+    with pytest.raises(LinkUnreachable, match=rf"^modbus-tcp://127\.0\.0\.1:{port} unit 1: cannot connect: .*refused "
+                                              rf"\(is the PLC on, and is 127\.0\.0\.1:{port} right\?\)$"):
+        link.open()
+    assert link.client is None  # closed
+    missing = open_link(f"modbus-rtu://{tmp_path}/ttyNONE?timeout=0.1", RIG)
+    with pytest.raises(LinkUnreachable, match=r"ttyNONE \(19200 N1\) unit 1: cannot connect: no such serial port$"):
+        missing.open()
+    # A file that exists, readable and writable, but is no serial port.
+    plain = tmp_path / "ttyFILE"
+    plain.write_text("")
+    not_tty = open_link(f"modbus-rtu://{plain}?timeout=0.1", RIG)
+    with pytest.raises(LinkUnreachable, match="cannot connect: the serial port cannot be opened$"):
+        not_tty.open()
+    plain.chmod(0o000)
+    if not __import__("os").access(plain, __import__("os").R_OK):  # root reads anything
+        with pytest.raises(LinkUnreachable, match=r"permission denied \(is the user in the dialout group\?\)$"):
+            open_link(f"modbus-rtu://{plain}?timeout=0.1", RIG).open()
+
+
+def test_a_listening_port_that_closes_at_once_is_told_apart_from_a_refused_one():
+    dev = FakeDevice(lambda unit, pdu: "close")
+    try:
+        link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.2", RIG)
+        assert link._unreachable_reason() == "connection closed at once"
+    finally:
+        dev.close()
+
+
+def test_no_answer_is_a_timeout_and_drops_the_connection():
+    dev = FakeDevice(lambda unit, pdu: None)
+    try:
+        link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.2&retries=0", RIG)
+        t0 = time.monotonic()
+        with pytest.raises(LinkTimeout, match=rf"^modbus-tcp://127\.0\.0\.1:{dev.port} unit 1: reading input \(extras\) "
+                                              r"registers 12\.\.23: no answer within 0\.2 s$"):
+            link.open()
+        assert time.monotonic() - t0 < 2.0
+        assert link.client is None
+    finally:
+        dev.close()
+
+
+def test_a_lost_connection_is_reconnected_once_and_then_reported(plc):
+    port = plc.address[1]
+    link = open_link(plc.url + "&timeout=0.3", RIG)
+    link.open()
+    try:
+        assert link.read().status_word & Status.READY and link.reconnects == 0
+        plc.stop()
+        with pytest.raises(LinkLost, match=r"unit 1: writing holding registers 0\.\.3: connection lost and one "
+                                           r"reconnect failed$"):
+            link.write(Setpoints(1.0, 1.0, 0))
+        assert link.reconnects == 1
+        back = EmulatedPLC(RIG, StillPlant, port=port).start()
+        try:
+            link.write(Setpoints(1.0, 2.0, 0))  # the PLC is back: the next request gets through
+            assert link.read_holding() == (Setpoints(1.0, 2.0, 0), 0)
+        finally:
+            back.stop()
+    finally:
+        link.close()
+    # A closed link says so, whatever is asked of it (it used to fail with an AttributeError).
+    link.heartbeat()  # rides in a write that cannot happen: nothing to send yet
+    for ask in (link.read, link.read_holding, lambda: link.write(Setpoints(0.0, 0.0, 0)), link.heartbeat):
+        with pytest.raises(LinkLost, match=r"unit 1: link is not open$"):
+            ask()
+
+
+@pytest.mark.parametrize("code", sorted(EXCEPTION_NAMES) + [9, 12])
+def test_every_exception_response_is_named_with_its_hint(code):
+    dev = FakeDevice(exception_pdu(code))
+    try:
+        link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.5&unit=3", RIG)
+        link.client = link._make_client()
+        assert link.client.connect()
+        with pytest.raises(ModbusExceptionError) as info:
+            link.write(Setpoints(1.0, 1.0, 0))
+        err = info.value
+        assert err.code == code and isinstance(err, WrongUnitId) == (code in (10, 11))
+        head = f"modbus-tcp://127.0.0.1:{dev.port} unit 3: writing holding registers 0..3: exception {code} "
+        hint = {2: "; the device does not serve these registers: check the [registers] map (or a preset: hil rig presets)",
+                3: "; the device refused the value: out of its range",
+                10: "; no such unit behind the gateway: check plc.unit_id or ?unit=",
+                11: "; no such unit behind the gateway: check plc.unit_id or ?unit="}.get(code, "")
+        assert str(err) == head + f"({EXCEPTION_NAMES.get(code, 'unknown exception')})" + hint
+        link.close()
+    finally:
+        dev.close()
+
+
+def test_extras_not_served_are_dropped_but_other_refusals_are_not():
+    def answer(code):
+        def f(unit, pdu):
+            fc, start, count = pdu[0], *struct.unpack(">HH", pdu[1:5])
+            if fc == 4 and start >= RIG.registers.extra_inputs_start:
+                return bytes([0x84, code])
+            if fc == 4:
+                return bytes([4, 2 * count]) + b"\x00\x01" * count
+            return bytes([pdu[0] | 0x80, 1])
+        return f
+
+    dev = FakeDevice(answer(2))
+    try:
+        link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.5", RIG)
+        link.open()
+        names = ", ".join(RIG.registers.extra_inputs)
+        assert link.notices == [f"modbus-tcp://127.0.0.1:{dev.port} unit 1: input registers 12..23 (extras: {names}) "
+                                "not served (exception 2); reading the core map only: fill factor N/A, energy from "
+                                "speeds and forces"]
+        assert link.read().extra == {}
+        link.close()
+    finally:
+        dev.close()
+    dev = FakeDevice(answer(4))
+    try:
+        link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.5", RIG)
+        with pytest.raises(ModbusExceptionError, match="exception 4 .server device failure") as info:
+            link.open()
+        assert info.value.code == 4 and link.client is None
+    finally:
+        dev.close()
+
+
+def test_a_short_answer_is_an_error_naming_what_was_asked():
+    def short(unit, pdu):
+        count = struct.unpack(">H", pdu[3:5])[0]
+        return bytes([pdu[0], 2 * (count - 1)]) + b"\x00\x00" * (count - 1)
+
+    dev = FakeDevice(short)
+    rig = parse_rig("[registers]\nextra_inputs = []\n", "core.toml")
+    try:
+        link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.5", rig)
+        with pytest.raises(LinkError, match=r"unit 1: asked for 12 input registers at 0, got 11$"):
+            link.open()
+    finally:
+        dev.close()
+
+
+def test_a_holding_feedback_map_reads_with_fc3_and_heartbeats_go_out_alone(plc):
+    rig = load_rig("preset:s7-mb-server")
+    s7 = EmulatedPLC(rig, StillPlant).start()
+    try:
+        with open_link(s7.url, rig) as link:
+            fb = link.read()
+            assert fb.status_word == Status.READY | Status.STOPPED and link.feedback_kind == "holding"
+    finally:
+        s7.stop()
+    with open_link(plc.url, RIG) as link:
+        link.write(Setpoints(1.0, 2.0, 0))
+        hb = link.heartbeat()  # rides in the next write: the PLC still holds 0
+        assert link.read_holding()[1] == 0
+        hb = link.heartbeat()  # no write since: sent on its own
+        assert link.read_holding() == (Setpoints(1.0, 2.0, 0), hb)
+        assert link.last_write_rtt_s > 0 and link.last_read_rtt_s > 0
+        with pytest.raises(SetpointOutOfRange):
+            link.write(Setpoints(24.5, 0.0, 0))
+
+
+def test_a_second_controller_gets_busy_and_a_plc_limit_below_the_benchs_gets_exception_3(plc):
+    with open_link(plc.url, RIG) as first, open_link(plc.url, RIG) as second:
+        first.write(Setpoints(1.0, 1.0, 0))
+        with pytest.raises(ModbusExceptionError, match=r"exception 6 \(server device busy\)$") as info:
+            second.write(Setpoints(2.0, 2.0, 0))
+        assert info.value.code == 6
+    low = EmulatedPLC(parse_rig("[plc]\nsetpoint_max_mA = 20.5\n", "low.toml"), StillPlant).start()
+    try:
+        with open_link(low.url, RIG) as link:
+            with pytest.raises(ModbusExceptionError, match="exception 3 .*out of its range"):
+                link.write(Setpoints(21.0, 0.0, 0))
+    finally:
+        low.stop()
+
+
+def test_the_rtu_link_names_the_serial_settings_in_its_timeout_hint(monkeypatch):
+    from pymodbus.exceptions import ModbusIOException
+
+    rtu = ModbusRtuLink.from_url("modbus-rtu:///dev/ttyS9?timeout=0.1", LinkContext(RIG))
+    tcp = ModbusTcpLink.from_url("modbus-tcp://127.0.0.1:1502?timeout=0.1", LinkContext(RIG))
+    closed = []
+
+    class Silent:
+        def close(self):
+            closed.append(True)
+
+        def read_input_registers(self, *a, **k):
+            raise ModbusIOException("No response received after 0 retries")
+
+    class Mismatched(Silent):
+        def read_input_registers(self, *a, **k):
+            raise ModbusIOException("answer for transaction 7, not 8")
+
+    for link in (rtu, tcp):
+        closed.clear()
+        link.client = Silent()
+        with pytest.raises(LinkTimeout) as info:
+            link.read()
+        assert closed
+        hint = " (wrong unit id, baud rate or parity?)" if link is rtu else ""
+        assert str(info.value).endswith(f"no answer within 0.1 s{hint}")
+        link.client = Mismatched()
+        with pytest.raises(LinkError, match=r"reading input registers 0\.\.23: mismatched answer: .*transaction 7") as info:
+            link.read()
+        assert not isinstance(info.value, LinkTimeout)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from modbus_raw import RawModbus, raw_write
+from modbus_raw import RawModbus, StillPlant, raw_write
 
 from hil.rig import load_rig, parse_rig
 from plc_interface.emulated_plc import EmulatedPLC
@@ -26,19 +26,6 @@ HOLDING = {"hoist_setpoint_uA": REG.hoist_setpoint_uA, "crowd_setpoint_uA": REG.
 SETPOINTS = ("hoist_setpoint_uA", "crowd_setpoint_uA")
 FCS = (6, 16, 22, 23)
 HEALTH = [HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
-
-
-class StillPlant:
-    """A plant that stands still and records what the PLC drives (no FMU needed)."""
-
-    def __init__(self):
-        self.inputs = (0.0, 0.0, False)
-
-    def set_inputs(self, hoist_setpoint_mA, crowd_setpoint_mA, enable=True):
-        self.inputs = (hoist_setpoint_mA, crowd_setpoint_mA, enable)
-
-    def step(self):
-        return {"hoist_speed_rpm": 0.0, "crowd_speed_rpm": 0.0, "hoist_force_N": 0.0, "crowd_force_N": 0.0}
 
 
 def served(rig):
