@@ -46,8 +46,8 @@ SCOPES["full"] = {**SCOPES["fast"]}
 # PLC side: the register map and codec, the Link seam and the Modbus link's error handling.
 SCOPES["full"].update({
     "plc_interface/write_check.py": ["tests/test_write_check.py", "tests/test_plc_write_check.py"],
-    "plc_interface/registers.py": ["tests/test_registers.py"],
-    "plc_interface/regmap.py": ["tests/test_registers.py"],
+    "plc_interface/registers.py": ["tests/test_registers.py", "tests/test_register_codec.py"],
+    "plc_interface/regmap.py": ["tests/test_registers.py", "tests/test_register_codec.py", "tests/test_write_check.py"],
     "plc_interface/link.py": ["tests/test_link_seam.py", "tests/test_link_errors.py"],
     "plc_interface/modbus_link.py": ["tests/test_modbus_link.py", "tests/test_link_errors.py"],
 })
@@ -87,6 +87,10 @@ EQUIVALENT = [
          r"^word \|= Status\.(READY|FAULT)$", r"^word = Status\.(READY|FAULT)$",
          "PlcLogic.status_word starts from word = 0 and READY (no fault) or FAULT (a fault) is the first bit "
          "set on each branch: 0 | bit == bit, so `word = bit` gives the same word."),
+    Rule("from-bytes-default-big",
+         r'int\.from_bytes\((.+), "big"\)', r"int\.from_bytes\((.+), \)",
+         "int.from_bytes(b, \"big\") -> int.from_bytes(b): since Python 3.11 (the project's minimum) byteorder "
+         "defaults to \"big\", so the call is the same."),
 ]
 
 
