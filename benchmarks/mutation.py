@@ -91,6 +91,27 @@ EQUIVALENT = [
          r'int\.from_bytes\((.+), "big"\)', r"int\.from_bytes\((.+), \)",
          "int.from_bytes(b, \"big\") -> int.from_bytes(b): since Python 3.11 (the project's minimum) byteorder "
          "defaults to \"big\", so the call is the same."),
+    Rule("modbus-wrote-flag-none",
+         r"^self\._wrote_since_heartbeat = False$", r"^self\._wrote_since_heartbeat = None$",
+         "ModbusLink._wrote_since_heartbeat is only read as `if not self._wrote_since_heartbeat`: None and "
+         "False are both falsy, so the heartbeat goes out alone in the same cases."),
+    Rule("modbus-second-attempt-label",
+         r"^for attempt in \(0, 1\):$", r"^for attempt in \(0, 2\):$",
+         "ModbusLink._request only compares the attempt with 0 (reconnect on the first, report on the "
+         "second); the second attempt's label, 1 or 2, is never read otherwise."),
+    Rule("modbus-unreachable-assertion",
+         r'^raise AssertionError\("unreachable"\)', r"^raise AssertionError\((None|\"XXunreachableXX\"|\"UNREACHABLE\")\)",
+         "The line after ModbusLink._request's two attempts cannot run (each attempt returns or raises; "
+         "it is there for type checkers), so its message is never seen."),
+    Rule("rtu-parity-default-case",
+         r'^parity_in = q\.pop\("parity", "N"\)$', r'^parity_in = q\.pop\("parity", "n"\)$',
+         "The parity option is looked up lower-cased (PARITY[parity_in.lower()]): a default of \"n\" maps "
+         "to \"N\" exactly as \"N\" does."),
+    Rule("rtu-framer-is-pymodbus-default",
+         r"ModbusSerialClient\(self\.port, framer=FramerType\.RTU, ",
+         r"ModbusSerialClient\(self\.port, baudrate=",
+         "ModbusSerialClient's framer defaults to FramerType.RTU (pymodbus 3.x), so dropping the explicit "
+         "framer builds the same client; it is spelled out for the reader."),
 ]
 
 

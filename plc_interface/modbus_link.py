@@ -202,7 +202,7 @@ class ModbusLink(Link):
 
     # -- requests -------------------------------------------------------------------------------
     def _exception(self, what: str, rr) -> ModbusExceptionError:
-        code = int(getattr(rr, "exception_code", 0))
+        code = int(rr.exception_code)  # pymodbus's error responses (isError()) always carry one
         name = EXCEPTION_NAMES.get(code, "unknown exception")
         hint = EXCEPTION_HINTS.get(code)
         msg = f"{self.device}: {what}: exception {code} ({name})" + (f"; {hint}" if hint else "")
@@ -317,7 +317,7 @@ class ModbusTcpLink(ModbusLink):
         if not parts.hostname:
             raise LinkError(f"link {url!r}: no host (modbus-tcp://HOST:PORT)")
         port = 502 if parts.port is None else parts.port
-        if not 1 <= port <= 65535:
+        if port < 1:  # urlsplit itself refuses ports above 65535
             raise LinkError(f"link {url!r}: port {port} is outside 1..65535 (none given: 502)")
         return cls(url, rig, host=parts.hostname, port=port, unit_id=unit, timeout_s=timeout, retries=retries)
 

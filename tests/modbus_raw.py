@@ -89,13 +89,13 @@ class FakeDevice:
     the response PDU (bytes), None for no answer at all, or "close" to drop the connection.
     Frames MBAP by hand, so it can misbehave in ways a real server will not."""
 
-    def __init__(self, answer):
+    def __init__(self, answer, host: str = "127.0.0.1"):
         import threading
 
         self.answer = answer
         self.requests: list[bytes] = []
         self.srv = socket.socket()
-        self.srv.bind(("127.0.0.1", 0))
+        self.srv.bind((host, 0))
         self.srv.listen(4)
         self.port = self.srv.getsockname()[1]
         self._conns: list[socket.socket] = []

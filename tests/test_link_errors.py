@@ -473,3 +473,232 @@ def test_the_rtu_link_names_the_serial_settings_in_its_timeout_hint(monkeypatch)
         with pytest.raises(LinkError, match=r"reading input registers 0\.\.23: mismatched answer: .*transaction 7") as info:
             link.read()
         assert not isinstance(info.value, LinkTimeout)
+
+
+# -- what the mutation tests found unguarded in the Modbus link ----------------------------------------
+def test_quiet_pymodbus_silences_its_logger_unless_the_user_configured_it(monkeypatch):
+    import logging
+
+    from plc_interface.modbus_link import quiet_pymodbus
+
+    pm = logging.getLogger("pymodbus.logging")
+    monkeypatch.setattr(pm, "level", logging.NOTSET)
+    quiet_pymodbus()
+    assert pm.level == logging.CRITICAL
+    monkeypatch.setattr(pm, "level", logging.INFO)
+    quiet_pymodbus()
+    assert pm.level == logging.INFO
+
+
+def test_a_never_opened_link_says_so_and_closes_quietly():
+    link = open_link("modbus-tcp://127.0.0.1:1502", RIG)
+    link.close()
+    with pytest.raises(LinkLost, match="link is not open"):
+        link.read()
+
+    class NoReason(ModbusTcpLink):
+        """A Modbus link that does not say why it cannot connect."""
+
+        def _make_client(self):
+            class Refusing:
+                def connect(self):
+                    return False
+
+                def close(self):
+                    pass
+
+            return Refusing()
+
+    link = NoReason("modbus-tcp://127.0.0.1:1502", RIG, host="127.0.0.1", port=1502, unit_id=1, timeout_s=0.1,
+                    retries=0)
+    link._unreachable_reason = super(ModbusTcpLink, link)._unreachable_reason  # the base's answer
+    with pytest.raises(LinkUnreachable, match="cannot connect: no connection$"):
+        link.open()
+
+
+def test_the_first_heartbeat_before_any_write_goes_out_at_once_and_rtts_are_measured(plc):
+    with open_link(plc.url, RIG) as link:
+        t0 = time.perf_counter()
+        hb = link.heartbeat()
+        assert link.read_holding()[1] == hb == 1
+        link.write(Setpoints(1.0, 1.0, 0))
+        link.read()
+        elapsed = time.perf_counter() - t0
+        assert 0 < link.last_write_rtt_s < elapsed and 0 < link.last_read_rtt_s < elapsed
+
+
+def test_each_request_names_itself_in_its_error():
+    def answer(unit, pdu):
+        fc = pdu[0]
+        if fc == 4:
+            count = struct.unpack(">H", pdu[3:5])[0]
+            return bytes([4, 2 * count]) + b"\x00\x00" * count
+        return bytes([fc | 0x80, 4])
+
+    dev = FakeDevice(answer)
+    rig = parse_rig("[registers]\nextra_inputs = []\n", "core.toml")
+    try:
+        link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.5", rig)
+        link.open()
+        with pytest.raises(ModbusExceptionError, match=r"unit 1: reading holding registers 0\.\.3: exception 4 "):
+            link.read_holding()
+        with pytest.raises(ModbusExceptionError, match=r"unit 1: writing heartbeat register 3: exception 4 "):
+            link.heartbeat()
+        link.close()
+    finally:
+        dev.close()
+
+
+def test_retries_are_the_links_and_a_blank_option_is_refused():
+    with pytest.raises(LinkError, match=r"unit='' is not an integer$"):
+        open_link("modbus-tcp://127.0.0.1:1502?unit=", RIG)
+    for retries in (0, 2):
+        dev = FakeDevice(lambda unit, pdu: None)
+        try:
+            link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.1&retries={retries}", RIG)
+            with pytest.raises(LinkTimeout):
+                link.open()
+            assert len(dev.requests) == retries + 1  # pymodbus's own default would be 3 retries
+        finally:
+            dev.close()
+
+
+def test_the_link_connects_to_the_host_it_was_given():
+    # A device on 127.0.0.2 (loopback too), not on 127.0.0.1 where an unset host would lead.
+    dev = FakeDevice(lambda unit, pdu: bytes([pdu[0] | 0x80, 2]), host="127.0.0.2")
+    try:
+        link = open_link(f"modbus-tcp://127.0.0.2:{dev.port}?timeout=0.3", RIG)
+        with pytest.raises(ModbusExceptionError, match="127.0.0.2"):
+            link.open()
+        assert dev.requests  # it reached this device, not another one on 127.0.0.1
+    finally:
+        dev.close()
+
+
+def test_a_refused_connection_reads_as_the_os_says_it():
+    port = free_port()
+    with pytest.raises(LinkUnreachable, match=r"cannot connect: Connection refused \(is the PLC on"):
+        open_link(f"modbus-tcp://127.0.0.1:{port}?timeout=0.2", RIG).open()
+
+
+def test_reconnects_are_counted_and_logged_and_a_second_loss_is_reported(caplog):
+    state = {"n": 0}
+
+    def every_other(unit, pdu):  # drop the connection on every odd request, answer the even ones
+        state["n"] += 1
+        if state["n"] % 2:
+            return "close"
+        count = struct.unpack(">H", pdu[3:5])[0]
+        return bytes([pdu[0], 2 * count]) + b"\x00\x00" * count
+
+    rig = parse_rig("[registers]\nextra_inputs = []\n", "core.toml")
+    dev = FakeDevice(every_other)
+    try:
+        link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.5&retries=0", rig)
+        with caplog.at_level("WARNING", logger="plc_interface.modbus_link"):
+            link.open()  # lost, reconnected, repeated
+            link.read()
+        assert link.reconnects == 2
+        assert [r.getMessage() for r in caplog.records] == [
+            f"modbus-tcp://127.0.0.1:{dev.port} unit 1: connection lost, reconnecting once"] * 2
+        link.close()
+    finally:
+        dev.close()
+    dev = FakeDevice(lambda unit, pdu: "close")  # connects, then drops every request
+    try:
+        link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.5&retries=0", rig)
+        with pytest.raises(LinkLost, match="connection lost and one reconnect failed"):
+            link.open()
+        assert link.reconnects == 1
+    finally:
+        dev.close()
+
+
+def test_the_extras_notice_is_logged_once(caplog):
+    def answer(unit, pdu):
+        start, count = struct.unpack(">HH", pdu[1:5])
+        if start >= RIG.registers.extra_inputs_start:
+            return bytes([0x84, 2])
+        return bytes([4, 2 * count]) + b"\x00\x00" * count
+
+    dev = FakeDevice(answer)
+    try:
+        with caplog.at_level("WARNING", logger="plc_interface.modbus_link"):
+            link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.5", RIG)
+            link.open()
+            link.read()
+        assert [r.getMessage() for r in caplog.records] == link.notices and len(link.notices) == 1
+        link.close()
+    finally:
+        dev.close()
+
+
+def test_a_modbus_error_that_is_not_an_answer_is_named():
+    from pymodbus.exceptions import ModbusException
+
+    link = open_link("modbus-tcp://127.0.0.1:1502", RIG)
+
+    class Broken:
+        def read_input_registers(self, *a, **k):
+            raise ModbusException("frame too short")
+
+        def close(self):
+            pass
+
+    link.client = Broken()
+    with pytest.raises(LinkError, match=r"^modbus-tcp://127\.0\.0\.1:1502 unit 1: reading input registers 0\.\.23: "
+                                        r".*frame too short"):
+        link.read()
+
+
+def test_the_rtu_link_configures_the_port_as_the_url_says(monkeypatch, tmp_path):
+    import os
+
+
+    url = "modbus-rtu:///dev/ttyS7?baud=9600&parity=E&stopbits=2&timeout=0.3&retries=2"
+    link = open_link(url, RIG)
+    assert link.url == url
+    client = link._make_client()
+    p = client.comm_params
+    assert (p.host, p.baudrate, p.parity, p.stopbits, p.timeout_connect) == ("/dev/ttyS7", 9600, "E", 2, 0.3)
+    assert client.retries == 2
+    # A port the user may read but not write (the dialout group missing, as seen by os.access).
+    port = tmp_path / "ttyRO"
+    port.write_text("")
+    monkeypatch.setattr(os, "access", lambda path, mode: not mode & os.W_OK)
+    with pytest.raises(LinkUnreachable, match=r"permission denied \(is the user in the dialout group\?\)$"):
+        open_link(f"modbus-rtu://{port}?timeout=0.1", RIG).open()
+
+
+def test_a_port_that_never_completes_the_handshake_is_diagnosed_within_the_timeout():
+    import threading
+
+    # A listener whose accept queue is full: the kernel drops further SYNs, as a filtering
+    # firewall does, so a connection attempt hangs instead of being refused.
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(0)
+    port = srv.getsockname()[1]
+    fillers = []
+    try:
+        for _ in range(8):
+            s = socket.socket()
+            s.setblocking(False)
+            s.connect_ex(("127.0.0.1", port))
+            fillers.append(s)
+        time.sleep(0.1)
+        probe = socket.socket()
+        probe.settimeout(0.3)
+        with pytest.raises(TimeoutError):  # the setup itself: Linux drops SYNs past a full accept queue
+            probe.connect(("127.0.0.1", port))
+        probe.close()
+        link = open_link(f"modbus-tcp://127.0.0.1:{port}?timeout=0.2", RIG)
+        out = []
+        t = threading.Thread(target=lambda: out.append(link._unreachable_reason()), daemon=True)
+        t.start()
+        t.join(5.0)  # bounded by the link's timeout, not the kernel's minutes of SYN retries
+        assert out == ["no answer within 0.2 s (host down or port filtered?)"]
+    finally:
+        for s in fillers:
+            s.close()
+        srv.close()
