@@ -112,6 +112,15 @@ EQUIVALENT = [
          r"ModbusSerialClient\(self\.port, baudrate=",
          "ModbusSerialClient's framer defaults to FramerType.RTU (pymodbus 3.x), so dropping the explicit "
          "framer builds the same client; it is spelled out for the reader."),
+    Rule("split-first-field-maxsplit",
+         r'url\.split\(":", 1\)\[0\]', r'url\.split\(":", (2)?\s*\)\[0\]',
+         "open_link takes the scheme as the first field of url.split(\":\"): the first field is the same "
+         "whatever the maxsplit (1, 2 or none)."),
+    Rule("url-option-int-base0-reparse",
+         r"^if value is None and kind is int:", r"^if value is None or kind is int:",
+         "url_option: re-parsing an integer that int(text) already parsed with int(text, 0) either gives "
+         "the same number (decimal digits, sign, spaces, underscores) or fails on a leading zero, which "
+         "the code catches and keeps the first value; so the value and every message are the same."),
 ]
 
 

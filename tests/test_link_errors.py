@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import socket
 import struct
+import sys
 import time
 from importlib.metadata import EntryPoint
 
@@ -153,37 +154,58 @@ def test_status_names_and_the_context_passed_to_a_link():
 
 
 # -- schemes and installed links -------------------------------------------------------------------
-class Legacy(Recording):
-    got = None
-
-    @classmethod
-    def from_url(cls, url, rig, **kw):  # the older signature: (url, rig, **plant arguments)
-        Legacy.got = (url, rig, kw)
-        return cls(rig)
-
-
-class Modern(Recording):
-    @classmethod
-    def from_url(cls, url, ctx):
-        return cls(ctx.rig)
-
-
 def entry_points(monkeypatch, **eps):
     monkeypatch.setattr(link_mod.importlib_metadata, "entry_points",
                         lambda group: [EntryPoint(n, v, group) for n, v in eps.items()]
                         if group == link_mod.ENTRY_POINT_GROUP else [])
 
 
+def fresh_links():
+    """New link classes per test (a class attribute set by one test must not pass another)."""
+
+    class Legacy(Recording):
+        got = None
+
+        @classmethod
+        def from_url(cls, url, rig, **kw):  # the older signature: (url, rig, **plant arguments)
+            cls.got = (url, rig, kw)
+            return cls(rig)
+
+    class LegacyPlain(Recording):
+        @classmethod
+        def from_url(cls, url, rig):  # the older signature without plant arguments
+            assert rig is RIG, rig
+            return cls(rig)
+
+    class Modern(Recording):
+        @classmethod
+        def from_url(cls, url, ctx):
+            return cls(ctx.rig)
+
+    class Varargs(Recording):
+        @classmethod
+        def from_url(cls, *args):  # (url, ctx) without names
+            return cls(args[1].rig)
+
+    return Legacy, LegacyPlain, Modern, Varargs
+
+
 def test_installed_links_load_once_and_bad_ones_are_named(monkeypatch):
     monkeypatch.setattr(link_mod, "_REGISTRY", dict(link_mod._REGISTRY))
-    entry_points(monkeypatch, acme=f"{__name__}:Modern", old=f"{__name__}:Legacy", gone="no_such_pkg_zz:X",
-                 wrong="math:pi", typo=f"{__name__}:Nope")
+    Legacy, LegacyPlain, Modern, Varargs = fresh_links()
+    monkeypatch.setitem(globals(), "_Modern", Modern)
+    monkeypatch.setitem(globals(), "_Legacy", Legacy)
+    monkeypatch.setitem(globals(), "_LegacyPlain", LegacyPlain)
+    monkeypatch.setitem(globals(), "_Varargs", Varargs)
+    entry_points(monkeypatch, acme=f"{__name__}:_Modern", old=f"{__name__}:_Legacy", plain=f"{__name__}:_LegacyPlain",
+                 star=f"{__name__}:_Varargs", gone="no_such_pkg_zz:X", wrong="math:pi", typo=f"{__name__}:Nope")
     assert {"acme", "old", "gone", "modbus-tcp", "fmu"} <= set(link_schemes())
     link = open_link("acme://unit/1", RIG, cycle_s=0.02)
     assert type(link) is Modern and Modern.scheme == "acme" and link.rig is RIG
     assert link_class("acme") is Modern and link_mod._REGISTRY["acme"] is Modern  # loaded once
     assert type(open_link("old://x", RIG, cycle_s=0.02, fmu_path="/p.fmu")) is Legacy
     assert Legacy.got == ("old://x", RIG, {"cycle_s": 0.02, "fmu_path": "/p.fmu"})
+    assert open_link("plain://x", RIG).rig is RIG and open_link("star://x", RIG).rig is RIG
     with pytest.raises(LinkError, match=r"^link 'gone://x': the installed link 'no_such_pkg_zz:X' cannot be loaded"):
         open_link("gone://x", RIG)
     with pytest.raises(LinkError, match=r"^link 'typo:': the installed link .* cannot be loaded"):
@@ -192,6 +214,31 @@ def test_installed_links_load_once_and_bad_ones_are_named(monkeypatch):
         open_link("wrong://x", RIG)
     with pytest.raises(LinkError, match=r"^link 'nope://x': unknown scheme 'nope'; known: acme, canopen, fmu, gone"):
         open_link("nope://x", RIG)
+
+
+def test_a_link_registered_in_code_or_in_a_module_imported_on_first_use_opens(monkeypatch, tmp_path):
+    monkeypatch.setattr(link_mod, "_REGISTRY", dict(link_mod._REGISTRY))
+    _Legacy, _Plain, Modern, _Varargs = fresh_links()
+    registered = link_mod.register_link("inproc")(Modern)
+    assert registered is Modern and Modern.scheme == "inproc"
+    assert type(open_link("inproc://", RIG)) is Modern
+    # A built-in scheme whose module is not imported yet: imported on first use, and it registers.
+    (tmp_path / "late_link_zz.py").write_text(
+        "from plc_interface.link import register_link\n"
+        "from plc_interface.fmu_link import FmuLink\n"
+        "@register_link('late')\nclass Late(FmuLink):\n    pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "late_link_zz", raising=False)  # imported here, not by an earlier run
+    monkeypatch.setitem(link_mod.LINKS, "late", "late_link_zz")
+    assert type(open_link("late:", RIG)).__name__ == "Late"
+    assert link_class("late").scheme == "late"
+    sys.modules.pop("late_link_zz", None)
+
+
+def test_unknown_link_context_arguments_are_listed_with_the_known_ones():
+    with pytest.raises(LinkError, match=r"^open_link: unexpected argument\(s\) rate, surfce; known: cycle_s, fmu_path, "
+                                        r"plant_factory, start_yz_m, surface$"):
+        open_link("fmu:", RIG, surfce=None, rate=1)
 
 
 def test_a_built_in_link_whose_package_is_missing_says_which(monkeypatch):
