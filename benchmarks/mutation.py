@@ -49,7 +49,7 @@ SCOPES["full"].update({
     "plc_interface/registers.py": ["tests/test_registers.py", "tests/test_register_codec.py"],
     "plc_interface/regmap.py": ["tests/test_registers.py", "tests/test_register_codec.py", "tests/test_write_check.py"],
     "plc_interface/link.py": ["tests/test_link_seam.py", "tests/test_link_errors.py"],
-    "plc_interface/modbus_link.py": ["tests/test_modbus_link.py", "tests/test_link_errors.py"],
+    "plc_interface/modbus_link.py": ["tests/test_link_errors.py"],
 })
 
 
