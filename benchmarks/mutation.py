@@ -121,6 +121,10 @@ EQUIVALENT = [
          "url_option: re-parsing an integer that int(text) already parsed with int(text, 0) either gives "
          "the same number (decimal digits, sign, spaces, underscores) or fails on a leading zero, which "
          "the code catches and keeps the first value; so the value and every message are the same."),
+    Rule("log-one-string-argument",
+         r'^log\.(debug|info|warning|error)\("%s", ([\w.\[\]-]+)\)$', r'^log\.(debug|info|warning|error)\(([\w.\[\]-]+)\)$',
+         "log.warning(\"%s\", text) -> log.warning(text): logging %-formats a message only when arguments are "
+         "given (LogRecord.getMessage), so a lone string is logged verbatim, '%' and all: the same record text."),
 ]
 
 
