@@ -190,8 +190,19 @@ def fresh_links():
     return Legacy, LegacyPlain, Modern, Varargs
 
 
-def test_installed_links_load_once_and_bad_ones_are_named(monkeypatch):
-    monkeypatch.setattr(link_mod, "_REGISTRY", dict(link_mod._REGISTRY))
+TEST_SCHEMES = ("acme", "old", "plain", "star", "gone", "wrong", "typo", "inproc", "late")
+
+
+@pytest.fixture
+def registry():
+    """The link registry with this file's test schemes removed afterwards (and only them: a
+    built-in link module first imported during a test registers its scheme for good)."""
+    yield link_mod._REGISTRY
+    for scheme in TEST_SCHEMES:
+        link_mod._REGISTRY.pop(scheme, None)
+
+
+def test_installed_links_load_once_and_bad_ones_are_named(monkeypatch, registry):
     Legacy, LegacyPlain, Modern, Varargs = fresh_links()
     monkeypatch.setitem(globals(), "_Modern", Modern)
     monkeypatch.setitem(globals(), "_Legacy", Legacy)
@@ -202,7 +213,7 @@ def test_installed_links_load_once_and_bad_ones_are_named(monkeypatch):
     assert {"acme", "old", "gone", "modbus-tcp", "fmu"} <= set(link_schemes())
     link = open_link("acme://unit/1", RIG, cycle_s=0.02)
     assert type(link) is Modern and Modern.scheme == "acme" and link.rig is RIG
-    assert link_class("acme") is Modern and link_mod._REGISTRY["acme"] is Modern  # loaded once
+    assert link_class("acme") is Modern and registry["acme"] is Modern  # loaded once
     assert type(open_link("old://x", RIG, cycle_s=0.02, fmu_path="/p.fmu")) is Legacy
     assert Legacy.got == ("old://x", RIG, {"cycle_s": 0.02, "fmu_path": "/p.fmu"})
     assert open_link("plain://x", RIG).rig is RIG and open_link("star://x", RIG).rig is RIG
@@ -216,8 +227,7 @@ def test_installed_links_load_once_and_bad_ones_are_named(monkeypatch):
         open_link("nope://x", RIG)
 
 
-def test_a_link_registered_in_code_or_in_a_module_imported_on_first_use_opens(monkeypatch, tmp_path):
-    monkeypatch.setattr(link_mod, "_REGISTRY", dict(link_mod._REGISTRY))
+def test_a_link_registered_in_code_or_in_a_module_imported_on_first_use_opens(monkeypatch, tmp_path, registry):
     _Legacy, _Plain, Modern, _Varargs = fresh_links()
     registered = link_mod.register_link("inproc")(Modern)
     assert registered is Modern and Modern.scheme == "inproc"
