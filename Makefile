@@ -27,8 +27,7 @@ demo: deps
 	$(PY) -m hil demo --out out/demo
 
 # The fast mutation scope first (scaling, PLC logic, the emulated PLC's range check: an unexplained
-# surviving mutant fails the run), then
-# the tests, whose summary closes the output.
+# surviving mutant fails the run), then the tests, whose summary closes the output.
 test: deps sysdeps
 	$(PY) -m benchmarks.mutation --scope fast --check
 	$(PY) -m pytest -q
