@@ -6,8 +6,10 @@ intact recording; 1 a limit exceeded; 2 the recording cannot be read at all; 4 t
 cut off (no footer: a killed run, a full disk) or damaged (a chunk failed its checksum), whatever
 the metrics say: the report is written, for what could be recovered.
 
-The recording is read with the columns the report needs only, measured values as float32
-(`REPORT_FIELDS`), so an hour at 1 kHz reports in bounded memory.
+The recording is read with the columns the report needs only (`REPORT_FIELDS`), kept on disk in
+temporary files and read back a block at a time (`read_recording(..., spill=True)`): memory does
+not grow with the run's length (an hour at 1 kHz reports in well under 500 MB,
+benchmarks/bench_report.py), and the metrics are those of the whole columns.
 Limits come from --rig, else from the rig file attached to the recording, else the default rig;
 the [limits] of the scenario attached to the recording override them, as they did in the run.
 """
@@ -21,24 +23,14 @@ from pydantic import ValidationError
 
 from hil.commands.run import print_limited_metrics
 from hil.rig import RigError, load_rig, parse_rig, read_toml
-from logs.compare import SIGNALS, compare_run
+from logs.compare import compare_run
 from logs.limits import Comparison
 from logs.reader import Recording, read_recording
-from logs.report import write_report
+from logs.report import REPORT_FIELDS, write_report
 
 log = logging.getLogger(__name__)
 
 EXIT_PASS, EXIT_LIMIT, EXIT_UNREADABLE, EXIT_NOT_INTACT = 0, 1, 2, 4
-
-_ENERGY = ("hoist_energy_J", "crowd_energy_J", "volume_m3", "fill_factor")
-# What compare_run and the figures read: a recording's other columns are skipped while reading.
-REPORT_FIELDS = {
-    "/plan": ("t_s", *SIGNALS, *_ENERGY, "rope_speed_m_s", "handle_speed_m_s"),
-    "/feedback": ("t_s", "cycle", *SIGNALS, *(f"extra.{n}" for n in _ENERGY), "extra.hoist_power_W",
-                  "extra.crowd_power_W"),
-    "/timing": ("lateness_s", "write_rtt_s", "read_rtt_s", "work_s", "overrun"),
-}
-
 
 def register(sub) -> None:
     p = sub.add_parser("report", help="report one recorded run: metrics, limits, figures, JUnit XML")
@@ -83,7 +75,11 @@ def limits_for(rec: Recording, rig_path: str | None) -> tuple[Comparison, str]:
 
 
 def _run(args) -> int:
-    rec = read_recording(args.recording, fields=REPORT_FIELDS, compact=True)
+    with read_recording(args.recording, fields=REPORT_FIELDS, spill=True) as rec:
+        return _report(rec, args)
+
+
+def _report(rec: Recording, args) -> int:
     limits, source = limits_for(rec, args.rig)
     comp = compare_run(rec, limits)
     out = Path(args.out) if args.out else rec.path.with_name(rec.path.stem + "_report")
