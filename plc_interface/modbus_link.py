@@ -103,6 +103,7 @@ class WrongUnitId(ModbusExceptionError):
 # Bounds of the URL options (the rig's [plc] section has the same ones): a value outside them
 # is refused with one line naming the option, before anything is opened.
 TIMEOUT_RANGE_S = (0.001, 60.0)
+OPEN_TIMEOUT_S = 1.0  # the requests of open() (before the run: no watchdog is counting yet)
 RETRIES_RANGE = (0, 10)
 BAUD_RANGE = (50, 4_000_000)
 
@@ -151,12 +152,25 @@ class ModbusLink(Link):
             reason = self._unreachable_reason()
             self.close()
             raise LinkUnreachable(f"{self.device}: cannot connect: {reason}")
+        # The PLC is not running yet (no watchdog counts), and a first answer is often slow (a
+        # PLC setting up the connection, a busy bench): the open's requests may take up to
+        # OPEN_TIMEOUT_S; the cycle's requests then have the rig's timeout again.
+        self._set_timeout(max(self.timeout_s, OPEN_TIMEOUT_S))
         try:
             self._probe_extras()
             self.read()
         except LinkError:
             self.close()
             raise
+        finally:
+            if self.client is not None:
+                self._set_timeout(self.timeout_s)
+
+    def _set_timeout(self, timeout_s: float) -> None:
+        self.client.comm_params.timeout_connect = timeout_s  # read per request by the TCP client
+        port = getattr(self.client, "socket", None)
+        if port is not None and hasattr(port, "write_timeout"):  # a serial port keeps its own
+            port.timeout = port.write_timeout = timeout_s
 
     def _probe_extras(self) -> None:
         """One read of the extras (registers.extra_inputs): exception 2 means this PLC serves the

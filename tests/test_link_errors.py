@@ -759,3 +759,27 @@ def test_a_port_that_never_completes_the_handshake_is_diagnosed_within_the_timeo
         for s in fillers:
             s.close()
         srv.close()
+
+
+def test_a_slow_first_answer_opens_and_a_slow_cycle_answer_times_out():
+    """The open's requests (before the run, no watchdog counting) may take up to
+    OPEN_TIMEOUT_S; a request of the cycle has the rig's timeout."""
+    from plc_interface.modbus_link import OPEN_TIMEOUT_S
+
+    slow = {"s": 0.3}
+
+    def answer(unit, pdu):
+        time.sleep(slow["s"])
+        start, count = struct.unpack(">HH", pdu[1:5])
+        return bytes([pdu[0], 2 * count]) + b"\x00\x00" * count
+
+    dev = FakeDevice(answer)
+    try:
+        link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.1&retries=0", RIG)
+        assert 0.3 < OPEN_TIMEOUT_S
+        link.open()  # 0.3 s answers: over the rig's 0.1 s, inside the open's allowance
+        with pytest.raises(LinkTimeout, match="no answer within 0.1 s"):
+            link.read()
+        link.close()
+    finally:
+        dev.close()
