@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qsl, unquote, urlsplit
 
 from asyncua import Client, ua
+from asyncua.ua.ua_binary import nodeid_from_binary, struct_from_binary
 from asyncua.crypto import security_policies
 
 from plc_interface.emulated_opcua import mA_to_setpoint, quiet_asyncua
@@ -90,6 +91,7 @@ SESSION_GONE = {
     ua.StatusCodes.BadSessionClosed, ua.StatusCodes.BadSessionIdInvalid, ua.StatusCodes.BadSecureChannelClosed,
     ua.StatusCodes.BadConnectionClosed, ua.StatusCodes.BadServerNotConnected, ua.StatusCodes.BadCommunicationError,
 }
+_SERVICE_FAULT = ua.FourByteNodeId(ua.ObjectIds.ServiceFault_Encoding_DefaultBinary)
 URL_OPTIONS = {  # URL option -> rig key it overrides
     "mode": "mode", "security": "security_mode", "policy": "security_policy", "cert": "certificate",
     "key": "private_key", "server_cert": "server_certificate", "namespace": "namespace_uri",
@@ -150,6 +152,8 @@ class OpcUaLink(Link):
         self._subscription = None
         self._lost: str | None = None
         self._wrote_since_heartbeat = False
+        self._cycle_lock = threading.Lock()  # one exchange at a time: the requests are reused
+        self._answered_s: list[float] = []
         self._cert_path = ""
         self.publishing_interval_ms: float | None = None  # subscribe mode: as the server revised it
         self.absent_extras: list[str] = []
@@ -223,14 +227,25 @@ class OpcUaLink(Link):
         except TimeoutError:  # concurrent.futures' is the same class
             fut.cancel()
             raise LinkTimeout(f"{self.device}: {what}: no answer within {limit:g} s") from None
-        except ua.UaStatusCodeError as exc:
+        except (ConnectionError, OSError, ua.UaError) as exc:
+            raise self._link_error(exc, what) from None
+
+    def _link_error(self, exc: BaseException, what: str) -> LinkError:
+        """asyncua's error as the link's: a session or connection gone -> LinkLost (and every
+        later request says so), a status code -> LinkError naming it."""
+        if isinstance(exc, LinkError):
+            return exc
+        if isinstance(exc, TimeoutError):
+            return LinkTimeout(f"{self.device}: {what}: no answer within {self.timeout_s:g} s")
+        if isinstance(exc, ua.UaStatusCodeError):
             if exc.code in SESSION_GONE:
                 self._lost = f"session lost ({_status_name(exc.code)})"
-                raise LinkLost(f"{self.device}: {what}: {self._lost}") from None
-            raise LinkError(f"{self.device}: {what}: {_status_name(exc.code)}") from None
-        except (ConnectionError, OSError, ua.UaError) as exc:
+                return LinkLost(f"{self.device}: {what}: {self._lost}")
+            return LinkError(f"{self.device}: {what}: {_status_name(exc.code)}")
+        if isinstance(exc, (ConnectionError, OSError, ua.UaError)):
             self._lost = f"connection lost ({exc or type(exc).__name__})"
-            raise LinkLost(f"{self.device}: {what}: {self._lost}") from None
+            return LinkLost(f"{self.device}: {what}: {self._lost}")
+        return LinkError(f"{self.device}: {what}: {type(exc).__name__}: {exc}")
 
     def _start_loop(self) -> None:
         self._loop = asyncio.new_event_loop()
@@ -398,6 +413,7 @@ class OpcUaLink(Link):
         self._write = [nodes[k] for k in WRITE_NODES]
         self._read = [nodes[k] for k in READ_NODES] + [nodes[k] for k in m.extra_feedback if k in nodes]
         self._read_ids = [n.nodeid for n in self._read]
+        self._build_requests()
 
     async def _node_ids(self, wanted: list[tuple[str, str]], idx: int) -> dict[str, ua.NodeId]:
         """Node ids of the map: parsed, or resolved from browse paths in one request."""
@@ -463,16 +479,77 @@ class OpcUaLink(Link):
             await asyncio.sleep(0.002)
 
     # -- per cycle ------------------------------------------------------------------------------
-    def _encode(self, node: _Node, value: float) -> ua.DataValue:
-        vt = node.vtype
-        if vt in INT_RANGE:
-            lo, hi = INT_RANGE[vt]
-            value = max(lo, min(hi, int(round(value))))
-        elif vt == ua.VariantType.Boolean:
-            value = bool(value)
-        else:
-            value = float(value)
-        return ua.DataValue(ua.Variant(value, vt))
+    def _build_requests(self) -> None:
+        """The cycle's requests, built once at open: each cycle only puts the new values into
+        the write's variants (no node, request or data value built per call)."""
+        self._write_req = ua.WriteRequest()
+        self._write_variants = []
+        for node in self._write:
+            variant = ua.Variant(_coerce(node.vtype, 0), node.vtype)
+            self._write_variants.append(variant)
+            self._write_req.Parameters.NodesToWrite.append(
+                ua.WriteValue(NodeId=node.nodeid, AttributeId=ua.AttributeIds.Value, Value=ua.DataValue(variant)))
+        hb = self._write[WRITE_NODES.index("heartbeat")]
+        self._heartbeat_variant = ua.Variant(_coerce(hb.vtype, 0), hb.vtype)
+        self._heartbeat_req = ua.WriteRequest()
+        self._heartbeat_req.Parameters.NodesToWrite.append(
+            ua.WriteValue(NodeId=hb.nodeid, AttributeId=ua.AttributeIds.Value, Value=ua.DataValue(self._heartbeat_variant)))
+        self._read_req = ua.ReadRequest()
+        # No timestamps: the bench does not use them, and they are a third of the answer's bytes.
+        self._read_req.Parameters.TimestampsToReturn = ua.TimestampsToReturn.Neither
+        self._read_req.Parameters.NodesToRead = [ua.ReadValueId(NodeId=i, AttributeId=ua.AttributeIds.Value)
+                                                 for i in self._read_ids]
+
+    def _exchange(self, requests: list, what: str) -> list:
+        """Send `requests` back to back on the one secure channel and wait for every answer:
+        one hand-over to the loop thread and one wake-up of the caller, however many requests.
+        Returns the answers' bodies in order, with the time each arrived in `self._answered_s`.
+
+        The requests go out in one callback on the loop (asyncua's `_send_request` writes the
+        message and returns the answer's future without awaiting it); the caller waits on a lock
+        the last answer releases. asyncua's coroutine API would cost a task, a `wait_for` and a
+        `run_coroutine_threadsafe` future per request."""
+        if self.client is None or self._loop is None:
+            raise LinkLost(f"{self.device}: link is not open")
+        if self._lost:
+            raise LinkLost(f"{self.device}: {what}: {self._lost}")
+        ex = _Exchange(len(requests))
+
+        def send():  # on the loop thread
+            try:
+                protocol = self.client.uaclient.protocol if self.client is not None else None
+                if protocol is None:
+                    raise ConnectionError("the connection is closed")
+                for i, request in enumerate(requests):
+                    fut = protocol._send_request(request, self.timeout_s)
+                    ex.futures.append(fut)
+                    fut.add_done_callback(lambda f, i=i: ex.answered(i, f))
+                # The timeout counts from the sending, as asyncua's own request timeout does.
+                ex.timer = self._loop.call_later(self.timeout_s, ex.fail, TimeoutError())
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+                ex.fail(exc)
+
+        with self._cycle_lock:
+            self._loop.call_soon_threadsafe(send)
+            if not ex.done.acquire(timeout=self.timeout_s + 5.0):  # the loop thread itself is stuck
+                self._loop.call_soon_threadsafe(ex.fail, TimeoutError())
+                raise LinkTimeout(f"{self.device}: {what}: no answer within {self.timeout_s:g} s")
+        self._answered_s = ex.arrived_s
+        for answer in ex.answers:
+            if isinstance(answer, BaseException):
+                raise self._link_error(answer, what)
+        return ex.answers
+
+    def _answer(self, body, response_type, what: str):
+        """Decode one answer; a ServiceFault or a bad service result becomes a LinkError."""
+        try:
+            if nodeid_from_binary(body.copy()) == _SERVICE_FAULT:  # the server refused the whole request
+                response_type = ua.ServiceFault
+            response = struct_from_binary(response_type, body)
+            response.ResponseHeader.ServiceResult.check()
+        except Exception as exc:  # noqa: BLE001 - mapped to the link's errors
+            raise self._link_error(exc, what) from None
+        return response.Results
 
     def _values(self, setpoints: Setpoints) -> list[float]:
         unit, signal = self.map.setpoint_unit, self.rig.signal
@@ -480,49 +557,86 @@ class OpcUaLink(Link):
                 mA_to_setpoint(setpoints.crowd_setpoint_mA, unit, signal),
                 int(setpoints.control_word) & 0xFFFF, self._heartbeat & 0xFFFF]
 
-    def write(self, setpoints: Setpoints) -> None:
+    def _fill_write(self, setpoints: Setpoints) -> None:
         self.codec.check_setpoints(setpoints)
-        dvs = [self._encode(n, v) for n, v in zip(self._write, self._values(setpoints))]
-        t0 = time.perf_counter()
-        self._write_nodes(self._write, dvs)
-        self.last_write_rtt_s = time.perf_counter() - t0
+        for node, variant, value in zip(self._write, self._write_variants, self._values(setpoints)):
+            variant.Value = _coerce(node.vtype, value)
         self._wrote_since_heartbeat = True
 
-    def _write_nodes(self, nodes: list[_Node], dvs: list[ua.DataValue]) -> None:
-        if self.client is None:
-            raise LinkLost(f"{self.device}: link is not open")
-        what = "writing " + ", ".join(n.key for n in nodes)
-        results = self._run(self.client.uaclient.write_attributes([n.nodeid for n in nodes], dvs,
-                                                                  ua.AttributeIds.Value), what)
-        for node, status in zip(nodes, results):
+    def _check_written(self, statuses, nodes: list[_Node]) -> None:
+        for node, status in zip(nodes, statuses):
             if not status.is_good():
                 raise NodeWriteRefused(f"{self.device}: writing opcua.{node.key} ({node.ref}): {status.name}"
                                        + _WRITE_HINTS.get(status.value, ""))
 
+    def write(self, setpoints: Setpoints) -> None:
+        self._fill_write(setpoints)
+        what = "writing " + ", ".join(n.key for n in self._write)
+        t0 = time.perf_counter()
+        (body,) = self._exchange([self._write_req], what)
+        self.last_write_rtt_s = self._answered_s[0] - t0
+        self._check_written(self._answer(body, ua.WriteResponse, what), self._write)
+
     def _send_heartbeat(self, value: int) -> None:
         # The heartbeat rides in the next write (one request per cycle), as over Modbus.
         if not self._wrote_since_heartbeat:
-            node = self._write[3]
-            self._write_nodes([node], [self._encode(node, value)])
+            node = self._write[WRITE_NODES.index("heartbeat")]
+            self._heartbeat_variant.Value = _coerce(node.vtype, value)
+            (body,) = self._exchange([self._heartbeat_req], "writing heartbeat")
+            self._check_written(self._answer(body, ua.WriteResponse, "writing heartbeat"), [node])
         self._wrote_since_heartbeat = False
+
+    def cycle(self, setpoints: Setpoints) -> tuple[int, Feedback]:
+        """Write, heartbeat and read as one exchange. Poll: the Write and the Read go out back to
+        back on the secure channel and the link waits once for both answers (one round trip
+        instead of two). Subscribe: the Write alone; the feedback is the latest notified.
+
+        What the Read sees is what it saw when it waited for the Write: asyncua's server (so the
+        emulated PLC) serves one connection's requests one after the other in the order sent,
+        so the Read is served after the Write is applied. Either way the feedback nodes hold the
+        outputs of the PLC's latest scan, and a setpoint written this cycle acts at the PLC's
+        next scan, as over Modbus (docs/opcua.md, "The cycle")."""
+        self._fill_write(setpoints)
+        hb = self.heartbeat()  # advances the counter; it rides in the next cycle's write, as over Modbus
+        if self._subscription is not None:
+            what = "writing " + ", ".join(n.key for n in self._write)
+            t0 = time.perf_counter()
+            (wbody,) = self._exchange([self._write_req], what)
+            self.last_write_rtt_s = self._answered_s[0] - t0
+            self._check_written(self._answer(wbody, ua.WriteResponse, what), self._write)
+            return hb, self._latest_feedback()
+        what = "writing the setpoints and reading the feedback"
+        t0 = time.perf_counter()
+        wbody, rbody = self._exchange([self._write_req, self._read_req], what)
+        self.last_write_rtt_s = self._answered_s[0] - t0
+        self.last_read_rtt_s = self._answered_s[1] - t0
+        self._check_written(self._answer(wbody, ua.WriteResponse, what), self._write)
+        return hb, self._feedback(self._read_values(self._answer(rbody, ua.ReadResponse, what)))
 
     def read(self) -> Feedback:
         if self.client is None:
             raise LinkLost(f"{self.device}: link is not open")
-        t0 = time.perf_counter()
         if self._subscription is not None:
-            if self._lost:
-                raise LinkLost(f"{self.device}: reading the feedback: {self._lost}")
-            latest = self._latest  # filled by the loop thread as notifications arrive
-            values = [latest.get(i) for i in self._read_ids]
-        else:
-            dvs = self._run(self.client.uaclient.read_attributes(self._read_ids, ua.AttributeIds.Value),
-                            "reading the feedback nodes")
-            values = []
-            for node, dv in zip(self._read, dvs):
-                if not dv.StatusCode.is_good():
-                    raise LinkError(f"{self.device}: reading opcua.{node.key} ({node.ref}): {dv.StatusCode.name}")
-                values.append(dv.Value.Value)
+            return self._latest_feedback()
+        t0 = time.perf_counter()
+        (body,) = self._exchange([self._read_req], "reading the feedback nodes")
+        self.last_read_rtt_s = self._answered_s[0] - t0
+        return self._feedback(self._read_values(self._answer(body, ua.ReadResponse, "reading the feedback nodes")))
+
+    def _read_values(self, dvs) -> list:
+        values = []
+        for node, dv in zip(self._read, dvs):
+            if not dv.StatusCode.is_good():
+                raise LinkError(f"{self.device}: reading opcua.{node.key} ({node.ref}): {dv.StatusCode.name}")
+            values.append(dv.Value.Value)
+        return values
+
+    def _latest_feedback(self) -> Feedback:
+        if self._lost:
+            raise LinkLost(f"{self.device}: reading the feedback: {self._lost}")
+        t0 = time.perf_counter()
+        latest = self._latest  # filled by the loop thread as notifications arrive
+        values = [latest.get(i) for i in self._read_ids]
         self.last_read_rtt_s = time.perf_counter() - t0
         return self._feedback(values)
 
@@ -538,6 +652,55 @@ class OpcUaLink(Link):
         words = {k: int(num(k)) if math.isfinite(num(k)) else 0 for k in READ_WORDS}
         extra = {n.key: num(n.key) for n in self._read[len(READ_NODES):]}
         return Feedback(**measured, **words, extra=extra)
+
+
+class _Exchange:
+    """The answers to one exchange's requests, filled on the loop thread; `done` is released
+    once: when the last answer has arrived, or on the first failure (sending, timeout)."""
+
+    def __init__(self, n: int):
+        self.done = threading.Lock()
+        self.done.acquire()
+        self.answers: list = [None] * n
+        self.arrived_s = [0.0] * n
+        self.futures: list = []
+        self.timer: asyncio.TimerHandle | None = None
+        self._left = n
+
+    def answered(self, i: int, fut) -> None:
+        if self._left <= 0:  # failed or timed out: released already
+            return
+        self.arrived_s[i] = time.perf_counter()
+        if fut.cancelled():
+            self.answers[i] = ConnectionError("request cancelled")
+        else:
+            self.answers[i] = fut.exception() or fut.result()
+        self._left -= 1
+        if self._left == 0:
+            if self.timer is not None:
+                self.timer.cancel()
+            self.done.release()
+
+    def fail(self, exc: BaseException) -> None:
+        if self._left <= 0:
+            return
+        self._left = -1  # answers arriving later release nothing
+        self.answers = [exc] * len(self.answers)
+        if self.timer is not None:
+            self.timer.cancel()
+        for fut in self.futures:  # asyncua drops an answer that comes for a cancelled request
+            fut.cancel()
+        self.done.release()
+
+
+def _coerce(vtype: ua.VariantType, value: float):
+    """A value as the node's data type takes it: integers rounded and saturated, Boolean, float."""
+    if vtype in INT_RANGE:
+        lo, hi = INT_RANGE[vtype]
+        return max(lo, min(hi, int(round(value))))
+    if vtype == ua.VariantType.Boolean:
+        return bool(value)
+    return float(value)
 
 
 _WRITE_HINTS = {

@@ -275,9 +275,11 @@ class MinimalPlc:
         self.written: list[tuple] = []
         self._ready = threading.Event()
         self._stop = None
+        self._scan = True  # the loop below; EchoOnWritePlc answers in its write service instead
+        self._on_write = None
 
     async def _main(self):
-        server = Server()
+        server = self.server = Server()
         await server.init()
         server.set_endpoint(f"opc.tcp://127.0.0.1:{self.port}/s7/")
         server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
@@ -297,10 +299,14 @@ class MinimalPlc:
             await n[name].set_writable()
         self._stop = asyncio.Event()
         self.loop = asyncio.get_running_loop()
+        if self._on_write is not None:
+            from asyncua.common.callback import CallbackType
+
+            server.subscribe_server_callback(CallbackType.PostWrite, self._on_write)
         async with server:
             self._ready.set()
             counter = 0
-            while not self._stop.is_set():
+            while self._scan and not self._stop.is_set():
                 hsp, csp, cw, hb = [server.read_attribute_value(n[k].nodeid).Value.Value
                                     for k in ("hoist_sp", "crowd_sp", "cw", "hb")]
                 self.written.append((hsp, csp, cw, hb))
@@ -310,6 +316,7 @@ class MinimalPlc:
                                     ("hb_echo", hb), ("counter", counter)):
                     await server.write_attribute_value(n[name].nodeid, ua.DataValue(ua.Variant(value, types[name])))
                 await asyncio.sleep(0.005)
+            await self._stop.wait()
 
     def __enter__(self):
         self.thread = threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True)
@@ -370,6 +377,46 @@ def test_the_link_drives_a_server_with_another_layout_and_types(mode, caplog):
             open_link(url, rig_with(S7_RIG.replace('"hoist_f"', '"no"'))).open()
         with pytest.raises(LinkError, match=r"opcua.control_word: browse path '/DB_HIL/missing'"):
             open_link(url, rig_with(S7_RIG.replace("'/DB_HIL/cw'", "'/DB_HIL/missing'"))).open()
+
+
+class EchoOnWritePlc(MinimalPlc):
+    """The S7-like layout with no scan at all: the server's write service itself copies each
+    written hoist setpoint (counts) into hoist_v. So a Read served after the Write returns this
+    cycle's setpoint; one served before it, the last cycle's."""
+
+    async def _main(self):
+        async def after_write(event, _dispatcher):
+            for wv in event.request_params.NodesToWrite:
+                if wv.NodeId.Identifier == '"DB_HIL"."hoist_sp"':
+                    ns = wv.NodeId.NamespaceIndex
+                    await self.server.write_attribute_value(
+                        ua.NodeId('"DB_HIL"."hoist_v"', ns),
+                        ua.DataValue(ua.Variant(float(wv.Value.Value.Value), ua.VariantType.Double)))
+
+        self._scan = False
+        self._on_write = after_write
+        await super()._main()
+
+
+def test_the_poll_cycle_reads_after_its_write_is_applied(monkeypatch):
+    """cycle() sends the Write and the Read back to back: the server serves them in order, so
+    the feedback already holds what this cycle wrote (as it did when the link waited between)."""
+    rig = rig_with(S7_RIG)
+    port = free_port()
+    with EchoOnWritePlc(port) as srv, open_link(f"opcua://127.0.0.1:{port}/s7/", rig) as link:
+        for k in range(40):
+            mA = 4.0 + 0.25 * (k % 60)
+            counts = round((mA - 4.0) / 16.0 * 27648)
+            _hb, fb = link.cycle(Setpoints(mA, 4.0, CTRL_ENABLE))
+            assert fb.hoist_speed_rpm == pytest.approx(counts), k  # this cycle's, not the last one's
+        assert link.last_read_rtt_s >= link.last_write_rtt_s > 0
+        # The failing case: a Read sent ahead of its Write sees the previous cycle's setpoint.
+        real = link._exchange
+        monkeypatch.setattr(link, "_exchange", lambda reqs, what: real(reqs[::-1], what)[::-1])
+        _hb, fb = link.cycle(Setpoints(12.0, 4.0, CTRL_ENABLE))
+        assert fb.hoist_speed_rpm == pytest.approx(round(0.25 * 39 / 16.0 * 27648))
+        _hb, fb = link.cycle(Setpoints(4.0, 4.0, CTRL_ENABLE))
+        assert fb.hoist_speed_rpm == pytest.approx(13824)
 
 
 # -- a whole dig through `hil emulate-plc --opcua` and the runner --------------------------------------
