@@ -48,14 +48,12 @@ def _stop(proc) -> str:
 
 
 def _cycles(link, n: int) -> np.ndarray:
-    """n back-to-back cycles (write + heartbeat + read); seconds per cycle."""
+    """n back-to-back cycles (`link.cycle`: write + heartbeat + read); seconds per cycle."""
     t = np.empty(n)
     sp = Setpoints(0.0, 0.0, Control.ENABLE)
     for k in range(n):
         t0 = time.perf_counter()
-        link.write(sp)
-        link.heartbeat()
-        link.read()
+        link.cycle(sp)  # the runner's cycle: write, heartbeat, read (one exchange where a link has one)
         t[k] = time.perf_counter() - t0
     return t
 
@@ -77,9 +75,7 @@ def _paced(link, period_s: float, duration_s: float) -> tuple[int, int, float]:
                 time.sleep(rem - SPIN_S)
         start = time.perf_counter()
         late[k] = start - due
-        link.write(sp)
-        link.heartbeat()
-        link.read()
+        link.cycle(sp)
         if time.perf_counter() > due + period_s:
             overruns += 1
     return n, overruns, float(np.percentile(late, 99))

@@ -1,9 +1,9 @@
-"""OPC UA on loopback: the round trip of one cycle (write setpoints + read feedback) through
-`OpcUaLink` against `hil emulate-plc --opcua` (its own process, FMU plant, 10 ms scan), in the
-poll and the subscribe mode, beside the Modbus TCP link against `hil emulate-plc` measured in the
-same run; asyncua driven three ways (the link's private loop thread, a loop in the caller's
-thread, asyncua's sync wrapper) for the choice the link makes; and the cycle rate held over a
-whole dig.
+"""OPC UA on loopback: the cycle the runner makes (`link.cycle`: write setpoints + heartbeat +
+read feedback) through `OpcUaLink` against `hil emulate-plc --opcua` (its own process, FMU plant,
+10 ms scan), in the poll and the subscribe mode, beside the Modbus TCP link against
+`hil emulate-plc`, all three measured in turns in the same run; where the poll cycle's time goes
+(the same Write + Read driven four ways through the link's own client); the CPU time one cycle
+costs the bench and the PLC; and 100 Hz held over a whole dig.
 """
 
 from __future__ import annotations
@@ -13,17 +13,18 @@ import os
 import re
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 
-from benchmarks.bench_modbus import PERIODS_S, ROOT, SPIN_S, _cycles, _held, _paced, _rates, _stats_ms, _stop
+from benchmarks.bench_modbus import PERIODS_S, ROOT, SPIN_S, _held, _paced, _stats_ms, _stop
 from hil.rig import load_rig
-from plc_interface.link import CTRL_ENABLE, Setpoints, open_link
+from plc_interface.link import Control, Setpoints, open_link
 
 PLC_CYCLE_S = 0.010
 TARGET_MEDIAN_MS = 2.0
+SP = Setpoints(0.0, 0.0, Control.ENABLE)
+POLL, SUBSCRIBE, MODBUS = "OpcUaLink, poll", "OpcUaLink, subscribe", "ModbusTcpLink"
 
 
 def _start(fmu_path, *extra):
@@ -61,176 +62,169 @@ def _interleaved(fns: dict, n: int, period_s: float | None, block: int = 25) -> 
     return {name: np.array(v) for name, v in out.items()}
 
 
-def _raw_asyncua(endpoint: str, rig, n: int, n_paced: int) -> tuple[dict, dict]:
-    """The same cycle (one Write of the 4 bench nodes, one Read of the feedback nodes) with asyncua
-    driven from a loop in the caller's thread, from a loop thread of its own (what OpcUaLink does),
-    and through asyncua.sync; all three connected at once and measured in turns, back to back and
-    paced at 100 Hz."""
-    from asyncua import Client, ua
-    from asyncua import sync as ua_sync
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of a process (all its threads), from /proc."""
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
-    m = rig.opcua
-    wnames = ["hoist_setpoint", "crowd_setpoint", "control_word", "heartbeat"]
-    rnames = ["hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N", "status_word", "fault_code",
-              "heartbeat_echo", "cycle_counter"]
-    refs = [getattr(m, k) for k in wnames + rnames] + [m.extra_node(k) for k in m.extra_feedback]
-    wtypes = [ua.VariantType.Float, ua.VariantType.Float, ua.VariantType.UInt16, ua.VariantType.UInt16]
 
-    def ids(idx):
-        nodes = [ua.NodeId.from_string(f"ns={idx};{r}") for r in refs]
-        return nodes[:4], nodes[4:]
+def _cpu_per_cycle(fn, n: int, server_pid: int) -> tuple[float, float]:
+    """CPU time (s) one cycle costs this process (link and its loop thread) and the server
+    process, less what the server spends scanning on its own (measured idle before)."""
+    idle_s = 1.0
+    s0 = _cpu_s(server_pid)
+    time.sleep(idle_s)
+    scan_cpu_per_s = (_cpu_s(server_pid) - s0) / idle_s
+    c0, s0, t0 = time.process_time(), _cpu_s(server_pid), time.perf_counter()
+    for k in range(n):
+        fn(k)
+    wall = time.perf_counter() - t0
+    return (time.process_time() - c0) / n, max(0.0, _cpu_s(server_pid) - s0 - scan_cpu_per_s * wall) / n
 
-    def values(k):
-        return [ua.Variant(v, t) for v, t in zip([0.0, 0.0, CTRL_ENABLE, k & 0xFFFF], wtypes)]
 
-    async def cycle(c, wn, rn, k):
-        await c.uaclient.write_attributes(wn, [ua.DataValue(v) for v in values(k)], ua.AttributeIds.Value)
-        await c.uaclient.read_attributes(rn, ua.AttributeIds.Value)
+def _ways(link) -> dict:
+    """The poll cycle's Write + Read through the link's own client and prebuilt requests, four
+    ways: what the link does, and three steps back to what it did before."""
+    from asyncua import ua
 
-    async def prepare(c):
-        await c.connect()
-        return ids(await c.get_namespace_index(m.namespace_uri))
+    loop, session = link._loop, link.client.uaclient.session
+    wparams, rparams = link._write_req.Parameters, link._read_req.Parameters
+    wids = [wv.NodeId for wv in wparams.NodesToWrite]
+    rids = [rv.NodeId for rv in rparams.NodesToRead]
 
-    own = asyncio.new_event_loop()
-    c1 = Client(endpoint, timeout=4)
-    w1, r1 = own.run_until_complete(prepare(c1))
+    def hand_over(coro):
+        return asyncio.run_coroutine_threadsafe(coro, loop).result(5)
 
-    loop = asyncio.new_event_loop()
-    th = threading.Thread(target=loop.run_forever, daemon=True)
-    th.start()
+    async def in_turn():
+        await session.write(wparams)
+        return await session.read(rparams)
 
-    def call(coro):
-        return asyncio.run_coroutine_threadsafe(coro, loop).result()
+    async def gathered():
+        return await asyncio.gather(session.write(wparams), session.read(rparams))
 
-    c2 = Client(endpoint, timeout=4)
-    w2, r2 = call(prepare(c2))
-    sc = ua_sync.Client(endpoint, timeout=4)
-    sc.connect()
-    w3, r3 = ids(sc.get_namespace_index(m.namespace_uri))
-    w3, r3 = [sc.get_node(x) for x in w3], [sc.get_node(x) for x in r3]
+    def two_hand_overs(_k):  # the link before: per call nodes and data values, two hand-overs
+        dvs = [ua.DataValue(ua.Variant(wv.Value.Value.Value, wv.Value.Value.VariantType)) for wv in wparams.NodesToWrite]
+        hand_over(session.write_attributes(wids, dvs, ua.AttributeIds.Value))
+        hand_over(session.read_attributes(rids, ua.AttributeIds.Value))
 
-    def sync_cycle(k):
-        sc.write_values(w3, values(k))
-        sc.read_values(r3)
-
-    fns = {
-        "a loop in the caller's thread, `run_until_complete`":
-            lambda k: own.run_until_complete(cycle(c1, w1, r1, k)),
-        "a loop thread of its own, `run_coroutine_threadsafe` (the link's way)": lambda k: call(cycle(c2, w2, r2, k)),
-        "`asyncua.sync.Client`, `write_values` + `read_values`": sync_cycle,
+    return {
+        "the link: one hand-over, Write and Read sent back to back, one wake-up (`link.cycle`)": lambda k: link.cycle(SP),
+        "one hand-over, both requests at once with asyncio.gather (asyncua's coroutine API)":
+            lambda k: hand_over(gathered()),
+        "one hand-over, Write then Read awaited in turn": lambda k: hand_over(in_turn()),
+        "two hand-overs (`run_coroutine_threadsafe` per request), requests built per call (the link before)":
+            two_hand_overs,
     }
-    try:
-        _interleaved(fns, 50, None)  # warm up
-        return _interleaved(fns, n, None), _interleaved(fns, n_paced, PLC_CYCLE_S)
-    finally:
-        sc.disconnect()  # also stops its own ThreadLoop
-        call(c2.disconnect())
-        loop.call_soon_threadsafe(loop.stop)
-        th.join(5)
-        loop.close()
-        own.run_until_complete(c1.disconnect())
-        own.close()
+
+
+def _faster(link, at_100hz, dig_s: float) -> dict:
+    """Paced runs over a dig at the shorter periods, after the 100 Hz one, until one overruns
+    in more than 1 % of its cycles (as bench_modbus's `_rates`)."""
+    out = {PERIODS_S[0]: at_100hz}
+    for period in PERIODS_S[1:]:
+        cycles, overruns, _late = out[min(out)]  # the shortest period run so far
+        if overruns > 0.01 * cycles:
+            break
+        out[period] = _paced(link, period, dig_s)
+    return out
 
 
 def run(quick: bool = False) -> str:
     from fmu.build import ensure_fmu
 
     rig = load_rig()
-    n = 500 if quick else 3000
+    n = 600 if quick else 3000
     dig_s = 2.0 if quick else 12.0  # a PTP dig of the default rig lasts 8-16 s (Table 3)
     fmu_path = ensure_fmu()
-    rows, rates, scan_lines = [], {}, {}
-
-    def cycle_of(link):
-        def one(_k):
-            link.write(sp)
-            link.heartbeat()
-            link.read()
-        return one
-
-    sp = Setpoints(0.0, 0.0, CTRL_ENABLE)
-    proc, url = _start(fmu_path, "--opcua")
-    mproc, murl = _start(fmu_path)
+    procs = {}
     try:
-        # The OPC UA and the Modbus cycle in turns (blocks of 25), so the ratio is of one load.
-        with open_link(f"{url}?mode=poll", rig) as link, open_link(murl, rig) as mlink:
-            fns = {"OpcUaLink, poll": cycle_of(link), "ModbusTcpLink (same run, in turns)": cycle_of(mlink)}
-            _interleaved(fns, 50, None)
-            rows += list(_interleaved(fns, n, None).items())
-            rates["OPC UA (poll)"] = _rates(link, dig_s)
-            rates["Modbus TCP (same run)"] = {PERIODS_S[0]: _paced(mlink, PERIODS_S[0], dig_s)}
-        with open_link(f"{url}?mode=subscribe", rig) as link:
-            _cycles(link, 50)
-            rows.append(("OpcUaLink, subscribe", _cycles(link, n)))
-        raw, raw_paced = _raw_asyncua("opc.tcp" + url[len("opcua"):], rig, n // 2, n_paced=200 if quick else 500)
+        procs[POLL] = _start(fmu_path, "--opcua")
+        procs[SUBSCRIBE] = _start(fmu_path, "--opcua")
+        procs[MODBUS] = _start(fmu_path)
+        urls = {POLL: procs[POLL][1] + "?mode=poll", SUBSCRIBE: procs[SUBSCRIBE][1] + "?mode=subscribe",
+                MODBUS: procs[MODBUS][1]}
+        # Three PLCs, so a subscription's publishing does not load the PLC the poll link reads.
+        links = {name: open_link(url, rig) for name, url in urls.items()}
+        for link in links.values():
+            link.open()
+        try:
+            fns = {name: (lambda k, lk=link: lk.cycle(SP)) for name, link in links.items()}
+            _interleaved(fns, 75, None)  # warm up
+            cycles = _interleaved(fns, n, None)
+            ways = _ways(links[POLL])
+            _interleaved(ways, 50, None)
+            ways_t = _interleaved(ways, n // 2, None)
+            cpu = {name: _cpu_per_cycle(fns[name], n // 3, procs[name][0].pid) for name in links}
+            hundred = {name: _paced(link, PERIODS_S[0], dig_s) for name, link in links.items()}
+            faster = _faster(links[POLL], hundred[POLL], dig_s)
+        finally:
+            for link in links.values():
+                link.close()
     finally:
-        scan_lines["OPC UA"] = (_stop(proc).strip().splitlines() or [""])[-1]
-        scan_lines["Modbus"] = (_stop(mproc).strip().splitlines() or [""])[-1]
+        scans = {name: (_stop(proc).strip().splitlines() or [""])[-1] for name, (proc, _u) in procs.items()}
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    return _report(rig, n, dig_s, load, cycles, ways_t, cpu, hundred, faster, scans)
 
-    med = {name: float(np.median(t)) for name, t in rows}
-    poll_ms = med["OpcUaLink, poll"] * 1e3
+
+def _report(rig, n, dig_s, load, cycles, ways_t, cpu, hundred, faster, scans) -> str:
+    med = {name: float(np.median(t)) * 1e3 for name, t in cycles.items()}
+    n_read = 8 + len(rig.opcua.extra_feedback)
     out = [
-        "## OPC UA round trip (loopback)",
+        "## OPC UA cycle (loopback)",
         "",
-        f"{n} back-to-back cycles per row; a cycle = `write()` (one Write of setpoints, control word and heartbeat) "
-        f"+ `heartbeat()` (rides in the write) + `read()` (poll: one Read of the 8 feedback and "
-        f"{len(rig.opcua.extra_feedback)} extra nodes; subscribe: the latest data-change values, no request), "
-        f"against `hil emulate-plc --opcua` in its own process (FMU plant, 10 ms scan). The poll row and the "
-        f"Modbus row (`ModbusTcpLink` against `hil emulate-plc`, running beside it) take turns in blocks of 25 "
-        f"cycles; the subscribe row follows. Load average at the end: {load} on {os.cpu_count()} cores.",
+        f"{n} back-to-back cycles per row, the three links taking turns in blocks of 25 cycles (a load that "
+        f"changes falls on all alike). A cycle is `link.cycle()`, what the runner calls: the setpoints, control "
+        f"word and heartbeat written, the feedback read. Poll: one Write and one Read of {n_read} nodes sent back "
+        "to back on the secure channel, one wait for both answers. Subscribe: the Write; the feedback is the "
+        "latest data-change notification (publishing every "
+        f"{rig.opcua.publishing_interval_s * 1e3:g} ms). Modbus: `ModbusTcpLink` against `hil emulate-plc`. Each "
+        "link has its own emulated PLC in its own process (FMU plant, 10 ms scan). "
+        f"Load average at the end: {load} on {os.cpu_count()} cores.",
         "",
-        "| client | cycle median (ms) | cycle p99 (ms) | median share of a 10 ms PLC cycle |",
-        "|---|---|---|---|",
+        "| link | cycle median (ms) | p99 (ms) | CPU per cycle, bench (µs) | CPU per cycle, PLC (µs) |",
+        "|---|---|---|---|---|",
     ]
-    for name, t in rows:
+    for name, t in cycles.items():
         m50, p99 = _stats_ms(t)
-        out.append(f"| {name} | {m50:.3f} | {p99:.3f} | {m50 / (PLC_CYCLE_S * 1e3) * 100:.1f} % |")
-    ratio = med["OpcUaLink, poll"] / med["ModbusTcpLink (same run, in turns)"]
-    verdict = "meets" if poll_ms <= TARGET_MEDIAN_MS else "misses"
-    out += ["", f"The OPC UA poll cycle takes **{ratio:.2f}×** the Modbus TCP cycle measured in this run "
-            f"({poll_ms:.3f} ms against {med['ModbusTcpLink (same run, in turns)'] * 1e3:.3f} ms); it {verdict} the 2 ms "
-            f"target. The subscribe cycle takes {med['OpcUaLink, subscribe'] / med['OpcUaLink, poll']:.2f}× the "
-            "poll cycle (one request instead of two)."]
-    out += ["", "### Driving asyncua from a synchronous runner (the link's choice)", "",
-            "The same Write + Read with asyncua's client and no link code around it; the three clients are "
-            "connected at once and take turns in blocks of 25 cycles (a changing load falls on all alike), back "
-            "to back and paced at 100 Hz (cycles spaced by sleeps, as the runner does):", "",
-            "| asyncua driven from | back to back median (ms) | p99 (ms) | paced at 100 Hz median (ms) | p99 (ms) |",
-            "|---|---|---|---|---|"]
-    for name, t in raw.items():
+        c_bench, c_plc = cpu[name]
+        out.append(f"| {name} | {m50:.3f} | {p99:.3f} | {c_bench * 1e6:.0f} | {c_plc * 1e6:.0f} |")
+    poll = med[POLL]
+    verdict = "meets" if poll <= TARGET_MEDIAN_MS else "misses"
+    out += ["", f"The OPC UA poll cycle takes **{poll:.3f} ms** median, {poll / med[MODBUS]:.2f}× the Modbus TCP "
+            f"cycle of this run ({med[MODBUS]:.3f} ms); it {verdict} the {TARGET_MEDIAN_MS:g} ms target. The "
+            f"subscribe cycle takes {med[SUBSCRIBE]:.3f} ms ({med[SUBSCRIBE] / poll:.2f}× poll) with feedback up to "
+            "one publishing interval older. CPU per cycle is the process's CPU time over a third of the cycles "
+            "(the PLC's own scanning, measured idle for 1 s before, taken off)."]
+    out += ["", "### Where the poll cycle's time goes", "",
+            "The same Write + Read (the link's prebuilt requests, the link's client and loop thread) driven four "
+            "ways, in turns in blocks of 25:", "",
+            "| driven as | median (ms) | p99 (ms) |", "|---|---|---|"]
+    for name, t in ways_t.items():
         m50, p99 = _stats_ms(t)
-        pm, pp = _stats_ms(raw_paced[name])
-        out.append(f"| {name} | {m50:.3f} | {p99:.3f} | {pm:.3f} | {pp:.3f} |")
-    out += ["", "A loop thread costs two thread wake-ups more per request than the caller's loop; but paced, "
-            "the caller's thread is the one that sleeps and spins between cycles and must then wake for the "
-            "answer, and on a loaded machine that costs more. The link uses the loop thread (it also keeps "
-            "keep-alive and subscription notifications running between cycles)."]
+        out.append(f"| {name} | {m50:.3f} | {p99:.3f} |")
     out += [
         "",
-        f"### Cycle rate over a whole dig ({dig_s:g} s): OPC UA poll, and Modbus TCP at 100 Hz beside it",
+        f"### 100 Hz over a whole dig ({dig_s:g} s), and faster for the poll link",
         "",
-        "Paced cycles on an absolute schedule (as in the Modbus benchmark); an overrun is a cycle that ends after "
-        "the next one is due.",
+        "Paced cycles on an absolute schedule; an overrun is a cycle that ends after the next one is due.",
         "",
         "| link | cycle (ms) | rate (Hz) | cycles | overruns | lateness p99 (ms) |",
         "|---|---|---|---|---|---|",
     ]
-    for name, rr in rates.items():
-        for period, (cyc, over, p99_late) in rr.items():
-            out.append(f"| {name} | {period * 1e3:g} | {1 / period:g} | {cyc} | {over} | {p99_late * 1e3:.3f} |")
+    rows = [(name, PERIODS_S[0], r) for name, r in hundred.items()]
+    rows += [(POLL, period, r) for period, r in faster.items() if period != PERIODS_S[0]]
+    for name, period, (cyc, over, p99_late) in rows:
+        out.append(f"| {name} | {period * 1e3:g} | {1 / period:g} | {cyc} | {over} | {p99_late * 1e3:.3f} |")
     out.append("")
-    for name, rr in rates.items():
-        held = _held(rr)
-        hundred = rr.get(PERIODS_S[0])
-        if hundred is not None:
-            out.append(f"- {name}: 100 Hz over the dig: {hundred[1]} overruns in {hundred[0]} cycles "
-                       f"({'held' if hundred[1] == 0 else 'not held in this run'}).")
-        if held is not None:
-            out.append(f"- {name}: **{1 / held:g} Hz ({held * 1e3:g} ms cycle)** held the whole dig without an overrun.")
-    for name, line in scan_lines.items():
+    for name, (cyc, over, _l) in hundred.items():
+        out.append(f"- {name}: 100 Hz over the dig: {over} overruns in {cyc} cycles "
+                   f"({'held' if over == 0 else 'not held in this run'}).")
+    held = _held(faster)
+    if held is not None:
+        out.append(f"- {POLL}: **{1 / held:g} Hz ({held * 1e3:g} ms cycle)** held the whole dig without an overrun.")
+    for name, line in scans.items():
         if line:
-            out.append(f"- {name} emulated PLC's own 10 ms scan over its run: {line}.")
+            out.append(f"- The emulated PLC of {name}, its own 10 ms scan over the run: {line}.")
     return "\n".join(out) + "\n"
 
 
