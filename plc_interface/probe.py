@@ -55,6 +55,8 @@ class Candidate:
     score: float = 0.0
     reasons: list[str] = field(default_factory=list)
     fits: bool = False
+    unmeasured: dict[str, str] = field(default_factory=dict)  # rig key -> why the probe did not measure it
+    followed: bool = False  # with --move: both speeds followed the setpoint at this map's scale
 
 
 @dataclass
@@ -84,7 +86,15 @@ class ProbeResult:
 
         head = [f"# suggested by `hil link probe` for {self.device}: {best.name} (score {best.score:g})"]
         head += [f"#   {r}" for r in best.reasons]
-        return "\n".join(head) + "\n" + dump_toml({"plc": {"unit_id": best.unit_id}, "registers": best.registers})
+        if best.unmeasured:
+            head.append("# NOT MEASURED (check each against the PLC program before a run): "
+                        + ", ".join(best.unmeasured))
+        body = dump_toml({"plc": {"unit_id": best.unit_id}, "registers": best.registers}).splitlines()
+        for i, line in enumerate(body):  # the note on the key's own line, where an edit happens
+            key = line.split(" = ", 1)[0]
+            if key in best.unmeasured and " = " in line:
+                body[i] = f"{line}  # NOT MEASURED: {best.unmeasured[key]}"
+        return "\n".join(head) + "\n" + "\n".join(body) + "\n"
 
 
 # -- decoding -----------------------------------------------------------------------------------
@@ -258,28 +268,71 @@ def _type_of_pairs(decoded: dict[int, dict[str, float]], addrs: list[int]) -> di
     return {"feedback_type": kind, "word_order": order}
 
 
-def _scale_from_move(cand: Candidate, samples, moved_speed: dict[str, float]) -> None:
+def _scale_from_move(cand: Candidate, samples, moved_speed: dict[str, float]) -> bool:
     """Integer feedback: counts per rpm from the hoist speed reached during the move (the
-    nearest power of ten), unless the candidate already says it. Forces keep that scale."""
+    nearest power of ten), unless the candidate already says it. Forces keep that scale.
+    True when it measured one."""
     r = cand.registers
     if r.get("feedback_type") == "float32" or not cand.name.startswith("inferred"):
-        return
+        return False
     table = samples[r["feedback_table"]]
     a = r["hoist_speed_rpm"]
     words = [table.get(a + i, []) for i in range(TYPE_WIDTH[r["feedback_type"]])]
     if not all(words) or not moved_speed.get("hoist"):
-        return
+        return False
     # The largest hoist reading while it moved, decoded at scale 1.
     from plc_interface.regmap import decode_value
 
     peak = max(abs(decode_value(list(w), r["feedback_type"], r["word_order"])) for w in zip(*words, strict=False))
     if peak <= 0:
-        return
+        return False
     ratio = peak / moved_speed["hoist"]
     scale = 10.0 ** round(math.log10(ratio))
     r["feedback_scale"] = scale
     cand.reasons.append(f"integer feedback: {scale:g} counts per rpm from the move (hoist peak {peak:g} counts "
                         f"for {moved_speed['hoist']:.0f} rpm); the forces' scale is not known: check force_scale")
+    return True
+
+
+AT_REST = "at rest every speed reads 0 counts, which is 0 rpm at any scale"
+
+
+def _mark_unmeasured(cand: Candidate, rig: Rig, samples, measured_speed_scale: bool) -> None:
+    """Integer feedback: the scales the probe could not measure, and why, for the fragment.
+
+    Without `--move` nothing the core map serves at rest carries a known physical value: the
+    speeds are 0 (0 counts is 0 rpm at any scale); status word, fault code, heartbeat echo and
+    cycle counter are unscaled words; what a force register reads at rest depends on where the
+    dipper rests and whether the brake holds it, which the bench does not know. So a scale comes
+    from the move (the speed commanded), from a preset's documentation (not measured here), or
+    from the PLC program. What the probe can say is a bound: the integer must hold full scale."""
+    r = cand.registers
+    kind = r.get("feedback_type")
+    if kind not in ("int16", "int32"):
+        return
+    inferred = cand.name.startswith("inferred")
+
+    def source(key: str) -> str:
+        return "" if inferred else f"{r.get(key, 0.0):g} is {cand.name}'s documented {key}; "
+
+    if not measured_speed_scale:  # measured: the move's speeds followed at this scale
+        bound = ""
+        if kind == "int16":
+            fs_rpm = max(rig.signal.hoist_full_scale_rpm, rig.signal.crowd_full_scale_rpm)
+            bound = f"; int16 holds {fs_rpm:g} rpm full scale only up to {32767 / fs_rpm:.3g} counts per rpm"
+        cand.unmeasured["feedback_scale"] = f"{source('feedback_scale')}{AT_REST} (measure it with --move){bound}"
+    forces = []
+    table = samples.get(r.get("feedback_table"), {})
+    for name in ("hoist_force_N", "crowd_force_N"):
+        words = [table.get(r.get(name, -1) + i) for i in range(TYPE_WIDTH[kind])]
+        if all(words):
+            from plc_interface.regmap import decode_value
+
+            forces.append(f"{name.split('_')[0]} {decode_value([w[-1] for w in words], kind, r.get('word_order', 'big')):g} counts")
+    seen = f" (last read: {', '.join(forces)})" if forces else ""
+    how = source("force_scale") if r.get("force_scale", 0.0) else "0: the same as feedback_scale; "
+    cand.unmeasured["force_scale"] = (f"{how}no register gives a known force: the force at rest depends on where "
+                                      f"the dipper rests and whether the brake holds it{seen}")
 
 
 def _score(cand: Candidate, rig: Rig, found, samples, counters, moved_speed: dict[str, float] | None) -> None:
@@ -338,6 +391,7 @@ def _score(cand: Candidate, rig: Rig, found, samples, counters, moved_speed: dic
             speeds = [getattr(f, f"{drive}_speed_rpm") for f in series]
             peak = max(speeds, key=abs) if speeds else 0.0
             if want and abs(peak - want) <= 0.3 * want:
+                cand.followed = drive == "hoist" or cand.followed
                 cand.score += 3
                 cand.reasons.append(f"{drive} speed followed the setpoint: {peak:.1f} rpm for {want:.0f} rpm commanded")
             elif want and len(set(speeds)) > 1:
@@ -410,9 +464,9 @@ def probe(url: str, rig: Rig, *, max_address: int = 200, move: bool = False, mov
                 for c in cands:
                     c.score, c.reasons, c.fits = 0.0, [], False
         for c in cands:
-            if moved_speed is not None:
-                _scale_from_move(c, rest, moved_speed)
+            measured = moved_speed is not None and _scale_from_move(c, rest, moved_speed)
             _score(c, rig, found, rest, counters, moved_speed)
+            _mark_unmeasured(c, rig, rest, measured or c.followed)
         result = ProbeResult(p.link.device, answering, bits, rest, decoded, counters, moved, cands,
                              p.requests, time.monotonic() - t0)
     finally:

@@ -40,6 +40,7 @@ def test_probe_identifies_the_default_map_on_the_emulated_plc(emulated):
         assert best.registers[key] == getattr(RIG.registers, key), key
     frag = tomllib.loads(result.fragment())
     assert frag["registers"]["cycle_counter"] == 11 and frag["plc"]["unit_id"] == 1
+    assert best.unmeasured == {} and "NOT MEASURED" not in result.fragment()  # float32: no scale to guess
     print(f"probe of the emulated PLC: {result.requests} requests in {result.elapsed_s:.2f} s")
 
 
@@ -112,6 +113,8 @@ def test_probe_move_infers_a_layout_no_preset_has(core_plc):
     assert (r["feedback_type"], r["word_order"], r["feedback_scale"]) == ("int32", "big", 10.0)
     assert (r["hoist_speed_rpm"], r["crowd_force_N"], r["status_word"], r["cycle_counter"]) == (0, 6, 8, 11)
     assert any("hoist speed followed the setpoint" in x for x in best.reasons)
+    assert list(best.unmeasured) == ["force_scale"]  # the move measured feedback_scale, not the forces'
+    assert "feedback_scale = 10.0\n" in result.fragment()
     with open_link(f"modbus-tcp://127.0.0.1:{port}", load_rig_text(result.fragment())) as link:
         fb = link.read()  # the fragment reads it right: this PLC's force is 4000 N + 3 N/rpm x hoist speed
         assert fb.hoist_force_N == pytest.approx(4000.0 + 3 * fb.hoist_speed_rpm, abs=0.5)
@@ -121,3 +124,28 @@ def load_rig_text(text: str):
     from hil.rig import parse_rig
 
     return parse_rig(text, "<probe fragment>")
+
+
+def test_probe_at_rest_marks_the_integer_scales_it_cannot_measure(core_plc):
+    # The same PLC as above (int32, 10 counts per rpm and per N), probed without --move: the layout
+    # is found, the scale is not, and the fragment says so on the key's own line.
+    port = core_plc("type=int32", "order=big", "scale=10")
+    result = probe(f"modbus-tcp://127.0.0.1:{port}", RIG)
+    best = result.best
+    assert best.name.startswith("inferred") and best.registers["feedback_type"] == "int32"
+    assert set(best.unmeasured) == {"feedback_scale", "force_scale"}
+    text = result.fragment()
+    line = next(x for x in text.splitlines() if x.startswith("feedback_scale = "))
+    assert line.startswith("feedback_scale = 1.0  # NOT MEASURED: at rest every speed reads 0 counts")
+    assert "hoist 40000 counts" in best.unmeasured["force_scale"]  # 4000 N at rest, 10 counts per N
+    assert "# NOT MEASURED (check each against the PLC program before a run): feedback_scale, force_scale" in text
+    assert load_rig_text(text).registers.feedback_scale == 1.0  # still a rig file that loads
+    # A preset's scale is its documentation, not a measurement: said so, with the int16 bound.
+    port = core_plc(*LAYOUTS["scaled-int16"])
+    best = probe(f"modbus-tcp://127.0.0.1:{port}", RIG).best
+    assert best.name == "preset:scaled-int16"
+    note = best.unmeasured["feedback_scale"]
+    assert note.startswith("10 is preset:scaled-int16's documented feedback_scale; at rest")
+    fs_rpm = max(RIG.signal.hoist_full_scale_rpm, RIG.signal.crowd_full_scale_rpm)
+    assert f"int16 holds {fs_rpm:g} rpm full scale only up to {32767 / fs_rpm:.3g} counts per rpm" in note
+    assert best.unmeasured["force_scale"].startswith("0.1 is preset:scaled-int16's documented force_scale")

@@ -150,6 +150,7 @@ def _probe(args) -> int:
             "answering": result.answering, "coils": result.bits["coils"],
             "discrete_inputs": result.bits["discrete_inputs"], "counters": result.counters, "moved": result.moved,
             "best": best.name if best else None,
+            "not_measured": best.unmeasured if best else {},  # rig key -> why the probe could not measure it
             "candidates": [{"name": c.name, "fits": c.fits, "score": c.score, "reasons": c.reasons}
                            for c in sorted(result.candidates, key=lambda c: -c.score)],
             "fragment": fragment,
