@@ -3,21 +3,21 @@
 A thin adapter over asyncua's client (asyncua stays behind this file). The node map, the cycle
 mode, security and login come from the rig's `[opcua]` section; URL options override them.
 
-Per cycle, in the `poll` mode: `write()` sends setpoints, control word and heartbeat in one
-Write request; `read()` reads every feedback node in one Read request (the PLC answers with one
-consistent snapshot). In the `subscribe` mode `read()` sends nothing: it returns the latest
-values the server's data-change notifications brought (the server publishes at
-`publishing_interval_s`), so a cycle costs one request, at the price of feedback up to one
-publishing interval old.
+Per cycle (`cycle()`, what the runner calls), in the `poll` mode: one Write of setpoints,
+control word and heartbeat and one Read of every feedback node (the PLC answers with one
+consistent snapshot), sent back to back on the secure channel with one wait for both answers.
+The server serves them in order, so the Read sees the Write applied, as when the link waited
+between them. In the `subscribe` mode a cycle sends the Write only and returns the latest values
+the server's data-change notifications brought (the server publishes at
+`publishing_interval_s`): one request, at the price of feedback up to one publishing interval
+old. `write()` and `read()` alone are one request each.
 
 asyncua is asynchronous; the link runs its client on a private event loop in a thread of its own
-and hands each request to it (`run_coroutine_threadsafe`). benchmarks/bench_opcua.py measured the
-three ways to drive asyncua from the synchronous runner, in turns against the same server: this
-one, a loop driven from the caller's thread (`run_until_complete`), and asyncua's sync wrapper.
-Back to back they cost about the same; paced at 100 Hz on a loaded machine the caller's loop was
-up to 2.5x slower in some runs (the thread that sleeps and spins between cycles is also the one
-that must wake for the answer), the loop thread never was. The loop thread also keeps the
-session keep-alive and the subscription's notifications running between cycles.
+(which also keeps the session keep-alive and the subscription's notifications running between
+cycles). The cycle's requests are built once at open; a cycle fills in the values, hands the
+requests to the loop thread in one callback that sends them without awaiting, and waits on a lock
+the last answer releases: one hand-over and one wake-up per cycle. benchmarks/bench_opcua.py
+measures this against the slower ways (docs/opcua.md, "The cycle").
 
 At open the link connects, looks up the namespace index of `namespace_uri`, resolves browse
 paths (one request), reads every node's data type (one request) and reads the feedback once. A
