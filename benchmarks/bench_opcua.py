@@ -39,27 +39,46 @@ def _start(fmu_path, *extra):
     return proc, m.group(1)
 
 
-def _interleaved(fns: dict, n: int, period_s: float | None, block: int = 25) -> dict[str, np.ndarray]:
+def _interleaved(fns: dict, n: int, period_s: float | None, block: int = 25,
+                 lateness: dict | None = None) -> dict[str, np.ndarray]:
     """Cycle durations (s) of each fn, taking turns in blocks of `block` cycles, so that a load
     that changes during the run falls on all of them alike. period_s None: back to back;
-    otherwise paced on an absolute schedule (sleep, then spin the last 0.5 ms)."""
+    otherwise paced on an absolute schedule from each block's start (sleep, then spin the last
+    0.5 ms), and each cycle's
+    start behind its schedule goes into `lateness` (name -> list) if given."""
     out = {name: [] for name in fns}
     names = list(fns)
-    t0 = time.perf_counter()
     k = 0
     for b in range(n // block * len(names)):
         name = names[b % len(names)]
-        for _ in range(block):
+        t0 = time.perf_counter()  # each block on its own schedule: one link's stall is not the next one's
+        for i in range(block):
+            due = None
             if period_s is not None:
-                due = t0 + k * period_s
+                due = t0 + i * period_s
                 while (rem := due - time.perf_counter()) > 0:
                     if rem > SPIN_S:
                         time.sleep(rem - SPIN_S)
             start = time.perf_counter()
             fns[name](k)
             out[name].append(time.perf_counter() - start)
+            if due is not None and lateness is not None:
+                lateness.setdefault(name, []).append(start - due)
             k += 1
     return {name: np.array(v) for name, v in out.items()}
+
+
+def _paced_in_turns(fns: dict, period_s: float, dig_s: float) -> dict[str, tuple[int, int, float]]:
+    """Each fn paced at period_s for a whole dig, the links taking turns in blocks of 100 cycles
+    (1 s at 100 Hz): (cycles, overruns, p99 lateness s) per fn. An overrun is a cycle that ends
+    after the next one is due, as in bench_modbus's `_paced`."""
+    late: dict[str, list] = {}
+    durations = _interleaved(fns, int(round(dig_s / period_s)), period_s, block=100, lateness=late)
+    out = {}
+    for name, d in durations.items():
+        lt = np.array(late[name])
+        out[name] = (len(d), int(np.sum(lt + d > period_s)), float(np.percentile(lt, 99)))
+    return out
 
 
 def _cpu_s(pid: int) -> float:
@@ -155,7 +174,7 @@ def run(quick: bool = False) -> str:
             _interleaved(ways, 50, None)
             ways_t = _interleaved(ways, n // 2, None)
             cpu = {name: _cpu_per_cycle(fns[name], n // 3, procs[name][0].pid) for name in links}
-            hundred = {name: _paced(link, PERIODS_S[0], dig_s) for name, link in links.items()}
+            hundred = _paced_in_turns(fns, PERIODS_S[0], dig_s)
             faster = _faster(links[POLL], hundred[POLL], dig_s)
         finally:
             for link in links.values():
@@ -206,7 +225,9 @@ def _report(rig, n, dig_s, load, cycles, ways_t, cpu, hundred, faster, scans) ->
         "",
         f"### 100 Hz over a whole dig ({dig_s:g} s), and faster for the poll link",
         "",
-        "Paced cycles on an absolute schedule; an overrun is a cycle that ends after the next one is due.",
+        "Paced cycles on an absolute schedule; an overrun is a cycle that ends after the next one is due. At "
+        "100 Hz the three links take turns in blocks of 100 cycles (1 s) until each has run a whole dig; the "
+        "poll link's faster rates follow, alone.",
         "",
         "| link | cycle (ms) | rate (Hz) | cycles | overruns | lateness p99 (ms) |",
         "|---|---|---|---|---|---|",
