@@ -44,8 +44,7 @@ def _interleaved(fns: dict, n: int, period_s: float | None, block: int = 25,
     """Cycle durations (s) of each fn, taking turns in blocks of `block` cycles, so that a load
     that changes during the run falls on all of them alike. period_s None: back to back;
     otherwise paced on an absolute schedule from each block's start (sleep, then spin the last
-    0.5 ms), and each cycle's
-    start behind its schedule goes into `lateness` (name -> list) if given."""
+    0.5 ms), and each cycle's start behind its schedule goes into `lateness` (name -> list)."""
     out = {name: [] for name in fns}
     names = list(fns)
     k = 0
