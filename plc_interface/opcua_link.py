@@ -46,8 +46,8 @@ from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qsl, unquote, urlsplit
 
 from asyncua import Client, ua
-from asyncua.ua.ua_binary import nodeid_from_binary, struct_from_binary
 from asyncua.crypto import security_policies
+from asyncua.ua.ua_binary import nodeid_from_binary, struct_from_binary
 
 from plc_interface.emulated_opcua import mA_to_setpoint, quiet_asyncua
 from plc_interface.link import (

@@ -403,7 +403,7 @@ def test_the_poll_cycle_reads_after_its_write_is_applied(monkeypatch):
     the feedback already holds what this cycle wrote (as it did when the link waited between)."""
     rig = rig_with(S7_RIG)
     port = free_port()
-    with EchoOnWritePlc(port) as srv, open_link(f"opcua://127.0.0.1:{port}/s7/", rig) as link:
+    with EchoOnWritePlc(port), open_link(f"opcua://127.0.0.1:{port}/s7/", rig) as link:
         for k in range(40):
             mA = 4.0 + 0.25 * (k % 60)
             counts = round((mA - 4.0) / 16.0 * 27648)
