@@ -36,6 +36,7 @@ from plc_interface.link import (
     STATUS_WATCHDOG,
     LinkError,
     LinkLost,
+    LinkTimeout,
     Setpoints,
     open_link,
 )
@@ -384,8 +385,11 @@ class EchoOnWritePlc(MinimalPlc):
     written hoist setpoint (counts) into hoist_v. So a Read served after the Write returns this
     cycle's setpoint; one served before it, the last cycle's."""
 
+    delay_s = 0.0  # > 0: the write service takes that long (a PLC that stops answering in time)
+
     async def _main(self):
         async def after_write(event, _dispatcher):
+            await asyncio.sleep(self.delay_s)
             for wv in event.request_params.NodesToWrite:
                 if wv.NodeId.Identifier == '"DB_HIL"."hoist_sp"':
                     ns = wv.NodeId.NamespaceIndex
@@ -403,9 +407,9 @@ def test_the_poll_cycle_reads_after_its_write_is_applied(monkeypatch):
     the feedback already holds what this cycle wrote (as it did when the link waited between)."""
     rig = rig_with(S7_RIG)
     port = free_port()
-    with EchoOnWritePlc(port), open_link(f"opcua://127.0.0.1:{port}/s7/", rig) as link:
+    with EchoOnWritePlc(port) as srv, open_link(f"opcua://127.0.0.1:{port}/s7/?timeout=0.3", rig) as link:
         for k in range(40):
-            mA = 4.0 + 0.25 * (k % 60)
+            mA = 4.0 + 0.25 * k
             counts = round((mA - 4.0) / 16.0 * 27648)
             _hb, fb = link.cycle(Setpoints(mA, 4.0, CTRL_ENABLE))
             assert fb.hoist_speed_rpm == pytest.approx(counts), k  # this cycle's, not the last one's
@@ -416,6 +420,18 @@ def test_the_poll_cycle_reads_after_its_write_is_applied(monkeypatch):
         _hb, fb = link.cycle(Setpoints(12.0, 4.0, CTRL_ENABLE))
         assert fb.hoist_speed_rpm == pytest.approx(round(0.25 * 39 / 16.0 * 27648))
         _hb, fb = link.cycle(Setpoints(4.0, 4.0, CTRL_ENABLE))
+        assert fb.hoist_speed_rpm == pytest.approx(13824)
+        monkeypatch.undo()
+        # No answer within the timeout: LinkTimeout, counted from the sending; the late answers
+        # are dropped and the next cycle is answered right.
+        srv.delay_s = 1.0
+        t0 = time.monotonic()
+        with pytest.raises(LinkTimeout, match="no answer within 0.3 s"):
+            link.cycle(Setpoints(8.0, 4.0, CTRL_ENABLE))
+        assert 0.3 <= time.monotonic() - t0 < 1.0
+        srv.delay_s = 0.0
+        time.sleep(1.0)  # the late answers arrive
+        _hb, fb = link.cycle(Setpoints(12.0, 4.0, CTRL_ENABLE))
         assert fb.hoist_speed_rpm == pytest.approx(13824)
 
 
