@@ -18,10 +18,10 @@ true only for a finished file without damage.
 
 Memory: messages are decoded a chunk at a time into column pieces (no dict per message is kept),
 so a recording costs its columns, not its JSON. `fields` keeps only the named columns of each
-topic, and `compact` stores measured values as float32 (times and counters stay float64):
-about 100 bytes per cycle for what `hil report` needs, so an hour at 1 kHz reports in well
-under 500 MB (benchmarks/bench_recorder.py). Messages may come in any order in the file; the
-columns keep file order.
+topic. `spill` writes the columns to temporary files instead (`logs.columns.SpillColumn`, read back a
+block at a time): memory then stays the same whatever the run's length, which is how `hil
+report` reads (an hour at 1 kHz in about 220 MB, benchmarks/bench_report.py). Messages may
+come in any order in the file; the columns keep file order.
 
 Columns: one numpy array per field (numbers as float64 with NaN for null/missing, strings as
 object arrays, booleans as bool), nested objects flattened with dots (`extra.fill_factor`), plus
@@ -43,6 +43,7 @@ import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.records import Attachment, Channel, Metadata, Statistics
 
+from logs.columns import SpillColumn, SpillDir, nan_extrema, pieces
 from planner.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -61,11 +62,6 @@ _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, com
 # "zstd", the records' byte length.
 _ZSTD_CHUNK_PREFIX = 1 + 8 + _CHUNK_HEAD.size + 4 + 8
 MAX_CHUNK_BYTES = 1 << 30  # a chunk claiming more is damaged (the recorder writes about 1 s)
-
-# Columns that keep float64 in compact mode: times need the digits (float32 resolves 0.24 ms at
-# t = 3600 s). Cycle numbers and counters are exact in float32 up to 2**24 (4.6 h at 1 kHz).
-_EXACT = frozenset({"t_s", "scheduled_s", "log_time_ns"})
-
 
 class RecordingError(UserError, ValueError):
     """A file that is not a readable run recording (the message names the file)."""
@@ -111,6 +107,18 @@ class Recording:
     cut_reason: str = ""  # why reading stopped early, for a truncated file
     damage: list[Damage] = field(default_factory=list)  # parts that failed a checksum or did not parse
     counts: dict[str, int] = field(default_factory=dict)  # messages per topic, also of topics not kept
+    spill: SpillDir | None = None  # where spilled columns live (read_recording(..., spill=True))
+
+    def close(self) -> None:
+        """Remove the spilled columns' files (nothing to do for columns in memory)."""
+        if self.spill is not None:
+            self.spill.close()
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def topic(self, name: str) -> dict[str, np.ndarray]:
         return self.topics.get(name, {})
@@ -171,10 +179,18 @@ class Recording:
         cyc, t = fb.get("cycle"), fb.get("t_s")
         if cyc is None or t is None or len(cyc) < 2:
             return []
-        ok = np.isfinite(cyc)
-        c, tt = cyc[ok].astype(np.int64), t[ok]
-        jumps = np.flatnonzero(np.diff(c) > 1)
-        return [Gap(int(c[i] + 1), int(c[i + 1] - 1), float(tt[i]), float(tt[i + 1])) for i in jumps]
+        out: list[Gap] = []
+        prev = None  # (cycle, t_s) of the last finite cycle of the block before
+        for cb, tb in pieces(cyc, t):
+            ok = np.isfinite(cb)
+            c, tt = cb[ok].astype(np.int64), tb[ok]
+            if prev is not None and len(c):
+                c, tt = np.concatenate([[prev[0]], c]), np.concatenate([[prev[1]], tt])
+            jumps = np.flatnonzero(np.diff(c) > 1)
+            out += [Gap(int(c[i] + 1), int(c[i + 1] - 1), float(tt[i]), float(tt[i + 1])) for i in jumps]
+            if len(c):
+                prev = (c[-1], tt[-1])
+        return out
 
     def damage_line(self) -> str:
         """What failed its checks and what it cost ("" for an undamaged file)."""
@@ -196,7 +212,8 @@ class Recording:
         damage = f"; {self.damage_line()}" if self.damage else ""
         if self.truncated:
             fb = self.feedback.get("t_s")
-            until = f" up to t = {np.nanmax(fb):.3f} s" if fb is not None and len(fb) and np.any(np.isfinite(fb)) else ""
+            span = nan_extrema(fb) if fb is not None and len(fb) else None
+            until = f" up to t = {span[1]:.3f} s" if span else ""
             return (
                 f"{self.path}: CUT OFF — the recording was not finished (crash or kill); "
                 f"recovered {self.messages_read} messages{until} ({counts}); {self.cut_reason}{damage}"
@@ -276,9 +293,9 @@ class _Column:
 class _TopicColumns:
     """The columns of one topic, filled a chunk at a time."""
 
-    def __init__(self, keep: frozenset[str] | None, compact: bool, expected: int = 0):
+    def __init__(self, keep: frozenset[str] | None, expected: int = 0, spill: SpillDir | None = None):
         self.keep = keep
-        self.compact = compact
+        self.spill = spill  # columns go to files here instead of memory
         self.expected = expected  # messages the summary says the topic has: the columns' size
         self.n = 0
         self.cols: dict[str, _Column] = {}
@@ -289,7 +306,10 @@ class _TopicColumns:
     def _put(self, name: str, start: int, values: np.ndarray) -> None:
         col = self.cols.get(name)
         if col is None:
-            col = self.cols[name] = _Column(values.dtype, self.expected if values.dtype.kind in "fi" else 0)
+            if self.spill is not None:
+                col = self.cols[name] = self.spill.column(name)
+            else:
+                col = self.cols[name] = _Column(values.dtype, self.expected if values.dtype.kind in "fi" else 0)
         col.put(start, values)
 
     def add(self, rows: list[dict], log_times: list[int]) -> None:
@@ -310,7 +330,7 @@ class _TopicColumns:
                 else:
                     vals = [r.get(name) for r in rows]
                 if any(v is not None for v in vals):  # a field this topic does not carry is no column
-                    self._put(name, n0, _piece(vals, self._float_dtype(name)))
+                    self._put(name, n0, _piece(vals))
             self.n += len(rows)
             return
         first = rows[0]
@@ -322,16 +342,14 @@ class _TopicColumns:
             if not self._want(name):
                 continue
             vals = [r.get(name) for r in rows]
-            self._put(name, n0, _piece(vals, self._float_dtype(name)))
+            self._put(name, n0, _piece(vals))
         self.n += len(rows)
-
-    def _float_dtype(self, name: str):
-        return np.float32 if self.compact and name not in _EXACT else np.float64
 
     def columns(self) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {}
         for name in list(self.cols):
-            out[name] = self.cols.pop(name).array(self.n)  # one column at a time: peak = columns + one
+            col = self.cols.pop(name)  # one column at a time: peak = columns + one
+            out[name] = col.finish(self.n) if isinstance(col, SpillColumn) else col.array(self.n)
         return out
 
 
@@ -344,7 +362,7 @@ def _pick(value, path: str):
     return None if type(value) is dict else value
 
 
-def _piece(vals: list, float_dtype) -> np.ndarray:
+def _piece(vals: list) -> np.ndarray:
     """One column's values of one chunk -> array: strings as objects, booleans as bool, the rest
     as floats (None -> NaN)."""
     sample = next((v for v in vals if v is not None), None)
@@ -355,10 +373,10 @@ def _piece(vals: list, float_dtype) -> np.ndarray:
         if all(isinstance(v, bool) for v in vals if v is not None):
             return np.asarray([bool(v) for v in vals], dtype=bool)
     try:
-        return np.asarray(vals, dtype=float_dtype)
+        return np.asarray(vals, dtype=np.float64)
     except (TypeError, ValueError):
         return np.asarray([v if isinstance(v, (int, float)) and not isinstance(v, bool) else np.nan for v in vals],
-                          dtype=float_dtype)
+                          dtype=np.float64)
 
 
 # -- the record walk --------------------------------------------------------------------------------
@@ -543,11 +561,13 @@ def _messages(raw: bytes):
 
 
 def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None = None,
-                   compact: bool = False) -> Recording:
+                   spill: bool | str | Path = False) -> Recording:
     """Read a recording, complete, cut off or damaged. `fields` ({topic: column names}) keeps
-    only those columns and topics (`/events` is always read whole); `compact` stores measured
-    values as float32. Raises RecordingError for a file that is not an MCAP recording at all
-    (missing, empty, wrong magic)."""
+    only those columns and topics (`/events` is always read whole). `spill` (True, or a folder for the temporary files) keeps the columns
+    (but /events) on disk as float64 `SpillColumn`s read back in blocks: memory then does not
+    grow with the run's length; close the recording (or use it as a context manager) to remove
+    the files. Raises RecordingError for a file that is not an MCAP recording at all (missing,
+    empty, wrong magic)."""
     path = Path(path)
     try:
         with path.open("rb") as f:
@@ -559,6 +579,17 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
         raise RecordingError(f"{path}: {what} (no MCAP magic); nothing was recorded or this is another file")
 
     keep = None if fields is None else {t: frozenset(v) for t, v in fields.items()}
+    spill_dir = SpillDir(None if spill is True else spill) if spill else None
+    try:
+        return _read(path, keep, spill_dir)
+    except BaseException:
+        if spill_dir is not None:  # a failed read leaves no files behind
+            spill_dir.close()
+        raise
+
+
+def _read(path: Path, keep: dict[str, frozenset[str]] | None, spill_dir: SpillDir | None) -> Recording:
+    """The body of `read_recording`: the walk over the file, a chunk at a time."""
     channels: dict[int, str] = {}
     skipped: dict[int, str] = {}  # channels of topics not kept: counted, not decoded
     counts: dict[str, int] = {}
@@ -575,8 +606,9 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
         else:
             channels[c.id] = c.topic
             builders.setdefault(c.topic, _TopicColumns(None if keep is None or c.topic == "/events"
-                                                       else keep[c.topic], compact and c.topic != "/events",
-                                                       expected.get(c.id, 0)))
+                                                       else keep[c.topic],
+                                                       expected.get(c.id, 0),
+                                                       None if c.topic == "/events" else spill_dir))
 
     def decode(batch: dict[int, tuple[list[bytes], list[int]]]) -> None:
         nonlocal n
@@ -670,6 +702,7 @@ def read_recording(path: str | Path, fields: Mapping[str, Iterable[str]] | None 
         cut_reason="" if complete else walk.cut_reason or "the file ends without a footer",
         damage=walk.damage,
         counts=counts,
+        spill=spill_dir,
     )
     if not rec.intact:
         log.info("%s", rec.status_line())
