@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import re
 import shutil
@@ -35,9 +36,21 @@ REPORT = Path(__file__).resolve().parent / "MUTATION.md"
 SCOPES: dict[str, dict[str, list[str]]] = {
     "fast": {
         "planner/signal.py": ["tests/test_signal_chain.py", "tests/test_export.py"],
+        # PLC side: the scan logic (state machine, watchdog, NE43, fault latch) and the write-path
+        # range check of the emulated PLC, each with transport-free tests that run in milliseconds.
+        "plc_interface/plc_logic.py": ["tests/test_plc_logic.py"],
+        "plc_interface/write_check.py": ["tests/test_write_check.py"],
     },
 }
 SCOPES["full"] = {**SCOPES["fast"]}
+# PLC side: the register map and codec, the Link seam and the Modbus link's error handling.
+SCOPES["full"].update({
+    "plc_interface/write_check.py": ["tests/test_write_check.py", "tests/test_plc_write_check.py"],
+    "plc_interface/registers.py": ["tests/test_registers.py", "tests/test_register_codec.py"],
+    "plc_interface/regmap.py": ["tests/test_registers.py", "tests/test_register_codec.py", "tests/test_write_check.py"],
+    "plc_interface/link.py": ["tests/test_link_seam.py", "tests/test_link_errors.py"],
+    "plc_interface/modbus_link.py": ["tests/test_link_errors.py"],
+})
 # verdict side: the comparison and its limits, the constraint table, supervision and safe stop,
 # the FMU parameter plumbing
 SCOPES["full"].update({
@@ -67,6 +80,62 @@ EQUIVALENT = [
          "np.asarray(x, dtype=float) -> np.asarray(x): every numeric input (int, bool, float, arrays of "
          "them) is promoted to float64 by the arithmetic that follows (division by a float, np.clip with "
          "float bounds, np.where with a float branch), so values and dtypes of the results are the same."),
+    # PLC side
+    Rule("plc-first-scan-overwrites-heartbeat-state",
+         r"^self\._(last_heartbeat: int \| None = None|heartbeat_change_s = 0\.0|armed = False)$",
+         r"^self\._(last_heartbeat: int \| None = \"\"|heartbeat_change_s = (None|1\.0)|armed = (None|True))$",
+         "PlcLogic.__init__'s watchdog state before the first scan: the first scan always sees the heartbeat "
+         "change (no int equals None or \"\"), which sets _last_heartbeat and _heartbeat_change_s to that scan's "
+         "values before anything reads them, and _armed is then assigned from the control word; a start of "
+         "None or True for _armed changes nothing, because with the timer just set the watchdog cannot trip "
+         "in that scan (now - now = 0 is not > watchdog_s)."),
+    Rule("plc-initial-control-word-without-reset-bit",
+         r"^self\._prev_control = 0$", r"^self\._prev_control = 1$",
+         "PlcLogic.__init__'s previous control word is only read for its FAULT_RESET bit (bit 2, value 4) to "
+         "find a rising edge; 1 is the ENABLE bit, so 'reset bit was clear before the first scan' holds for 0 "
+         "and 1 alike."),
+    Rule("plc-status-word-first-bit",
+         r"^word \|= Status\.(READY|FAULT)$", r"^word = Status\.(READY|FAULT)$",
+         "PlcLogic.status_word starts from word = 0 and READY (no fault) or FAULT (a fault) is the first bit "
+         "set on each branch: 0 | bit == bit, so `word = bit` gives the same word."),
+    Rule("from-bytes-default-big",
+         r'int\.from_bytes\((.+), "big"\)', r"int\.from_bytes\((.+), \)",
+         "int.from_bytes(b, \"big\") -> int.from_bytes(b): since Python 3.11 (the project's minimum) byteorder "
+         "defaults to \"big\", so the call is the same."),
+    Rule("modbus-wrote-flag-none",
+         r"^self\._wrote_since_heartbeat = False$", r"^self\._wrote_since_heartbeat = None$",
+         "ModbusLink._wrote_since_heartbeat is only read as `if not self._wrote_since_heartbeat`: None and "
+         "False are both falsy, so the heartbeat goes out alone in the same cases."),
+    Rule("modbus-second-attempt-label",
+         r"^for attempt in \(0, 1\):$", r"^for attempt in \(0, 2\):$",
+         "ModbusLink._request only compares the attempt with 0 (reconnect on the first, report on the "
+         "second); the second attempt's label, 1 or 2, is never read otherwise."),
+    Rule("modbus-unreachable-assertion",
+         r'^raise AssertionError\("unreachable"\)', r"^raise AssertionError\((None|\"XXunreachableXX\"|\"UNREACHABLE\")\)",
+         "The line after ModbusLink._request's two attempts cannot run (each attempt returns or raises; "
+         "it is there for type checkers), so its message is never seen."),
+    Rule("rtu-parity-default-case",
+         r'^parity_in = q\.pop\("parity", "N"\)$', r'^parity_in = q\.pop\("parity", "n"\)$',
+         "The parity option is looked up lower-cased (PARITY[parity_in.lower()]): a default of \"n\" maps "
+         "to \"N\" exactly as \"N\" does."),
+    Rule("rtu-framer-is-pymodbus-default",
+         r"ModbusSerialClient\(self\.port, framer=FramerType\.RTU, ",
+         r"ModbusSerialClient\(self\.port, baudrate=",
+         "ModbusSerialClient's framer defaults to FramerType.RTU (pymodbus 3.x), so dropping the explicit "
+         "framer builds the same client; it is spelled out for the reader."),
+    Rule("split-first-field-maxsplit",
+         r'url\.split\(":", 1\)\[0\]', r'url\.split\(":", (2)?\s*\)\[0\]',
+         "open_link takes the scheme as the first field of url.split(\":\"): the first field is the same "
+         "whatever the maxsplit (1, 2 or none)."),
+    Rule("url-option-int-base0-reparse",
+         r"^if value is None and kind is int:", r"^if value is None or kind is int:",
+         "url_option: re-parsing an integer that int(text) already parsed with int(text, 0) either gives "
+         "the same number (decimal digits, sign, spaces, underscores) or fails on a leading zero, which "
+         "the code catches and keeps the first value; so the value and every message are the same."),
+    Rule("log-one-string-argument",
+         r'^log\.(debug|info|warning|error)\("%s", ([\w.\[\]-]+)\)$', r'^log\.(debug|info|warning|error)\(([\w.\[\]-]+)\)$',
+         "log.warning(\"%s\", text) -> log.warning(text): logging %-formats a message only when arguments are "
+         "given (LogRecord.getMessage), so a lone string is logged verbatim, '%' and all: the same record text."),
     # verdict side
     Rule("constraint-sense-sign",
          r'op = "<=" if SENSE\[NAMES\.index\(n\)\] > 0 else', r'op = "<=" if SENSE\[NAMES\.index\(n\)\] >= 0 else',
@@ -119,11 +188,30 @@ EQUIVALENT = [
 ]
 
 
-def _diff(name: str, cwd: Path) -> tuple[str, str]:
-    out = subprocess.run(["mutmut", "show", name], cwd=cwd, capture_output=True, text=True).stdout
+def _split_diff(out: str) -> tuple[str, str]:
     removed = " ".join(line[1:].strip() for line in out.splitlines() if line.startswith("-") and not line.startswith("---"))
     added = " ".join(line[1:].strip() for line in out.splitlines() if line.startswith("+") and not line.startswith("+++"))
     return removed, added
+
+
+# One process for every survivor's diff: `mutmut show` per survivor costs about a second each
+# (it loads every mutated file), which would dominate the fast scope once survivors are
+# equivalent ones. Falls back to `mutmut show` if mutmut's internals move.
+_DIFFS = """
+import json, sys
+from mutmut.mutation.diff_apply import get_diff_for_mutant
+print(json.dumps({n: get_diff_for_mutant(n) for n in json.load(sys.stdin)}))
+"""
+
+
+def _diffs(names: list[str], cwd: Path) -> dict[str, tuple[str, str]]:
+    if not names:
+        return {}
+    r = subprocess.run([sys.executable, "-c", _DIFFS], cwd=cwd, input=json.dumps(names), capture_output=True, text=True)
+    if r.returncode == 0:
+        return {n: _split_diff(d) for n, d in json.loads(r.stdout).items()}
+    return {n: _split_diff(subprocess.run(["mutmut", "show", n], cwd=cwd, capture_output=True, text=True).stdout)
+            for n in names}
 
 
 def explain(removed: str, added: str) -> Rule | None:
@@ -155,7 +243,7 @@ def run(scope: str, workdir: Path | None = None, only: list[str] | None = None) 
     work.mkdir(parents=True)
     # A scratch copy with its own mutmut settings, so the project's tree and any running test
     # session are left alone.
-    for item in ("planner", "plc_interface", "fmu", "hil", "logs", "tests"):
+    for item in ("planner", "plc_interface", "fmu", "hil", "logs", "tests", "docs"):
         shutil.copytree(ROOT / item, work / item, ignore=shutil.ignore_patterns("__pycache__", "build"))
     py = tomllib.loads((ROOT / "pyproject.toml").read_text())
     pytest_ini = py.get("tool", {}).get("pytest", {}).get("ini_options", {})
@@ -164,7 +252,7 @@ def run(scope: str, workdir: Path | None = None, only: list[str] | None = None) 
         'source_paths = ["planner", "plc_interface", "hil", "logs", "fmu"]\n'
         f"only_mutate = {sorted(modules)!r}\n".replace("'", '"')
         + f"pytest_add_cli_args_test_selection = {tests!r}\n".replace("'", '"')
-        + 'also_copy = ["planner", "plc_interface", "hil", "logs", "fmu"]\n'
+        + 'also_copy = ["planner", "plc_interface", "hil", "logs", "fmu", "docs"]\n'
         "[tool.pytest.ini_options]\n"
         f"markers = {pytest_ini.get('markers', [])!r}\n".replace("'", '"')
     )
@@ -182,12 +270,14 @@ def run(scope: str, workdir: Path | None = None, only: list[str] | None = None) 
         if m:
             mutants[m.group(1)] = m.group(2).strip()
     explained, unexplained = {}, {}
-    for name, status in mutants.items():
-        if status in ("survived", "timeout", "no tests", "suspicious"):
-            removed, added = _diff(name, work)
-            rule = explain(removed, added)
-            (explained if rule and status == "survived" else unexplained)[name] = (status, removed, added,
-                                                                                 rule.name if rule else "")
+    open_ = [n for n, s in mutants.items() if s in ("survived", "timeout", "no tests", "suspicious")]
+    diffs = _diffs(open_, work)
+    for name in open_:
+        status = mutants[name]
+        removed, added = diffs[name]
+        rule = explain(removed, added)
+        (explained if rule and status == "survived" else unexplained)[name] = (status, removed, added,
+                                                                             rule.name if rule else "")
     return {"scope": scope, "modules": modules, "mutants": mutants, "explained": explained,
             "unexplained": unexplained, "wall_s": wall}
 
