@@ -51,6 +51,17 @@ SCOPES["full"].update({
     "plc_interface/link.py": ["tests/test_link_seam.py", "tests/test_link_errors.py"],
     "plc_interface/modbus_link.py": ["tests/test_link_errors.py"],
 })
+# verdict side: the comparison and its limits, the constraint table, supervision and safe stop,
+# the FMU parameter plumbing
+SCOPES["full"].update({
+    "logs/compare.py": ["tests/test_logs_compare.py", "tests/test_compare_verdict.py"],
+    "logs/limits.py": ["tests/test_compare_verdict.py"],
+    "planner/constraints.py": ["tests/test_constraints_table.py"],
+    "hil/supervision.py": ["tests/test_supervision_checks.py"],
+    "hil/stops.py": ["tests/test_safe_stop.py"],
+    "fmu/params.py": ["tests/test_fmu_parameters.py"],
+    "fmu/variables.py": ["tests/test_fmu_parameters.py"],
+})
 
 
 @dataclass(frozen=True)
@@ -125,6 +136,55 @@ EQUIVALENT = [
          r'^log\.(debug|info|warning|error)\("%s", ([\w.\[\]-]+)\)$', r'^log\.(debug|info|warning|error)\(([\w.\[\]-]+)\)$',
          "log.warning(\"%s\", text) -> log.warning(text): logging %-formats a message only when arguments are "
          "given (LogRecord.getMessage), so a lone string is logged verbatim, '%' and all: the same record text."),
+    # verdict side
+    Rule("constraint-sense-sign",
+         r'op = "<=" if SENSE\[NAMES\.index\(n\)\] > 0 else', r'op = "<=" if SENSE\[NAMES\.index\(n\)\] >= 0 else',
+         "planner.constraints.describe_violations: SENSE holds only +1 and -1 (never 0), so `> 0` and `>= 0` pick "
+         "the same operator for every constraint."),
+    Rule("supervisor-flag-none",
+         r"self\._(tracking_alarmed|seen_running|echo_seen|no_echo_said) = False", r"self\._\w+ = None",
+         "hil.supervision.Supervisor: these flags are only read in boolean context (`not flag`, `flag or x`), "
+         "where None and False are the same."),
+    Rule("supervisor-counter-since-initial",
+         r"self\._counter_since_ns = 0$", r"self\._counter_since_ns = (None|1)$",
+         "hil.supervision.Supervisor: `_counter` starts as None, which no counter equals, so the first "
+         "cycle overwrites `_counter_since_ns` before it is ever read."),
+    Rule("supervisor-echo-lag-floor",
+         r"self\.echo_lag = max\(3, ", r"self\.echo_lag = max\(math\.ceil\(plc_cycle_s",
+         "hil.supervision.Supervisor: ceil(plc_cycle_s / cycle_s) >= 1 for the positive times the rig allows, "
+         "so its + 2 is already >= 3 and the explicit floor of 3 never decides."),
+    Rule("supervisor-persist-key",
+         r'c = self\._persist\("heartbeat_echo", stale\)', r"c = self\._persist\((None|\"\w+\"), stale\)",
+         "hil.supervision.Supervisor._persist: the kind only names a counter in a dict, and the heartbeat-echo "
+         "check is its only user, so any other name counts the same."),
+    Rule("supervisor-persist-default",
+         r"n = self\._count\.get\(kind, 0\) \+ 1 if deviating else 0",
+         r"n = self\._count\.get\(kind, (None|1)?\s*\) \+ 1 if deviating else 0",
+         "hil.supervision.Supervisor._persist: its only caller reaches it first in the cycle the echo is first "
+         "seen fresh (not deviating), which stores 0, so the default is never read when deviating."),
+    Rule("supervisor-tracking-alpha-cap",
+         r"alpha = min\(1\.0, self\.cycle_s / window\)", r"alpha = min\(2\.0, self\.cycle_s / window\)",
+         "hil.supervision.Supervisor._tracking: window = max(tracking_alarm_s, cycle_s) >= cycle_s, so "
+         "cycle_s / window <= 1 and a cap of 2 equals the cap of 1."),
+    Rule("xml-encoding-case",
+         r'<\?xml version="1\.0" encoding="UTF-8"\?>', r'<\?xml version="1\.0" encoding="utf-8"\?>',
+         "fmu.variables: XML encoding names are case-insensitive (XML 1.0, section 4.3.3), so 'utf-8' and "
+         "'UTF-8' declare the same encoding to every parser."),
+    Rule("fmu-int-param-unit",
+         r'add\(name, "Integer", "parameter", unit, int\(get\(rig\)\), desc, bounds\)',
+         r'add\(name, "Integer", "parameter", None, int\(get\(rig\)\), desc, bounds\)',
+         "fmu.variables.variable_table: every row of RIG_INT_PARAMS has unit None (an FMI Integer carries "
+         "no unit), so passing None instead of the row's unit builds the same table."),
+    Rule("fmu-scan-boulder-bounds",
+         r'add\(name, "Real", "parameter", unit, start, desc, bounds\)$',
+         r'add\(name, "Real", "parameter", unit, start, desc, (None)?\s*\)$',
+         "fmu.variables.variable_table: this loop adds SCAN_BOULDER_REAL, whose rows all have bounds {} "
+         "(a boulder may lie anywhere), and add() treats None and {} alike (`bounds or {}`)."),
+    Rule("fmu-description-text",
+         r'add\("(surface_k|scan_boulder_count)", "Integer", "parameter", None, 0, "[^"]+"',
+         r'add\("(surface_k|scan_boulder_count)", "Integer", "parameter", None, 0, "(XX[^"]+XX|[^"a-z]+|[^"A-Z]+)"',
+         "fmu.variables.variable_table: a changed description text of one of these two variables changes "
+         "only the words FMI tools show beside it; name, reference, start, range and the model are the same."),
 ]
 
 
@@ -270,11 +330,13 @@ def main(argv=None) -> int:
                     help="mutate only this module of the scope (repeatable); the report is then printed, "
                          "not written, unless --out is given")
     ap.add_argument("--out", default=None, help=f"report file (default: {REPORT} for the whole full scope, none for fast)")
+    ap.add_argument("--workdir", default=None, metavar="DIR",
+                    help="scratch copy to run in (default: build/mutation-SCOPE); two runs at once need two")
     args = ap.parse_args(argv)
     if shutil.which("mutmut") is None:
         print("mutmut is not installed: pip install -e '.[test]'", file=sys.stderr)
         return 2
-    res = run(args.scope, only=args.module)
+    res = run(args.scope, Path(args.workdir) if args.workdir else None, only=args.module)
     text = report([res])
     out = Path(args.out) if args.out else (REPORT if args.scope == "full" and not args.module else None)
     if out is not None:
