@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from fmu.build import BuildError, build_fmu, ensure_fmu
-from fmu.variables import REAL_OUTPUTS, parameter_values
+from fmu.variables import DISTURBANCE_INPUTS, REAL_OUTPUTS, parameter_values
 from fmu.variables import STATUS_BITS as _STATUS_TABLE
 from planner.errors import UserError
 
 __all__ = ["ShovelPlant", "PlantError", "PlantOutputs", "build_fmu", "ensure_fmu", "BuildError",
-           "OUTPUT_NAMES", "STATUS_BITS", "StatusBit"]
+           "OUTPUT_NAMES", "STATUS_BITS", "StatusBit", "DISTURBANCE_INPUTS"]
 
 log = logging.getLogger(__name__)
 
@@ -282,6 +282,25 @@ class ShovelPlant:
             self._enable = bool(enable)
             self._en_val[0] = 1 if enable else 0
             self._enable_dirty = True
+
+    def set_disturbances(self, values: Mapping[str, float]) -> None:
+        """Set disturbance inputs by name (DISTURBANCE_INPUTS: `resistance_factor`,
+        `hoist_jam_torque_Nm`, `crowd_jam_torque_Nm`); they hold until set again. Fault injection
+        (hil/faults.py) switches them on and off on a run's timeline."""
+        if not self._initialized:
+            raise PlantError("the plant is closed")
+        unknown = [n for n in values if n not in DISTURBANCE_INPUTS]
+        if unknown:
+            raise PlantError(f"no disturbance input {unknown[0]!r}; the plant has: {', '.join(DISTURBANCE_INPUTS)}")
+        missing = [n for n in values if n not in self._vars]
+        if missing:
+            raise PlantError(f"{self.fmu_path}: the FMU has no input {missing[0]!r} (rebuild it with `hil fmu build`)")
+        if not values:
+            return
+        vrs = (ctypes.c_uint * len(values))(*(self._vars[n].valueReference for n in values))
+        vals = (ctypes.c_double * len(values))(*(float(v) for v in values.values()))
+        if self._setReal(self._c, vrs, len(values), vals) > 1:
+            raise PlantError(self._failure("setting the disturbance inputs failed"))
 
     def step(self) -> PlantOutputs:
         """Advance one communication step (k h -> (k+1) h) and return the outputs."""

@@ -193,7 +193,15 @@ INPUTS = [
     ("hoist_setpoint_mA", "Real", "mA", 0.0, "hoist inverter analog speed reference"),
     ("crowd_setpoint_mA", "Real", "mA", 0.0, "crowd inverter analog speed reference"),
     ("enable", "Boolean", None, True, "drives enabled; false applies the brakes (motors held at zero speed)"),
+    # disturbances a test switches on at a time (hil/faults.py: resistance_spike, motor_stall)
+    ("resistance_factor", "Real", "1", 1.0, "multiplier on the digging resistance F_t and F_n (hard rock, a boulder; 1 = the pile's own)"),
+    ("hoist_jam_torque_Nm", "Real", "N.m", 0.0, "load torque at the hoist motor shaft against its rotation (a jammed drum or gear; above the torque limit the motor stalls)"),
+    ("crowd_jam_torque_Nm", "Real", "N.m", 0.0, "load torque at the crowd motor shaft against its rotation (a jammed pinion or gear)"),
 ]
+
+# The inputs fault injection sets by name (fmu.plant.ShovelPlant.set_disturbances)
+DISTURBANCE_INPUTS: tuple[str, ...] = ("resistance_factor", "hoist_jam_torque_Nm", "crowd_jam_torque_Nm")
+assert set(DISTURBANCE_INPUTS) <= {i[0] for i in INPUTS}
 
 # Outputs; the first 18 Reals and status_word are the plant's contract (fmu.plant.OUTPUT_NAMES).
 REAL_OUTPUTS = [
@@ -230,8 +238,8 @@ REAL_OUTPUTS = [
     ("crowd_shaft_energy_J", "J", "integral of the crowd motor shaft power (torque * speed)"),
     ("hoist_electrical_energy_J", "J", "hoist motor electrical input: shaft energy + copper and iron losses"),
     ("crowd_electrical_energy_J", "J", "crowd motor electrical input: shaft energy + copper and iron losses"),
-    ("hoist_gear_loss_J", "J", "energy lost in the hoist gear (efficiency and friction)"),
-    ("crowd_gear_loss_J", "J", "energy lost in the crowd gear (efficiency and friction)"),
+    ("hoist_gear_loss_J", "J", "energy lost in the hoist gear (efficiency, friction and a jam)"),
+    ("crowd_gear_loss_J", "J", "energy lost in the crowd gear (efficiency, friction and a jam)"),
     ("crowd_rack_moment_work_J", "J", "work of the crowd rack's moment about O (kappa r_p F_c theta_dot), not in Eq. 16"),
     ("motor_kinetic_energy_J", "J", "kinetic energy of the two motors (J w^2 / 2)"),
     ("material_energy_J", "J", "kinetic + potential energy the material had when it entered the dipper (net of spill)"),

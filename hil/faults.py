@@ -11,8 +11,10 @@ injected:
 - PLC: `plc_stop` is another Modbus client writing "control word = STOP" in a loop (the PLC is
   stopped under the bench); `heartbeat_lost` freezes the heartbeat the bench sends;
 - plant: `frozen_encoder` holds a motor-speed output of the plant; `brake` drops the plant's
-  enable input, so its brakes close under a running PLC (the plant runs in this process behind
-  the emulated PLC or the `fmu:` link).
+  enable input, so its brakes close under a running PLC; `resistance_spike` (hard rock, a
+  boulder) multiplies the digging resistance and `motor_stall` jams a drum or pinion, both
+  through the FMU's disturbance inputs (the plant runs in this process behind the emulated PLC
+  or the `fmu:` link).
 
 After the run the recording is read back and each expected reaction is a PASS/FAIL check with its
 measured reaction time: watchdog_trip, fault_code, setpoints_zero, safe_stop, alarm.
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import random
 import threading
 import time
@@ -45,11 +48,10 @@ log = logging.getLogger(__name__)
 SIGNAL_KINDS = ("offset", "gain", "stuck", "noise", "dropout", "wire_break")
 BUS_KINDS = ("latency", "jitter", "drop", "exception", "corrupt", "disconnect")
 PLC_KINDS = ("plc_stop", "heartbeat_lost")
-PLANT_KINDS = ("frozen_encoder", "brake")
+PLANT_KINDS = ("frozen_encoder", "brake", "resistance_spike", "motor_stall")
 KINDS = SIGNAL_KINDS + BUS_KINDS + PLC_KINDS + PLANT_KINDS
-# Plant faults that need FMU inputs the plant does not have (a resistance scale, a load torque):
-# refused with a message rather than faked.
-PLANT_NOT_AVAILABLE = ("resistance_spike", "boulder", "motor_stall")
+# Plant faults that change an FMU input (fmu.variables.DISTURBANCE_INPUTS) while active
+DISTURBANCE_KINDS = ("resistance_spike", "motor_stall")
 REACTIONS = ("watchdog_trip", "fault_code", "setpoints_zero", "safe_stop", "alarm")
 FEEDBACK_FIELDS = ("hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N")
 WATCHDOG_FAULT_CODE = 1  # plc_interface.plc_logic.FaultCode.WATCHDOG
@@ -69,7 +71,9 @@ class Fault(Section):
     # signal faults
     target: Literal["setpoint", "feedback"] = "setpoint"
     signal: str = "hoist"  # setpoint: hoist | crowd; feedback: one of FEEDBACK_FIELDS; plant: hoist | crowd
-    value: float = 0.0  # offset (mA or the feedback's unit), gain factor, noise standard deviation
+    # offset (mA or the feedback's unit), gain factor, noise standard deviation; resistance_spike:
+    # the factor on the digging resistance; motor_stall: the jam torque at the motor shaft, N.m
+    value: float = 0.0
     seed: int = 0
     # bus faults (the proxy)
     function_codes: tuple[Annotated[int, Field(ge=1, le=127)], ...] = ()
@@ -88,11 +92,9 @@ class Fault(Section):
 
     @model_validator(mode="after")
     def _consistent(self):
-        if self.kind in PLANT_NOT_AVAILABLE:
-            raise ValueError(f"kind {self.kind!r} needs a plant input the FMU does not have yet (a resistance "
-                             "scale or a load torque to switch on at a time; its boulders are placed in the pile "
-                             "by the rig's [plant] section or the scan); available plant faults: "
-                             f"{', '.join(PLANT_KINDS)}")
+        if self.kind == "boulder":
+            raise ValueError("kind 'boulder': a boulder on the timeline is a resistance_spike (value = the factor "
+                             "on the digging resistance); boulders in the pile are the rig's [plant] section")
         if self.kind not in KINDS:
             raise ValueError(f"kind {self.kind!r} unknown; known: {', '.join(KINDS)}")
         if self.kind in SIGNAL_KINDS:
@@ -101,7 +103,11 @@ class Fault(Section):
                 raise ValueError(f"signal {self.signal!r} for a {self.target} fault: use one of {', '.join(allowed)}")
             if self.kind == "wire_break" and self.target != "setpoint":
                 raise ValueError("wire_break is a fault of an analog setpoint (target = \"setpoint\")")
-        if self.kind == "frozen_encoder" and self.signal not in ("hoist", "crowd"):
+        if self.kind in DISTURBANCE_KINDS and not (math.isfinite(self.value) and self.value > 0):
+            what = ("the factor on the digging resistance (e.g. 3)" if self.kind == "resistance_spike"
+                    else "the jam torque at the motor shaft in N.m (above the drive's torque limit it stalls)")
+            raise ValueError(f"value = {self.value:g} for {self.kind}: give {what}, > 0")
+        if self.kind in ("frozen_encoder", "motor_stall") and self.signal not in ("hoist", "crowd"):
             raise ValueError(f"signal {self.signal!r} for {self.kind}: use hoist or crowd")
         if len(self.registers) > 2 or (len(self.registers) == 2 and self.registers[0] > self.registers[1]):
             raise ValueError("registers: [first] or [first, last] with first <= last")
@@ -177,18 +183,38 @@ class _StopWriter:
 
 
 class _FaultyPlant:
-    """The plant with its faults applied: `brake` to its enable input, `frozen_encoder` to its
-    outputs (what the PLC reads)."""
+    """The plant with its faults applied: `brake` to its enable input, `resistance_spike` and
+    `motor_stall` to its disturbance inputs, `frozen_encoder` to its outputs (what the PLC reads)."""
 
     def __init__(self, plant, injector: Injector):
         self._plant, self._inj = plant, injector
         self._held: dict[int, float] = {}
+        self._disturbances: dict[str, float] = {}  # as last sent to the plant
+
+    def disturbances(self, t_s: float) -> dict[str, float]:
+        """The FMU's disturbance inputs at t_s: spikes multiply, jams on one drive add."""
+        values = {"resistance_factor": 1.0, "hoist_jam_torque_Nm": 0.0, "crowd_jam_torque_Nm": 0.0}
+        for f in self._inj.faults:
+            if not f.active(t_s):
+                continue
+            if f.kind == "resistance_spike":
+                values["resistance_factor"] *= f.value
+            elif f.kind == "motor_stall":
+                values[f"{f.signal}_jam_torque_Nm"] += f.value
+        return values
 
     def set_inputs(self, hoist_setpoint_mA: float, crowd_setpoint_mA: float, enable: bool = True) -> None:
+        t = self._inj.now_s
         # The plant has one enable for both drives: without it the FMU closes the brakes and
         # holds the motors at zero speed, whatever the PLC commands.
-        braked = any(f.kind == "brake" and f.active(self._inj.now_s) for f in self._inj.faults)
+        braked = any(f.kind == "brake" and f.active(t) for f in self._inj.faults)
         self._plant.set_inputs(hoist_setpoint_mA, crowd_setpoint_mA, enable=enable and not braked)
+        if any(f.kind in DISTURBANCE_KINDS for f in self._inj.faults):
+            values = self.disturbances(t)
+            changed = {k: v for k, v in values.items() if self._disturbances.get(k) != v}
+            if changed:  # only on a change: the FMU holds an input until it is set again
+                self._plant.set_disturbances(changed)
+                self._disturbances.update(changed)
 
     def step(self) -> Mapping[str, float]:
         out = self._plant.step()

@@ -10,7 +10,8 @@ State machine (docs/registers.md):
 - STOPPED: stop bit set or enable bit clear; analog outputs at the range's zero, drives disabled.
 - READY (enabled): enable set, run clear; drives enabled at zero speed.
 - RUNNING: enable and run set, stop clear; the setpoints go to the inverters.
-- FAULT (latched): watchdog, wire break/short of an analog output, or a plant error. Outputs at
+- FAULT (latched): watchdog, wire break/short of an analog output, a stalled drive (at its torque
+  limit and not turning for plc.stall_s), or a plant error. Outputs at
   zero, drives disabled, until a rising edge of the fault-reset bit (and the cause gone).
 
 The watchdog is armed while the bench asks for enable; a heartbeat that does not change for
@@ -51,6 +52,8 @@ class FaultCode(enum.IntEnum):
     HOIST_SHORT = 4  # NE43: hoist analog output above the fault band
     CROWD_SHORT = 5
     PLANT = 6  # the plant failed to step, or reported a fault bit (plant_fault_mask)
+    HOIST_STALL = 7  # hoist at its torque limit below plc.stall_speed_rpm for longer than plc.stall_s
+    CROWD_STALL = 8
 
 
 WIRE_FAULTS = {FaultCode.HOIST_WIRE_BREAK, FaultCode.CROWD_WIRE_BREAK, FaultCode.HOIST_SHORT, FaultCode.CROWD_SHORT}
@@ -100,6 +103,10 @@ class PlcLogic:
         self._armed = False
         self._prev_control = 0
         self._last_outputs: Mapping[str, float] = {}
+        # Stall protection: each drive's torque limit (the inverter's overload x rated torque)
+        self._torque_limit_Nm = tuple(getattr(rig.drives, d).overload * getattr(rig.drives, d).rated_torque_Nm
+                                      for d in ("hoist", "crowd"))
+        self._stalled_since_s: list[float | None] = [None, None]
 
     # -- pieces of the scan --------------------------------------------------------------------
     def _analog_fault(self, hoist_mA: float, crowd_mA: float) -> FaultCode:
@@ -119,6 +126,26 @@ class PlcLogic:
         if self.fault == FaultCode.NONE:
             log.warning("PLC fault %s (%d) at %.3f s", code.name, int(code), now_s)
             self.fault = code
+
+    def _stall(self, outputs: Mapping[str, float], now_s: float) -> FaultCode:
+        """A drive that holds its torque limit and does not turn has stalled: a jammed drum or
+        pinion, or a bank it cannot cut. Tripped after plc.stall_s, as an inverter's stall
+        protection would, before the motor overheats at standstill."""
+        stall_s = self.rig.plc.stall_s
+        for w, (drive, code) in enumerate((("hoist", FaultCode.HOIST_STALL), ("crowd", FaultCode.CROWD_STALL))):
+            torque = abs(float(outputs.get(f"{drive}_torque_Nm", 0.0) or 0.0))
+            speed = abs(float(outputs.get(f"{drive}_speed_rpm", 0.0) or 0.0))
+            # 2 % below the limit: the current loop's lag keeps the torque a hair under it
+            stalled = stall_s > 0 and torque >= 0.98 * self._torque_limit_Nm[w] and speed < self.rig.plc.stall_speed_rpm
+            if not stalled:
+                self._stalled_since_s[w] = None
+                continue
+            since = self._stalled_since_s[w]
+            if since is None:
+                self._stalled_since_s[w] = now_s
+            elif now_s - since >= stall_s:
+                return code
+        return FaultCode.NONE
 
     def _watchdog(self, enable_requested: bool, heartbeat: int, now_s: float) -> None:
         if heartbeat != self._last_heartbeat:
@@ -198,6 +225,13 @@ class PlcLogic:
         if self.plant_fault_mask and int(outputs.get("status_word", 0)) & self.plant_fault_mask:
             self._latch(FaultCode.PLANT, now_s)
             self.state = PlcState.FAULT
+        if self.state == PlcState.RUNNING:
+            code = self._stall(outputs, now_s)
+            if code != FaultCode.NONE:
+                self._latch(code, now_s)
+                self.state = PlcState.FAULT
+        else:
+            self._stalled_since_s = [None, None]
         self._last_outputs = outputs
         self.cycle_counter = (self.cycle_counter + 1) & 0xFFFF
         fb = self.feedback(outputs, heartbeat)

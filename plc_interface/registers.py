@@ -53,6 +53,10 @@ class Plc(Section):
     timeout_s: Annotated[float, Field(gt=0, le=60)]
     retries: Annotated[int, Field(ge=0, le=10)]
     setpoint_max_mA: Annotated[float, Field(gt=0, le=65.535)] = 24.0
+    # Stall protection: a drive at its torque limit below this speed for longer than stall_s has
+    # stalled (a jammed drum or pinion, a boulder it cannot push through): fault 7/8. 0 s: off.
+    stall_s: Annotated[float, Field(ge=0, le=60)] = 0.5
+    stall_speed_rpm: Annotated[float, Field(gt=0, le=10000)] = 50.0
 
     @model_validator(mode="after")
     def _timeout_below_watchdog(self):

@@ -39,10 +39,11 @@ def test_the_builtin_suite_passes_against_the_emulated_plc(tmp_path, planned):
         again = run_suite(None, tmp_path / "again", planned=planned, only=failed)
         still = [(v.fault.label, v.message) for v in again if v.passed is not True]
         assert not still, still
-    assert len(verdicts) == len(suite_names()) >= 18
+    assert len(verdicts) == len(suite_names()) >= 21
     kinds = {v.fault.kind for v in verdicts}
     assert {"offset", "gain", "stuck", "noise", "dropout", "wire_break", "latency", "jitter", "drop", "exception",
-            "corrupt", "disconnect", "plc_stop", "heartbeat_lost", "frozen_encoder", "brake"} <= kinds
+            "corrupt", "disconnect", "plc_stop", "heartbeat_lost", "frozen_encoder", "brake", "resistance_spike",
+            "motor_stall"} <= kinds
     assert {v.fault.expect for v in verdicts} == {"alarm", "fault_code", "watchdog_trip", "safe_stop",
                                                   "setpoints_zero"}
     suite = ET.parse(tmp_path / "junit.xml").getroot()
@@ -65,6 +66,10 @@ def _no_watchdog(monkeypatch):
 
 def _no_ne43(monkeypatch):
     monkeypatch.setattr(PlcLogic, "_analog_fault", lambda self, *a: FaultCode.NONE)
+
+
+def _no_stall_protection(monkeypatch):
+    monkeypatch.setattr(PlcLogic, "_stall", lambda self, *a: FaultCode.NONE)
 
 
 def _no_second_writer_checks(monkeypatch):
@@ -111,6 +116,9 @@ REMOVED = [
     ("heartbeat lost", _no_watchdog, "fmu:"),
     ("hoist encoder frozen", _no_tracking, "fmu:"),
     ("brakes closed under a running PLC", _no_tracking, "fmu:"),
+    ("boulder: digging resistance x6", _no_stall_protection, "fmu:"),
+    ("hoist drum jammed", _no_stall_protection, "fmu:"),
+    ("crowd pinion jammed", _no_stall_protection, "fmu:"),
     ("PLC stopped by another client", _no_second_writer_checks, EMULATED),
     ("20 ms latency per request", _no_lateness_budget, EMULATED),
     ("jitter 0-14 ms on reads", _no_overrun_alarm, EMULATED),
@@ -147,7 +155,11 @@ def test_bus_faults_on_a_link_without_a_bus_are_not_applicable(tmp_path, planned
 
 
 @pytest.mark.parametrize("entry,message", [
-    ({"kind": "boulder", "at_s": 1, "expect": "alarm"}, "needs a plant input the FMU does not have"),
+    ({"kind": "boulder", "at_s": 1, "expect": "alarm"}, "a boulder on the timeline is a resistance_spike"),
+    ({"kind": "resistance_spike", "at_s": 1, "expect": "alarm"}, "value = 0 for resistance_spike: give the factor"),
+    ({"kind": "motor_stall", "value": -5, "at_s": 1, "expect": "alarm"}, "give the jam torque at the motor shaft"),
+    ({"kind": "motor_stall", "signal": "boom", "value": 100, "at_s": 1, "expect": "alarm"},
+     "signal 'boom' for motor_stall: use hoist or crowd"),
     ({"kind": "flood", "at_s": 1, "expect": "alarm"}, "kind 'flood' unknown; known: offset"),
     ({"kind": "wire_break", "target": "feedback", "signal": "hoist_speed_rpm", "at_s": 1, "expect": "alarm"},
      "wire_break is a fault of an analog setpoint"),

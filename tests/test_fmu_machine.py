@@ -183,3 +183,68 @@ def test_boulders_the_scan_shows_are_found_and_dug_into(fmu_path):
         hit = p.run(np.full(300, 5.0), np.full(300, 6.0), names=names)
     assert not np.any(plain["status_word"] & BOULDER)
     assert np.any(hit["status_word"] & BOULDER)
+
+
+def _segments(fmu_path, plan, rig, names, switches, **parameters):
+    """The dig with disturbance inputs switched by name: switches = [(step, {name: value}), ...]."""
+    prof = plan.profile
+    h, c = np.asarray(prof["hoist_setpoint_mA"]), np.asarray(prof["crowd_setpoint_mA"])
+    cuts = [k for k, _v in switches] + [len(h)]
+    with ShovelPlant(fmu_path, rig, surface=plan.surface, start_yz_m=plan.start_yz_m, step_s=prof.cycle_s,
+                     parameters=parameters) as p:
+        first = p.outputs
+        parts = [p.run(h[:cuts[0]], c[:cuts[0]], names=names)]
+        for (a, values), b in zip(switches, cuts[1:]):
+            p.set_disturbances(values)
+            parts.append(p.run(h[a:b], c[a:b], names=names))
+    return first, {n: np.concatenate([q[n] for q in parts]) for n in names}
+
+
+QUIET = dict(sensor_noise_rpm=0.0, sensor_noise_N=0.0, resistance_field_enabled=False, boulder_count=0)
+
+
+def test_the_disturbance_inputs_scale_the_resistance_and_jam_a_drive_by_name(fmu_path, plan):
+    from fmu.plant import PlantError
+
+    names = ("tangential_resistance_N", "hoist_speed_rpm", "hoist_torque_Nm")
+    a, b = 450, 480  # steps: in the bank, the hoist at several hundred rpm
+    _, base = _segments(fmu_path, plan, MACHINE, names, [], **QUIET)
+    _, hard = _segments(fmu_path, plan, MACHINE, names, [(a, {"resistance_factor": 2.0}),
+                                                         (b, {"resistance_factor": 1.0})], **QUIET)
+    # the step the factor comes on: the same pose at its start, twice the resistance (the pose at
+    # its end has moved a little less)
+    assert hard["tangential_resistance_N"][a] / base["tangential_resistance_N"][a] == pytest.approx(2.0, rel=0.02)
+    np.testing.assert_array_equal(hard["tangential_resistance_N"][:a], base["tangential_resistance_N"][:a])
+    # a hoist jam above the torque limit: the motor stalls at its torque limit, and turns again after
+    hd = MACHINE.drives.hoist
+    limit = hd.overload * hd.rated_torque_Nm
+    _, jam = _segments(fmu_path, plan, MACHINE, names, [(a, {"hoist_jam_torque_Nm": 2 * limit}),
+                                                        (b, {"hoist_jam_torque_Nm": 0.0})], **QUIET)
+    held = slice(a + 10, b)  # 0.1 s after the jam
+    stall = MACHINE.plc.stall_speed_rpm
+    assert np.all(np.abs(jam["hoist_speed_rpm"][held]) < stall)
+    assert np.all(np.abs(jam["hoist_torque_Nm"][held]) >= 0.98 * limit)
+    assert np.min(base["hoist_speed_rpm"][held]) > 5 * stall  # it would have turned
+    assert np.max(jam["hoist_speed_rpm"][b:b + 50]) > 5 * stall
+    # a drag below the torque limit: the speed loop carries it (more torque), the drive turns on
+    _, drag = _segments(fmu_path, plan, MACHINE, names, [(a, {"hoist_jam_torque_Nm": 0.3 * limit}),
+                                                         (b, {"hoist_jam_torque_Nm": 0.0})], **QUIET)
+    assert np.min(drag["hoist_speed_rpm"][held]) > 5 * stall
+    assert np.mean(drag["hoist_torque_Nm"][held] - base["hoist_torque_Nm"][held]) == pytest.approx(0.3 * limit, rel=0.2)
+    with ShovelPlant(fmu_path, MACHINE) as p, pytest.raises(PlantError, match="no disturbance input 'enable'"):
+        p.set_disturbances({"enable": 0.0})
+
+
+def test_the_energy_audit_books_a_jam_and_a_resistance_spike(fmu_path, plan):
+    on = {"resistance_factor": 3.0, "crowd_jam_torque_Nm": 10.0}
+    o0, out = _segments(fmu_path, plan, MACHINE, AUDIT, [(400, on), (600, {"resistance_factor": 1.0,
+                                                                           "crowd_jam_torque_Nm": 0.0})])
+    _, ref = _segments(fmu_path, plan, MACHINE, AUDIT, [])
+    motor = out["hoist_shaft_energy_J"][-1] + out["crowd_shaft_energy_J"][-1]
+    parts = (out["potential_energy_J"][-1] - o0["potential_energy_J"] + out["kinetic_energy_J"][-1]
+             - o0["kinetic_energy_J"] + out["motor_kinetic_energy_J"][-1] + out["resistance_work_J"][-1]
+             + out["hoist_gear_loss_J"][-1] + out["crowd_gear_loss_J"][-1] - out["material_energy_J"][-1])
+    assert parts == pytest.approx(motor, rel=0.005)
+    # and they did something: more work against the resistance, more lost in the crowd gear
+    assert out["resistance_work_J"][-1] > 1.1 * ref["resistance_work_J"][-1]
+    assert out["crowd_gear_loss_J"][-1] > ref["crowd_gear_loss_J"][-1] + 100.0

@@ -157,3 +157,52 @@ def test_cycle_counter_wraps_at_16_bits():
     plc.cycle_counter = 0xFFFE
     assert plc.scan(Setpoints(0, 0, 0), 0, 0).feedback.cycle_counter == 0xFFFF
     assert plc.scan(Setpoints(0, 0, 0), 0, 0).feedback.cycle_counter == 0
+
+
+class ScriptedPlant(RecordingPlant):
+    """A plant whose hoist torque and speed the test sets."""
+
+    torque_Nm, speed_rpm = 0.0, 0.0
+
+    def step(self):
+        out = super().step()
+        out.update(hoist_torque_Nm=self.torque_Nm, hoist_speed_rpm=self.speed_rpm)
+        return out
+
+
+@pytest.mark.parametrize("torque_frac, speed_rpm, stalls", [
+    (1.0, 20.0, True),      # at the torque limit, not turning: stalled
+    (-1.0, -20.0, True),    # either direction
+    (1.0, 300.0, False),    # at the limit but turning (accelerating a heavy load)
+    (0.9, 0.0, False),      # standing still below the limit (holding)
+])
+def test_a_drive_at_its_torque_limit_that_does_not_turn_faults_after_the_stall_time(torque_frac, speed_rpm, stalls):
+    rig = load_rig()
+    plant = ScriptedPlant()
+    plc = PlcLogic(rig, plant)
+    hd = rig.drives.hoist
+    plant.torque_Nm, plant.speed_rpm = torque_frac * hd.overload * hd.rated_torque_Nm, speed_rpm
+    t, hb, codes = 0.0, 0, []
+    while t < rig.plc.stall_s + 0.1:
+        hb += 1
+        codes.append(plc.scan(Setpoints(10.0, 5.0, RUN), hb, t).feedback.fault_code)
+        t += 0.01
+    if not stalls:
+        assert set(codes) == {0}
+        return
+    first = codes.index(FaultCode.HOIST_STALL)
+    assert first * 0.01 == pytest.approx(rig.plc.stall_s, abs=0.011)  # after the stall time, not before
+    assert set(codes[:first]) == {0} and plant.inputs[-1] == (0.0, 0.0, False)
+
+
+def test_a_stall_is_only_counted_while_running_and_stall_s_0_turns_it_off():
+    plant = ScriptedPlant()
+    rig = load_rig()
+    hd = rig.drives.hoist
+    plant.torque_Nm = hd.overload * hd.rated_torque_Nm
+    plc = PlcLogic(rig, plant)
+    for k in range(100):  # READY for 1 s with the torque reading at the limit: no stall
+        assert plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), k, k * 0.01).feedback.fault_code == 0
+    off = PlcLogic(parse_rig("[plc]\nstall_s = 0\n", "off.toml"), plant)
+    for k in range(100):
+        assert off.scan(Setpoints(10.0, 5.0, RUN), k, k * 0.01).feedback.fault_code == 0

@@ -173,6 +173,27 @@ static double friction(const Drive *d, double w) {
     return (d->T_coul > 0.0 ? d->T_coul * tanh_fast(w) : 0.0) + d->b_visc * w;
 }
 
+/* A disturbance input that is not a finite number counts as its neutral value, one below 0 as 0:
+ * it cannot make the model invalid mid-run. */
+static double disturbance(const ModelData *m, int vr, double neutral) {
+    double v = m->r[vr];
+    if (!isfinite(v)) return neutral;
+    return v > 0.0 ? v : 0.0;
+}
+
+/* A jammed drum, gear or pinion (the inputs hoist_jam_torque_Nm, crowd_jam_torque_Nm): a load
+ * torque at the motor shaft against its rotation, Coulomb-like. It is held over the internal step
+ * like the friction, so its smoothing speed is wide enough for the explicit step to stay stable
+ * on the motor's own inertia (dt T / (w_s J) = 0.5; the mechanism's inertia only adds to J).
+ * Above the inverter's torque limit the motor stalls: it creeps at a few rad/s at most. */
+static double jam_torque(const ModelData *m, int w, double speed) {
+    double T = disturbance(m, w == HOIST ? R_hoist_jam_torque_Nm : R_crowd_jam_torque_Nm, 0.0);
+    if (T <= 0.0) return 0.0;
+    double w_s = 2.0 * T * m->dt / m->d[w].J;
+    if (w_s < 1.0) w_s = 1.0;
+    return T * tanh_fast(speed / w_s);
+}
+
 /* Dipper capacity: heaped while cutting (the bank closes the mouth); out of the bank it falls
  * with the handle's elevation from heaped to struck (V_n) and below that to nothing. */
 static double capacity(const ModelData *m, double th, int cutting) {
@@ -200,7 +221,7 @@ static void material_hold(const ModelData *m, const double *x, const Geometry *g
                    dc->i * (dc->kappa * x[X_THD] + x[X_RD] / dc->radius)};
     for (int k = 0; k < 2; ++k) {
         hd->eta[k] = gear_factor(&m->d[k], Te[k] * w[k]);
-        hd->T_f[k] = friction(&m->d[k], w[k]);
+        hd->T_f[k] = friction(&m->d[k], w[k]) + jam_torque(m, k, w[k]);
     }
     double h = m->k > 0 ? surface_height(m, g.D_y) - g.D_z : 0.0;
     if (h < 0.0) h = 0.0;
@@ -221,6 +242,8 @@ static void material_hold(const ModelData *m, const double *x, const Geometry *g
             k *= pow(h / P(resistance_reference_depth_m), P(resistance_depth_exponent) - 1.0)
                  * (1.0 + c * delta) / (1.0 + c * P(resistance_reference_angle_deg));
         }
+        /* hard rock or a boulder switched on at a time (the input resistance_factor) */
+        k *= disturbance(m, R_resistance_factor, 1.0);
     }
     double Vh = P(heap_factor) * P(V_n_m3), V = x[X_V] > 0.0 ? x[X_V] : 0.0, n_h = P(fill_hindrance_exponent);
     hd->hind = n_h > 0.0 ? 1.0 - power_of(clamp(V / Vh, 0.0, 1.0), n_h) : 1.0;
