@@ -9,7 +9,8 @@ injected:
 - bus (latency, jitter, drop, exception, corrupt, disconnect): on the wire, by the Modbus proxy
   (plc_interface/modbus_proxy.py) put between the bench and the PLC;
 - PLC: `plc_stop` is another Modbus client writing "control word = STOP" in a loop (the PLC is
-  stopped under the bench); `heartbeat_lost` freezes the heartbeat the bench sends;
+  stopped under the bench); `heartbeat_lost` freezes the heartbeat the bench sends; `plc_local`
+  turns the PLC's local/remote switch (a digital input of its I/O image) to local;
 - plant: `frozen_encoder` holds a motor-speed output of the plant; `brake` drops the plant's
   enable input, so its brakes close under a running PLC; `resistance_spike` (hard rock, a
   boulder) multiplies the digging resistance and `motor_stall` jams a drum or pinion, both
@@ -47,11 +48,14 @@ log = logging.getLogger(__name__)
 
 SIGNAL_KINDS = ("offset", "gain", "stuck", "noise", "dropout", "wire_break")
 BUS_KINDS = ("latency", "jitter", "drop", "exception", "corrupt", "disconnect")
-PLC_KINDS = ("plc_stop", "heartbeat_lost")
+PLC_KINDS = ("plc_stop", "heartbeat_lost", "plc_local")
 PLANT_KINDS = ("frozen_encoder", "brake", "resistance_spike", "motor_stall")
 KINDS = SIGNAL_KINDS + BUS_KINDS + PLC_KINDS + PLANT_KINDS
 # Plant faults that change an FMU input (fmu.variables.DISTURBANCE_INPUTS) while active
 DISTURBANCE_KINDS = ("resistance_spike", "motor_stall")
+# Faults injected into the PLC's I/O image (the plant in this process): the plant's and the
+# PLC's local/remote switch, a digital input of the PLC
+IO_KINDS = PLANT_KINDS + ("plc_local",)
 REACTIONS = ("watchdog_trip", "fault_code", "setpoints_zero", "safe_stop", "alarm")
 FEEDBACK_FIELDS = ("hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N")
 WATCHDOG_FAULT_CODE = 1  # plc_interface.plc_logic.FaultCode.WATCHDOG
@@ -88,7 +92,9 @@ class Fault(Section):
     within_s: Annotated[float, Field(gt=0, le=3600)] = 1.0
     code: Annotated[int, Field(ge=0, le=65535)] = 0  # expect = "fault_code": the PLC's fault code
     outcome: str = ""  # expect = "safe_stop": the kind of stop required (late, deviation, link_lost, fault)
-    event: str = ""  # expect = "alarm": the event kind required ("" = any warning)
+    # expect = "alarm": the event kind required ("" = any warning); "safe_stop": the kind of the
+    # error event that caused the stop ("" = any)
+    event: str = ""
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -220,6 +226,9 @@ class _FaultyPlant:
         out = self._plant.step()
         t = self._inj.now_s
         changed = None
+        if any(f.kind == "plc_local" and f.active(t) for f in self._inj.faults):
+            changed = dict(out)
+            changed["mode_remote"] = 0.0  # the PLC reads its mode switch from this image
         for i, f in enumerate(self._inj.faults):
             if f.kind != "frozen_encoder":
                 continue
@@ -346,7 +355,7 @@ class Injector:
     # -- what the plant and the bus need ------------------------------------------------------
     def wrap_plant_factory(self, factory: Callable[[], Any]) -> Callable[[], Any]:
         """A plant factory whose plant applies this run's plant faults."""
-        if not any(f.kind in PLANT_KINDS for f in self.faults):
+        if not any(f.kind in IO_KINDS for f in self.faults):
             return factory
 
         def make():
@@ -450,9 +459,12 @@ def check_reaction(fault: Fault, rec, outcome: str, lateness_budget_s: float = 0
             t = stop_t
         detail = "the PLC stopped driving (not RUNNING) or the bench sent zero setpoints"
     elif what == "safe_stop":
-        if stopped_in and (not fault.outcome or fault.outcome == outcome):
+        # with `event`: stopped for that reason (the error event that caused the stop)
+        cause = not fault.event or any(e["kind"] == fault.event and e["level"] == "error" and e.get("t_s") is not None
+                                       and lo <= float(e["t_s"]) <= hi + 1e-9 for e in events)
+        if stopped_in and (not fault.outcome or fault.outcome == outcome) and cause:
             t = stop_t
-        detail = f"the run stopped safely ({fault.outcome or 'any stop'})"
+        detail = f"the run stopped safely ({fault.outcome or 'any stop'}{', on ' + fault.event if fault.event else ''})"
     else:  # alarm: an alarm in the window, and no stop because of it
         alarm = next((e for e in events if e["level"] == "warning" and (not fault.event or e["kind"] == fault.event)
                       and e.get("t_s") is not None and lo <= float(e["t_s"]) <= hi), None)
@@ -528,9 +540,10 @@ def run_with_faults(scenario, faults, out_dir: Path, *, planned=None, progress: 
             path = link_url.split(":", 1)[1].removeprefix("//") or None
             factory = fmu_plant_factory(rig, path, planned.surface, planned.start_yz_m, step_s=scenario.cycle_s)
             link_kwargs["plant_factory"] = injector.wrap_plant_factory(factory)
-        elif any(f.kind in PLANT_KINDS for f in faults):
-            return FaultRun(None, [Verdict(f, None, f"a plant fault needs the plant in this process (fmu: or "
-                                           f"{EMULATED}); the link is {link_url}") for f in faults])
+        elif any(f.kind in IO_KINDS for f in faults):
+            return FaultRun(None, [Verdict(f, None, f"a plant fault or the PLC's mode switch needs the plant and "
+                                           f"the PLC's I/O image in this process (fmu: or {EMULATED}); the link is "
+                                           f"{link_url}") for f in faults])
         if bus and not link_url.startswith("modbus-tcp://"):
             return FaultRun(None, [Verdict(f, None, f"a bus fault needs a Modbus TCP link (the proxy goes between "
                                            f"bench and PLC); the link is {link_url}") for f in faults])

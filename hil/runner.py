@@ -39,6 +39,7 @@ from plc_interface.link import (
     Link,
     LinkError,
     Setpoints,
+    Status,
 )
 
 log = logging.getLogger(__name__)
@@ -62,7 +63,12 @@ class RunnerError(LinkError):
 
 
 class ControlRefused(RunnerError):
-    """Another client is driving the PLC: this run does not start (and writes nothing)."""
+    """Another client is driving the PLC, or the PLC does not accept the bench's commands: this
+    run does not start (and writes nothing). `kind` is the event recorded."""
+
+    def __init__(self, message: str, kind: str = "second_writer"):
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass
@@ -253,6 +259,9 @@ class Runner:
         t0 = self.clock_ns()
         z = self.zero_mA
         fb = self.link.read()
+        refused = self.supervisor.start_mode(fb)
+        if refused is not None:
+            raise ControlRefused(refused.message, refused.kind)
         if fb.status_word & (STATUS_FAULT | STATUS_WATCHDOG):
             self._event("fault_reset", f"status 0x{fb.status_word:04x} (fault code {fb.fault_code}) at start: "
                         "sending fault reset")
@@ -268,7 +277,8 @@ class Runner:
             if k * self.cycle_s > self.enable_timeout_s:
                 raise RunnerError(
                     f"the PLC did not report ready within {self.enable_timeout_s:g} s of enable "
-                    f"(status word 0x{fb.status_word:04x}, fault code {fb.fault_code})"
+                    f"(status word 0x{fb.status_word:04x}: {', '.join(Status.names(fb.status_word)) or 'no bit set'}; "
+                    f"fault code {fb.fault_code})"
                 )
         self._event("enabled", f"drives enabled after {k} cycle(s); running")
 
@@ -398,7 +408,7 @@ class Runner:
             outcome, message = INTERRUPTED, "interrupted by the operator"
         except ControlRefused as exc:
             outcome, message, refused = DEVIATION, str(exc), True
-            self._event("second_writer", message, "error")
+            self._event(exc.kind, message, "error")
         except LinkError as exc:
             outcome, message = (ERROR, str(exc))
         except UserError as exc:  # e.g. the recording cannot be written (disk full): its message says it

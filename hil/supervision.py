@@ -8,6 +8,9 @@ deviation is seen in the cycle it first shows and stops the run after at most
 measured in.
 
 Checks:
+- PLC mode: a PLC that reports REMOTE (status bit 6: it accepts the bench's commands) must keep
+  reporting it; with `require_remote` a run does not start without it. A PLC that never reports
+  the bit (the core map does not need it) is not checked, unless `require_remote` says it must.
 - PLC state: after the run bit is sent, the status word must say RUNNING and not STOPPED.
 - Heartbeat echo: the PLC must echo a heartbeat the bench sent recently (a second writer or a
   PLC that no longer sees the bench shows here).
@@ -30,7 +33,7 @@ from typing import Annotated
 from pydantic import Field
 
 from planner.params import Section
-from plc_interface.link import STATUS_RUNNING, STATUS_STOPPED, Feedback, Setpoints
+from plc_interface.link import STATUS_RUNNING, STATUS_STOPPED, Feedback, Setpoints, Status
 
 # Outcomes of a run a supervision check can cause (hil/runner.py holds the others).
 LATE = "late"
@@ -45,6 +48,7 @@ class Supervision(Section):
     readback: bool
     tracking_alarm_rpm: Annotated[float, Field(gt=0)]
     tracking_alarm_s: Annotated[float, Field(ge=0, le=600)]
+    require_remote: bool = False  # the PLC must report REMOTE (status bit 6) for a run to start
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,7 @@ class Supervisor:
         self._tracking_alarmed = False
         self._reconnects = 0
         self._seen_running = False
+        self._remote_seen = False  # the PLC has reported REMOTE: it has the bit, so losing it counts
         self._echo_seen = False
         self._no_echo_said = False
         self._not_running: deque[bool] = deque(maxlen=3 * cfg.deviation_cycles)
@@ -108,6 +113,28 @@ class Supervisor:
         return abs(a_mA - b_mA) <= 0.0011  # one microamp of the register plus rounding
 
     # -- the checks -----------------------------------------------------------------------------
+    def start_mode(self, fb: Feedback) -> Stop | None:
+        """Before the first write: a PLC that does not accept the bench's commands is not driven."""
+        if fb.status_word & Status.REMOTE:
+            self._remote_seen = True
+            return None
+        if self.cfg.require_remote:
+            return Stop(DEVIATION, "plc_mode", f"the PLC is not in remote mode (status word 0x{fb.status_word:04x}, "
+                        "REMOTE clear): it does not accept this bench's commands (supervision.require_remote); "
+                        "this run writes nothing")
+        return None
+
+    def _plc_mode(self, k: int, t_s: float, fb: Feedback) -> Stop | None:
+        """The PLC's mode switch went to local under the run: an operator has the machine now.
+        One cycle is enough: a second writer cannot clear the bit, only the PLC's own switch."""
+        if fb.status_word & Status.REMOTE:
+            self._remote_seen = True
+            return None
+        if self._remote_seen or self.cfg.require_remote:
+            return Stop(DEVIATION, "plc_mode", f"cycle {k}: the PLC left remote mode at t = {t_s:.3f} s (status "
+                        f"word 0x{fb.status_word:04x}, REMOTE clear): it no longer accepts this bench's commands")
+        return None
+
     def lateness(self, k: int, t_s: float, late_s: float) -> Stop | None:
         """Before cycle k's I/O: a run further behind its schedule than the budget stops now."""
         if self.realtime and late_s > self.cfg.lateness_budget_s:
@@ -137,12 +164,13 @@ class Supervisor:
     def feedback(self, k: int, t_s: float, now_ns: int, fb: Feedback, sent_hb: int,
                  planned_rpm: tuple[float, float], reconnects: int, overrun: bool = False
                  ) -> tuple[Stop | None, list[Alarm]]:
-        """After cycle k's read: reconnects, overruns, PLC state, heartbeat echo, cycle counter,
+        """After cycle k's read: reconnects, overruns, PLC mode and state, heartbeat echo, cycle counter,
         tracking; the first check that stops the run wins."""
         alarms: list[Alarm] = []
         self._reconnect(k, reconnects, alarms)
         self._overrun(k, t_s, overrun, alarms)
-        stop = (self._plc_state(k, t_s, fb, alarms) or self._heartbeat_echo(k, t_s, fb, sent_hb, alarms)
+        stop = (self._plc_mode(k, t_s, fb) or self._plc_state(k, t_s, fb, alarms)
+                or self._heartbeat_echo(k, t_s, fb, sent_hb, alarms)
                 or self._cycle_counter(k, t_s, now_ns, fb.cycle_counter, alarms))
         if stop is None:
             self._tracking(k, t_s, fb, planned_rpm, alarms)

@@ -71,6 +71,7 @@ class Status(enum.IntFlag):
     WATCHDOG = 1 << 3
     WIRE_BREAK = 1 << 4
     STOPPED = 1 << 5
+    REMOTE = 1 << 6  # the PLC accepts the bench's commands (its mode switch at remote); optional
 
     @classmethod
     def names(cls, word: int) -> list[str]:
@@ -79,7 +80,8 @@ class Status(enum.IntFlag):
 
 
 _STATUS_TEXT = {Status.READY: "ready", Status.RUNNING: "running", Status.FAULT: "fault",
-                Status.WATCHDOG: "watchdog tripped", Status.WIRE_BREAK: "wire break", Status.STOPPED: "stopped"}
+                Status.WATCHDOG: "watchdog tripped", Status.WIRE_BREAK: "wire break", Status.STOPPED: "stopped",
+                Status.REMOTE: "remote"}
 
 # The same bits under their older flat names (kept so code written against them still runs).
 CTRL_ENABLE, CTRL_RUN, CTRL_FAULT_RESET, CTRL_STOP = Control.ENABLE, Control.RUN, Control.FAULT_RESET, Control.STOP

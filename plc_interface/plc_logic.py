@@ -7,9 +7,18 @@ publish its outputs as Feedback. The same object sits behind the emulated PLC an
 link, so a dig behaves the same whichever of the two carries it.
 
 State machine (docs/registers.md):
-- STOPPED: stop bit set or enable bit clear; analog outputs at the range's zero, drives disabled.
+- STOPPED: stop bit set or enable bit clear, or the PLC in local mode; analog outputs at the
+  range's zero, drives disabled.
 - READY (enabled): enable set, run clear; drives enabled at zero speed.
 - RUNNING: enable and run set, stop clear; the setpoints go to the inverters.
+The READY status bit says "enabled and no fault: a run bit will be obeyed" (states READY and
+RUNNING), so a bench that waits for it after enable waits for the PLC to have taken the enable.
+
+Mode: the PLC's local/remote switch is one of its digital inputs, read from the I/O image (the
+plant's output `mode_remote`; a plant without it, such as the FMU, is remote). In local the
+bench's control word is not obeyed (an operator has the machine): STOPPED, watchdog asleep,
+status bit REMOTE clear. Back in remote, run is obeyed only after the bench has cleared it once,
+so a run bit left standing does not start the machine by itself.
 - FAULT (latched): watchdog, wire break/short of an analog output, a stalled drive (at its torque
   limit and not turning for plc.stall_s), or a plant error. Outputs at
   zero, drives disabled, until a rising edge of the fault-reset bit (and the cause gone).
@@ -107,6 +116,8 @@ class PlcLogic:
         self._torque_limit_Nm = tuple(getattr(rig.drives, d).overload * getattr(rig.drives, d).rated_torque_Nm
                                       for d in ("hoist", "crowd"))
         self._stalled_since_s: list[float | None] = [None, None]
+        self.remote = True  # the mode switch, as last read from the I/O image
+        self._run_blocked = False  # back from local: run waits for the bench to clear it once
 
     # -- pieces of the scan --------------------------------------------------------------------
     def _analog_fault(self, hoist_mA: float, crowd_mA: float) -> FaultCode:
@@ -158,9 +169,10 @@ class PlcLogic:
             self._latch(FaultCode.WATCHDOG, now_s)
 
     def status_word(self) -> int:
-        word = 0
+        word = Status.REMOTE if self.remote else 0
         if self.fault == FaultCode.NONE:
-            word |= Status.READY
+            if self.state in (PlcState.READY, PlcState.RUNNING):
+                word |= Status.READY
         else:
             word |= Status.FAULT
             if self.fault == FaultCode.WATCHDOG:
@@ -176,12 +188,16 @@ class PlcLogic:
     # -- the scan -------------------------------------------------------------------------------
     def scan(self, command: Setpoints, heartbeat: int, now_s: float) -> ScanResult:
         """One PLC cycle at time now_s (s, monotonic): state machine, watchdog, plant step."""
-        cw = int(command.control_word)
+        self.remote = float(self._last_outputs.get("mode_remote", 1.0) if self._last_outputs else 1.0) >= 0.5
+        # In local the bench's control word is not obeyed at all (nor its fault reset).
+        cw = int(command.control_word) if self.remote else 0
         reset_edge = bool(cw & Control.FAULT_RESET) and not (self._prev_control & Control.FAULT_RESET)
         self._prev_control = cw
         stop = bool(cw & Control.STOP)
         enable = bool(cw & Control.ENABLE) and not stop
-        run = enable and bool(cw & Control.RUN)
+        if not self.remote or not cw & Control.RUN:
+            self._run_blocked = not self.remote
+        run = enable and bool(cw & Control.RUN) and not self._run_blocked
 
         if reset_edge and self.fault != FaultCode.NONE:
             log.info("PLC fault %s reset", self.fault.name)

@@ -312,7 +312,8 @@ def _score(cand: Candidate, rig: Rig, found, samples, counters, moved_speed: dic
         cand.score += 3
         cand.reasons.append(f"{ftable} {r.cycle_counter} counts up: the PLC cycle counter")
     sw = int(fb.status_word)
-    if sw & Status.READY and bool(sw & Status.RUNNING) != bool(sw & Status.STOPPED) and sw < 64:
+    # one of running and stopped, no bit beyond the documented ones (READY is set only once enabled)
+    if bool(sw & Status.RUNNING) != bool(sw & Status.STOPPED) and sw < 2 * max(Status):
         cand.score += 2
         cand.reasons.append(f"{ftable} {r.status_word} = 0x{sw:04x}: a plausible status word ({', '.join(Status.names(sw))})")
     if fb.fault_code < 100:

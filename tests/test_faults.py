@@ -39,10 +39,10 @@ def test_the_builtin_suite_passes_against_the_emulated_plc(tmp_path, planned):
         again = run_suite(None, tmp_path / "again", planned=planned, only=failed)
         still = [(v.fault.label, v.message) for v in again if v.passed is not True]
         assert not still, still
-    assert len(verdicts) == len(suite_names()) >= 21
+    assert len(verdicts) == len(suite_names()) >= 22
     kinds = {v.fault.kind for v in verdicts}
     assert {"offset", "gain", "stuck", "noise", "dropout", "wire_break", "latency", "jitter", "drop", "exception",
-            "corrupt", "disconnect", "plc_stop", "heartbeat_lost", "frozen_encoder", "brake", "resistance_spike",
+            "corrupt", "disconnect", "plc_stop", "heartbeat_lost", "plc_local", "frozen_encoder", "brake", "resistance_spike",
             "motor_stall"} <= kinds
     assert {v.fault.expect for v in verdicts} == {"alarm", "fault_code", "watchdog_trip", "safe_stop",
                                                   "setpoints_zero"}
@@ -75,6 +75,10 @@ def _no_stall_protection(monkeypatch):
 def _no_second_writer_checks(monkeypatch):
     monkeypatch.setattr(Supervisor, "readback", lambda self, *a: None)
     monkeypatch.setattr(Supervisor, "_plc_state", lambda self, *a: None)
+
+
+def _no_plc_mode_check(monkeypatch):
+    monkeypatch.setattr(Supervisor, "_plc_mode", lambda self, *a: None)
 
 
 def _no_lateness_budget(monkeypatch):
@@ -114,6 +118,7 @@ REMOVED = [
     ("hoist setpoint wire break", _no_ne43, "fmu:"),
     ("crowd setpoint wire break", _no_ne43, "fmu:"),
     ("heartbeat lost", _no_watchdog, "fmu:"),
+    ("PLC switched to local", _no_plc_mode_check, "fmu:"),
     ("hoist encoder frozen", _no_tracking, "fmu:"),
     ("brakes closed under a running PLC", _no_tracking, "fmu:"),
     ("boulder: digging resistance x6", _no_stall_protection, "fmu:"),

@@ -20,6 +20,7 @@ from plc_interface.link import (
     STATUS_WATCHDOG,
     LinkError,
     Setpoints,
+    Status,
     open_link,
 )
 from plc_interface.plc_logic import FaultCode
@@ -54,7 +55,7 @@ def test_running_at_a_constant_reference_reaches_the_scaled_speed(link):
         cycle(link, Setpoints(0.0, 0.0, CTRL_ENABLE))
     for _ in range(150):  # 1.5 s of plant time
         fb = cycle(link, Setpoints(hoist_mA, crowd_mA, RUN))
-    assert fb.status_word == STATUS_READY | STATUS_RUNNING and fb.fault_code == 0
+    assert fb.status_word == STATUS_READY | STATUS_RUNNING | Status.REMOTE and fb.fault_code == 0
     expected_h = float(sig.mA_to_rpm(hoist_mA, RIG.signal.hoist_full_scale_rpm, RIG.signal))
     expected_c = float(sig.mA_to_rpm(crowd_mA, RIG.signal.crowd_full_scale_rpm, RIG.signal))
     assert fb.hoist_speed_rpm == pytest.approx(expected_h, rel=0.03)
@@ -90,7 +91,8 @@ def test_watchdog_trips_on_simulated_time_and_resets(link):
     assert fb.fault_code == FaultCode.WATCHDOG and fb.status_word & STATUS_FAULT
     assert fb.extra["hoist_reference_rpm"] == 0.0  # setpoints went to zero
     fb = cycle(link, Setpoints(0.0, 0.0, CTRL_FAULT_RESET))
-    assert fb.fault_code == 0 and fb.status_word & STATUS_READY
+    # cleared, and not ready until enabled again: the reset alone does not enable
+    assert fb.fault_code == 0 and fb.status_word & STATUS_STOPPED and not fb.status_word & STATUS_READY
     assert cycle(link, Setpoints(10.0, 0.0, RUN)).status_word & STATUS_RUNNING
 
 
@@ -107,7 +109,7 @@ def test_missing_fmu_is_a_clear_link_error(tmp_path):
 def test_link_check_cli_on_fmu(fmu_path, capsys):
     assert main(["link", "check", f"fmu:{fmu_path}", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["status"] == ["ready", "stopped"] and report["fault"] == "none"
+    assert report["status"] == ["stopped", "remote"] and report["fault"] == "none"  # not enabled: not ready
     assert report["cycle_counter"] == 1 and "teeth_y_m" in report["extra"]
     assert main(["link", "check", f"fmu:{fmu_path}"]) == 0
     out = capsys.readouterr().out

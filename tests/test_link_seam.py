@@ -143,6 +143,7 @@ def test_canopen_emulation_is_a_separate_object_the_link_starts():
 
 def test_control_and_status_bits_are_flags_with_their_documented_values():
     assert [int(b) for b in Control] == [1, 2, 4, 8]
-    assert [int(b) for b in Status] == [1, 2, 4, 8, 16, 32]
+    assert [int(b) for b in Status] == [1, 2, 4, 8, 16, 32, 64]
+    assert Status.names(0x62) == ["running", "stopped", "remote"]
     assert Status.names(0x29) == ["ready", "watchdog tripped", "stopped"]
     assert STATUS_WATCHDOG is Status.WATCHDOG and Control.ENABLE | Control.RUN == 3

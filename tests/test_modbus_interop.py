@@ -130,7 +130,7 @@ def test_link_check_cli_against_the_emulator_and_an_absent_device(emulator, caps
     url, _port = emulator
     assert main(["link", "check", url, "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["link"] == "modbus-tcp" and report["status"] == ["ready", "stopped"]
+    assert report["link"] == "modbus-tcp" and report["status"] == ["stopped", "remote"]
     assert report["read_rtt_ms"] > 0 and "fill_factor" in report["extra"]
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -22,10 +22,12 @@ from plc_interface.link import (
     STATUS_FAULT,
     STATUS_READY,
     STATUS_RUNNING,
+    STATUS_STOPPED,
     STATUS_WATCHDOG,
     LinkLost,
     LinkTimeout,
     Setpoints,
+    Status,
     open_link,
 )
 from plc_interface.modbus_link import LinkUnreachable, ModbusExceptionError, WrongUnitId
@@ -81,14 +83,15 @@ def run_until(link, sp, pred, timeout_s=5.0, heartbeat=True):
 def test_write_read_round_trip_against_the_emulated_plc(plc):
     with open_link(plc.url, RIG) as link:
         fb = link.read()
-        assert fb.status_word & STATUS_READY and fb.fault_code == 0
+        # not enabled yet: stopped, and not ready until the PLC has taken the enable
+        assert fb.status_word & STATUS_STOPPED and not fb.status_word & STATUS_READY and fb.fault_code == 0
         c0 = fb.cycle_counter
         run_until(link, Setpoints(0.0, 0.0, CTRL_ENABLE), lambda fb: fb.status_word & STATUS_READY)
         target = 8.0 / 20.0 * RIG.signal.hoist_full_scale_rpm
         fb = run_until(link, Setpoints(8.0, 4.0, RUN), lambda fb: abs(fb.hoist_speed_rpm - target) < 0.02 * target
                        and fb.crowd_speed_rpm > 0.9 * 4.0 / 20.0 * RIG.signal.crowd_full_scale_rpm)
         fb = run_cycles(link, Setpoints(8.0, 4.0, RUN), 0.3)  # and it stays there
-        assert fb.status_word == STATUS_READY | STATUS_RUNNING
+        assert fb.status_word == STATUS_READY | STATUS_RUNNING | Status.REMOTE
         assert fb.hoist_speed_rpm == pytest.approx(8.0 / 20.0 * RIG.signal.hoist_full_scale_rpm, rel=0.05)
         assert fb.crowd_speed_rpm == pytest.approx(4.0 / 20.0 * RIG.signal.crowd_full_scale_rpm, rel=0.05)
         # The heartbeat rides in the next write, and the PLC echoes it at its next scan.
@@ -115,7 +118,7 @@ def test_watchdog_trips_over_modbus_and_a_fault_reset_clears_it(plc):
         fb = run_cycles(link, Setpoints(8.0, 0.0, RUN), 0.1)  # heartbeat back: still latched
         assert fb.fault_code == FaultCode.WATCHDOG
         fb = run_until(link, Setpoints(0.0, 0.0, CTRL_FAULT_RESET), lambda fb: fb.fault_code == 0)
-        assert fb.status_word & STATUS_READY and not fb.status_word & STATUS_WATCHDOG
+        assert not fb.status_word & (STATUS_WATCHDOG | STATUS_READY)  # cleared; ready once enabled again
         run_until(link, Setpoints(8.0, 0.0, RUN), lambda fb: fb.status_word & STATUS_RUNNING)
 
 

@@ -16,7 +16,7 @@ import pytest
 from hil.rig import load_rig, parse_rig
 from plc_interface.emulated_plc import EmulatedPLC
 from plc_interface.fmu_link import fmu_fault_mask, fmu_plant_factory
-from plc_interface.link import STATUS_READY, LinkError, Setpoints, open_link
+from plc_interface.link import STATUS_READY, STATUS_STOPPED, LinkError, Setpoints, open_link
 from plc_interface.modbus_link import LinkUnreachable, ModbusRtuLink, WrongUnitId
 
 RIG = load_rig()
@@ -58,7 +58,7 @@ def test_rtu_link_writes_and_reads_the_emulated_plc(rtu_plc):
             link.heartbeat()
             fb = link.read()
             time.sleep(0.01)
-        assert fb.status_word & STATUS_READY and fb.fault_code == 0
+        assert fb.status_word & STATUS_STOPPED and not fb.status_word & STATUS_READY and fb.fault_code == 0
         assert link.read_holding() == (Setpoints(6.0, 3.0, 0), link._heartbeat - 1)
         assert fb.hoist_force_N == pytest.approx(plc.last_scan.feedback.hoist_force_N, rel=1e-3)
         assert fb.hoist_force_N > 100

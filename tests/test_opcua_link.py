@@ -37,6 +37,7 @@ from plc_interface.link import (
     LinkError,
     LinkLost,
     Setpoints,
+    Status,
     open_link,
 )
 from plc_interface.opcua_link import LinkUnreachable, LoginRefused, NodeWriteRefused
@@ -90,7 +91,7 @@ def rig_with(text: str):
 def test_link_check_reads_the_emulated_plc_over_opcua(plc, capsys):
     assert main(["link", "check", plc.url, "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["link"] == "opcua" and "ready" in report["status"] and report["fault"] == "none"
+    assert report["link"] == "opcua" and report["status"] == ["stopped", "remote"] and report["fault"] == "none"
     assert report["cycle_counter"] > 0 and {"teeth_y_m", "volume_m3"} <= set(report["extra"])
 
 
@@ -100,7 +101,7 @@ def test_setpoints_reach_the_plant_and_feedback_comes_back(plc, mode):
         target = 8.0 / 20.0 * HOIST_FS_RPM
         fb = run_until(link, Setpoints(8.0, 4.0, RUN), lambda fb: abs(fb.hoist_speed_rpm - target) < 0.02 * target
                        and fb.crowd_speed_rpm > 0.9 * 4.0 / 20.0 * RIG.signal.crowd_full_scale_rpm)
-        assert fb.status_word == STATUS_READY | STATUS_RUNNING and fb.fault_code == 0
+        assert fb.status_word == STATUS_READY | STATUS_RUNNING | Status.REMOTE and fb.fault_code == 0
         assert plc.last_scan.hoist_output_mA == pytest.approx(8.0)
         assert 0 <= link._heartbeat - fb.heartbeat_echo <= 3  # echoed within a scan or two
         assert link.last_write_rtt_s > 0
@@ -125,7 +126,7 @@ def test_watchdog_trips_on_heartbeat_loss_and_a_reset_clears_it(plc):
         fb = run_cycles(link, Setpoints(8.0, 0.0, RUN), 0.1)  # heartbeat back: still latched
         assert fb.fault_code == FaultCode.WATCHDOG
         fb = run_until(link, Setpoints(0.0, 0.0, CTRL_FAULT_RESET), lambda fb: fb.fault_code == 0)
-        assert fb.status_word & STATUS_READY
+        assert not fb.status_word & (STATUS_WATCHDOG | STATUS_READY)  # cleared; ready once enabled again
 
 
 def test_a_wrong_node_id_is_one_line_naming_key_and_node(plc, capsys, tmp_path):
@@ -181,7 +182,7 @@ def test_login_refused_with_a_wrong_password_and_accepted_with_the_right_one(fmu
         link = open_link(url, RIG)
         link.open()
         try:
-            assert link.read().status_word & STATUS_READY
+            assert link.read().status_word & Status.REMOTE  # a live PLC's status
             secured.stop()  # the PLC goes away mid-run: the next cycle says so, within the timeout
             t0 = time.monotonic()
             with pytest.raises(LinkLost):
@@ -223,7 +224,7 @@ def test_sign_and_encrypt_with_basic256sha256_and_a_trust_list(fmu_path, tmp_pat
             fb = run_until(link, Setpoints(0.0, 0.0, CTRL_ENABLE), lambda fb: fb.status_word & STATUS_READY)
             assert fb.fault_code == 0
         with open_link(f"{url}&server_cert={secured.server_certificate}", RIG) as link:  # pinned
-            assert link.read().status_word & STATUS_READY
+            assert link.read().status_word & Status.REMOTE  # a live PLC's status
         with pytest.raises(LinkError, match=r"offers no endpoint with security None"):
             open_link(secured.url, RIG).open()
         with pytest.raises(LinkError, match=r"offers no endpoint with security Sign Basic256Sha256"):

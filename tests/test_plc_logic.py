@@ -21,6 +21,7 @@ from plc_interface.link import (
     STATUS_WATCHDOG,
     STATUS_WIRE_BREAK,
     Setpoints,
+    Status,
 )
 from plc_interface.plc_logic import FaultCode, PlcLogic, PlcState
 
@@ -53,17 +54,18 @@ def test_starts_stopped_with_outputs_at_zero_and_drives_disabled():
     res = plc.scan(Setpoints(10.0, 5.0, 0), 0, 0.0)
     assert res.state == PlcState.STOPPED
     assert plant.inputs[-1] == (0.0, 0.0, False)
-    assert res.feedback.status_word == STATUS_READY | STATUS_STOPPED
+    assert res.feedback.status_word == STATUS_STOPPED | Status.REMOTE  # not enabled: not ready
     assert res.feedback.fault_code == 0 and res.feedback.cycle_counter == 1
 
 
 def test_enable_then_run_passes_the_setpoints_to_the_plant_and_stop_wins():
     plc, plant = make()
-    assert plc.scan(Setpoints(10.0, 5.0, CTRL_ENABLE), 1, 0.00).state == PlcState.READY
+    res = plc.scan(Setpoints(10.0, 5.0, CTRL_ENABLE), 1, 0.00)
+    assert res.state == PlcState.READY and res.feedback.status_word == STATUS_READY | STATUS_STOPPED | Status.REMOTE
     assert plant.inputs[-1] == (0.0, 0.0, True)  # enabled, holding zero speed
     res = plc.scan(Setpoints(10.0, 5.0, RUN), 2, 0.01)
     assert res.state == PlcState.RUNNING and plant.inputs[-1] == (10.0, 5.0, True)
-    assert res.feedback.status_word == STATUS_READY | STATUS_RUNNING
+    assert res.feedback.status_word == STATUS_READY | STATUS_RUNNING | Status.REMOTE
     assert res.feedback.hoist_speed_rpm == 730.0 and res.feedback.extra["teeth_y_m"] == 2.5
     assert res.feedback.heartbeat_echo == 2
     res = plc.scan(Setpoints(10.0, 5.0, RUN | CTRL_STOP), 3, 0.02)
@@ -86,7 +88,7 @@ def test_watchdog_trips_on_a_stale_heartbeat_and_holds_until_a_fault_reset():
     t += 0.01
     res = plc.scan(Setpoints(10.0, 5.0, RUN), hb, t)
     assert res.state == PlcState.FAULT
-    assert res.feedback.status_word == STATUS_FAULT | STATUS_WATCHDOG | STATUS_STOPPED
+    assert res.feedback.status_word == STATUS_FAULT | STATUS_WATCHDOG | STATUS_STOPPED | Status.REMOTE
     assert res.feedback.fault_code == FaultCode.WATCHDOG
     assert plant.inputs[-1] == (0.0, 0.0, False)  # setpoints zero, drives stopped
     for _ in range(5):  # a heartbeat that comes back does not clear the latch
@@ -97,7 +99,7 @@ def test_watchdog_trips_on_a_stale_heartbeat_and_holds_until_a_fault_reset():
     t += 0.01
     res = plc.scan(Setpoints(0.0, 0.0, CTRL_FAULT_RESET), hb, t)
     assert res.state == PlcState.STOPPED and res.feedback.fault_code == 0
-    assert res.feedback.status_word == STATUS_READY | STATUS_STOPPED
+    assert res.feedback.status_word == STATUS_STOPPED | Status.REMOTE  # cleared; ready once enabled
     hb += 1
     t += 0.01
     assert plc.scan(Setpoints(10.0, 5.0, RUN), hb, t).state == PlcState.RUNNING
@@ -206,3 +208,30 @@ def test_a_stall_is_only_counted_while_running_and_stall_s_0_turns_it_off():
     off = PlcLogic(parse_rig("[plc]\nstall_s = 0\n", "off.toml"), plant)
     for k in range(100):
         assert off.scan(Setpoints(10.0, 5.0, RUN), k, k * 0.01).feedback.fault_code == 0
+
+
+class SwitchPlant(RecordingPlant):
+    """A plant whose I/O image carries the PLC's local/remote switch."""
+
+    remote = 1.0
+
+    def step(self):
+        return {**super().step(), "mode_remote": self.remote}
+
+
+def test_in_local_the_bench_is_not_obeyed_and_back_in_remote_run_needs_a_fresh_edge():
+    plant = SwitchPlant()
+    plc = PlcLogic(load_rig(), plant)
+    assert plc.scan(Setpoints(10.0, 5.0, RUN), 1, 0.00).feedback.status_word & Status.REMOTE
+    plant.remote = 0.0  # the operator turns the key; the PLC reads it at its next scan
+    plc.scan(Setpoints(10.0, 5.0, RUN), 2, 0.01)
+    for k in range(3, 40):  # 0.4 s without a heartbeat change: the watchdog sleeps in local
+        res = plc.scan(Setpoints(10.0, 5.0, RUN), 3, k * 0.01)
+        assert res.state == PlcState.STOPPED and res.feedback.fault_code == 0
+        assert res.feedback.status_word == STATUS_STOPPED and plant.inputs[-1] == (0.0, 0.0, False)
+    plant.remote = 1.0
+    plc.scan(Setpoints(10.0, 5.0, RUN), 4, 0.40)
+    res = plc.scan(Setpoints(10.0, 5.0, RUN), 5, 0.41)  # remote again, run still standing: not obeyed
+    assert res.state == PlcState.READY and res.feedback.status_word == STATUS_READY | STATUS_STOPPED | Status.REMOTE
+    plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 6, 0.42)  # the bench clears run ...
+    assert plc.scan(Setpoints(10.0, 5.0, RUN), 7, 0.43).state == PlcState.RUNNING  # ... and sets it again

@@ -23,6 +23,7 @@ from plc_interface.link import (
     STATUS_READY,
     STATUS_RUNNING,
     Setpoints,
+    Status,
     open_link,
 )
 from tests.test_runner import Events, ScriptedLink, profile
@@ -305,3 +306,80 @@ def test_a_device_that_never_echoes_the_heartbeat_is_an_alarm_not_a_stop():
     assert res.outcome == FINISHED, res.message
     echo = [(lvl, m) for k, lvl, m in rec.events if k == "heartbeat_echo"]
     assert len(echo) == 1 and echo[0][0] == "warning" and "supervision off" in echo[0][1]
+
+
+# -- the PLC's mode (status bit REMOTE) -------------------------------------------------------------
+
+class ModeLink(ScriptedLink):
+    """A scripted PLC that reports REMOTE and, from run write `local_at`, turns to local (REMOTE
+    clear, not running); with has_bit=False it never reports the bit (a core-map PLC)."""
+
+    def __init__(self, *, has_bit=True, local_at=None):
+        super().__init__()
+        self.has_bit, self.local_at = has_bit, local_at
+
+    def read(self):
+        fb = super().read()
+        if not self.has_bit:
+            return fb
+        if self.local_at is not None and self.run_writes > self.local_at:
+            return replace(fb, status_word=fb.status_word & ~STATUS_RUNNING)
+        return replace(fb, status_word=fb.status_word | Status.REMOTE)
+
+
+def test_a_plc_switched_to_local_under_the_run_stops_it_in_that_cycle():
+    res, rec = run(ModeLink(local_at=20))
+    assert res.outcome == DEVIATION and res.exit_code == 6
+    assert res.cycles == 21 and "left remote mode" in res.message  # the first cycle that shows it
+    assert [k for k, lvl, _ in rec.events if lvl == "error"][0] == "plc_mode"
+    # the same PLC left in remote finishes; one that never reports the bit (the core map) is not checked
+    assert run(ModeLink())[0].outcome == FINISHED
+    assert run(ModeLink(has_bit=False))[0].outcome == FINISHED
+
+
+def test_require_remote_refuses_a_plc_not_in_remote_before_anything_is_written():
+    rig = parse_rig("[supervision]\nrequire_remote = true\n", "remote.toml")
+    link = ModeLink(has_bit=False)
+    res, rec = run(link, supervision=rig.supervision)
+    assert res.outcome == DEVIATION and res.exit_code == 6 and "not in remote mode" in res.message
+    assert link.writes == [] and rec.kinds()[-2:] == ["plc_mode", DEVIATION]  # not even a stop
+    assert run(ModeLink(), supervision=rig.supervision)[0].outcome == FINISHED
+
+
+def test_the_runner_waits_for_ready_and_does_not_run_a_plc_that_never_takes_the_enable(fmu_path):
+    """READY means "enabled, no fault": a PLC in local never gets there, so the bench never sends
+    the run bit (a READY that only meant "no fault" would let it run into a PLC in local)."""
+    from plc_interface.fmu_link import FmuLink, fmu_plant_factory
+
+    rig = parse_rig("", "rig.toml")
+    make = fmu_plant_factory(rig, str(fmu_path), None, None)
+
+    class Local:  # the PLC's I/O image with its mode switch at local
+        def __init__(self):
+            self.plant = make()
+
+        def set_inputs(self, *a, **k):
+            self.plant.set_inputs(*a, **k)
+
+        def step(self):
+            return {**self.plant.step(), "mode_remote": 0.0}
+
+    link = FmuLink(rig, Local)
+    link.open()
+    sent = []
+    link.write = lambda sp, w=link.write: sent.append(sp) or w(sp)
+    try:
+        res, rec = run(link, enable_timeout_s=0.2)
+    finally:
+        link.close()
+    assert res.outcome == "error" and res.exit_code == 7
+    assert "did not report ready within 0.2 s of enable" in res.message and "stopped" in res.message
+    assert not any(sp.control_word & CTRL_RUN for sp in sent)
+    # in remote the same link gets READY a scan after the enable, and the run finishes
+    link = FmuLink(rig, make)
+    link.open()
+    try:
+        res, rec = run(link)
+    finally:
+        link.close()
+    assert res.outcome == FINISHED and any("drives enabled after 1 cycle(s)" in m for _k, _l, m in rec.events)
