@@ -229,3 +229,43 @@ def test_demo_runs_the_whole_loop(tmp_path):
     assert not {n for n in failed if not n.startswith("timing.")}, failed
     assert p.returncode == (1 if failed else 0), p.stdout + p.stderr
     assert ("result: FAIL" if failed else "result: PASS") in p.stdout
+
+
+def test_a_second_hil_run_process_on_one_plc_is_refused_before_it_writes(planned, tmp_path):
+    """Two `hil run` processes against one emulated PLC process (which lets every client write, as
+    most PLCs do): the second sees the first's heartbeat move, writes nothing and exits 6 with its
+    event; the first is not disturbed and finishes."""
+    plan_obj, plan_dir = planned
+    port = free_port()
+    plc, log_file = start_emulated_plc(tmp_path, None, plan_obj.surface, plan_obj.start_yz_m, port,
+                                       extra_args=("--shared-control",))
+    url = f"modbus-tcp://127.0.0.1:{port}"
+    scen = short_scenario(plan_dir, tmp_path, link=url)
+    first_out, second_out = tmp_path / "first", tmp_path / "second"
+    first = subprocess.Popen(HIL + ["run", str(scen), "--out", str(first_out)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    second = None
+    try:
+        wait_for_cycles(first_out / "run.mcap", 20, first)  # the first is driving the PLC
+        second = subprocess.Popen(HIL + ["run", str(scen), "--out", str(second_out)], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+        out2, err2 = second.communicate(timeout=90)
+        assert first.poll() is None, "the first run ended before the second had checked"
+        out1, err1 = first.communicate(timeout=90)
+    finally:
+        for proc in (first, second):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        stop_process(plc)
+        log_file.close()
+    assert second.returncode == 6, out2 + err2
+    assert "another client is driving this PLC" in out2 + err2
+    rec2 = read_recording(second_out / "run.mcap")
+    kinds = [e["kind"] for e in rec2.events]
+    assert "second_writer" in kinds and "stop" not in kinds  # refused: not even a stop was sent
+    assert rec2.count("/setpoint") == 0 and rec2.count("/feedback") == 0
+    assert first.returncode in (0, 1), out1 + err1  # finished (its comparison decides 0 or 1)
+    assert "run: finished" in out1
+    rec1 = read_recording(first_out / "run.mcap")
+    assert not [e for e in rec1.events if e["level"] == "error"], rec1.events[-5:]

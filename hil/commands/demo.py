@@ -46,9 +46,9 @@ def free_port() -> int:
 
 
 def start_emulated_plc(out: Path, rig_path, surface, start_yz_m, port: int, timeout_s: float = 20.0,
-                       fmu_path: Path | None = None):
-    """Start `hil emulate-plc` as its own process (with `fmu_path` as its plant, if given);
-    return the Popen once the port accepts."""
+                       fmu_path: Path | None = None, extra_args: tuple[str, ...] = ()):
+    """Start `hil emulate-plc` as its own process (with `fmu_path` as its plant, if given, and
+    `extra_args` on its command line); return the Popen once the port accepts."""
     surface_json = out / "surface.json"
     surface_json.write_text(json.dumps(surface.to_dict()) + "\n")
     cmd = [sys.executable, "-m", "hil", "emulate-plc", "--port", str(port), "--surface", str(surface_json),
@@ -57,6 +57,7 @@ def start_emulated_plc(out: Path, rig_path, surface, start_yz_m, port: int, time
         cmd += ["--rig", str(rig_path)]
     if fmu_path:
         cmd += ["--fmu", str(fmu_path)]
+    cmd += list(extra_args)
     log_path = out / "emulated_plc.log"
     log_file = log_path.open("w")
     try:
