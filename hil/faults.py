@@ -156,15 +156,22 @@ def parse_faults(items: list, label: str) -> tuple[Fault, ...]:
 # -- injection in the run ----------------------------------------------------------------------
 
 class _StopWriter:
-    """Another Modbus client writing "control word = STOP" (function 6) every few ms."""
+    """Another Modbus client writing "control word = STOP" (function 6) every few ms, from go().
+
+    It connects when it is made (at cycle 0) and waits: connecting is not part of the fault, and a
+    connect on a busy machine (a thread, a socket, pymodbus) took part of the reaction window."""
 
     def __init__(self, host: str, port: int, unit: int, register: int, every_s: float = 0.005):
         self.target = (host, port, unit, register)
         self.every_s = every_s
         self.writes = 0
+        self._go = threading.Event()
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="plc-stop-writer", daemon=True)
         self._thread.start()
+
+    def go(self) -> None:
+        self._go.set()
 
     def _loop(self) -> None:
         from pymodbus.client import ModbusTcpClient
@@ -173,6 +180,9 @@ class _StopWriter:
         client = ModbusTcpClient(host, port=port, timeout=0.2)
         try:
             client.connect()
+            while not self._go.wait(0.05):
+                if self._done.is_set():
+                    return
             while not self._done.is_set():
                 try:
                     client.write_register(register, CTRL_STOP, device_id=unit)
@@ -185,6 +195,7 @@ class _StopWriter:
 
     def stop(self) -> None:
         self._done.set()
+        self._go.set()
         self._thread.join(5)
 
 
@@ -276,6 +287,11 @@ class Injector:
     # -- the runner's hooks -------------------------------------------------------------------
     def start(self, t0_ns: int) -> None:
         self.t0_ns = t0_ns
+        for i, f in enumerate(self.faults):
+            if f.kind == "plc_stop":  # connected now, writing from at_s
+                parts = urlsplit(self.plc_url)
+                self._actors[i] = _StopWriter(parts.hostname, parts.port or 502, self.rig.plc.unit_id,
+                                              self.rig.registers.control_word)
 
     def tick(self, t_s: float) -> list[tuple[str, str]]:
         """Activate and clear faults at t_s; returns the (kind, message) events to record."""
@@ -289,9 +305,7 @@ class Injector:
                 events.append(("fault_injected", f"fault {f.label!r} ({f.kind}) injected at t = {t_s:.3f} s "
                                f"for {f.duration_s:g} s; expected: {f.expect} within {f.within_s:g} s"))
                 if f.kind == "plc_stop":
-                    parts = urlsplit(self.plc_url)
-                    self._actors[i] = _StopWriter(parts.hostname, parts.port or 502, self.rig.plc.unit_id,
-                                                  self.rig.registers.control_word)
+                    self._actors[i].go()
             elif state == "on" and not f.active(t_s):
                 self._state[i] = "off"
                 self._stop_actor(i)

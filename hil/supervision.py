@@ -38,6 +38,9 @@ from plc_interface.link import STATUS_RUNNING, STATUS_STOPPED, Feedback, Setpoin
 # Outcomes of a run a supervision check can cause (hil/runner.py holds the others).
 LATE = "late"
 DEVIATION = "deviation"
+# Overruns are alarmed at most this often (every one is in /timing): an expected overrun alarm
+# may come up to this long after the fault, when a stray overrun just before it was alarmed.
+OVERRUN_ALARM_INTERVAL_S = 1.0
 
 
 class Supervision(Section):
@@ -186,7 +189,7 @@ class Supervisor:
         if not overrun:
             return
         self._overruns += 1
-        if t_s - self._overrun_alarm_s >= 1.0:
+        if t_s - self._overrun_alarm_s >= OVERRUN_ALARM_INTERVAL_S:
             self._overrun_alarm_s = t_s
             alarms.append(Alarm("overrun", f"cycle {k}: the cycle's work ran into the next cycle "
                                 f"({self._overruns} overrun(s) so far)"))

@@ -126,7 +126,7 @@ REMOVED = [
     ("crowd pinion jammed", _no_stall_protection, "fmu:"),
     ("PLC stopped by another client", _no_second_writer_checks, EMULATED),
     ("20 ms latency per request", _no_lateness_budget, EMULATED),
-    ("jitter 0-14 ms on reads", _no_overrun_alarm, EMULATED),
+    ("jitter 0-20 ms on a quarter of the reads", _no_overrun_alarm, EMULATED),
     ("one write dropped", _no_missed_cycle_event, EMULATED),
     ("every request dropped", _no_link_loss, EMULATED),
     ("exception 4 on every write", _no_link_loss, EMULATED),
