@@ -64,3 +64,23 @@ def test_a_whole_dig_runs_against_an_independent_core_map_plc(core_plc, tmp_path
     assert metrics["fill_factor.error"]["value"] is None  # N/A: no volume from this PLC
     assert metrics["energy.actual_J"]["value"] > 0 and "speeds and forces" in metrics["energy.actual_J"]["note"]
     assert (out / "report.html").exists() and (out / "junit.xml").exists()
+
+
+def test_a_core_map_plc_has_no_mode_bit_so_require_remote_refuses_it(core_plc, tmp_path, capsys):
+    """The REMOTE bit is not part of the core map: without require_remote the dig above runs; with
+    it a run on a PLC that does not report the bit is refused before anything is written."""
+    from tests.test_runner import profile
+
+    port = core_plc()
+    fragment = tmp_path / "remote.toml"
+    fragment.write_text("[supervision]\nrequire_remote = true\n")
+    table = tmp_path / "setpoints.csv"
+    profile(0.5).write_csv(table)  # a short table: nothing to plan
+    scen = tmp_path / "scenario.toml"
+    scen.write_text(f'[scenario]\nsetpoints = "{table}"\nlink = "modbus-tcp://127.0.0.1:{port}"\n')
+    out = tmp_path / "run"
+    code = main(["run", str(scen), "--rig", str(fragment), "--out", str(out)])
+    assert code == 6, capsys.readouterr()
+    rec = read_recording(out / "run.mcap")
+    kinds = [e["kind"] for e in rec.events]
+    assert "plc_mode" in kinds and "stop" not in kinds and rec.count("/setpoint") == 0
