@@ -273,17 +273,19 @@ def _fragment_rig(base_rig: Rig, path: str, where: str) -> Rig:
 
 
 # Which links can carry which fault kinds (bus faults need the Modbus proxy in front of a PLC,
-# a PLC stop another Modbus client, plant faults the plant in the case's process; signal faults
-# and a lost heartbeat are the runner's and go anywhere).
+# a PLC stop another Modbus client, plant faults and the PLC's mode switch the plant and the PLC's
+# I/O image in the case's process; signal faults and a lost heartbeat are the runner's and go
+# anywhere).
 def _fault_fits_link(kind: str, link: str) -> str:
-    from hil.faults import BUS_KINDS, PLANT_KINDS
+    from hil.faults import BUS_KINDS, IO_KINDS
 
     if kind in BUS_KINDS and not (link == EMULATED or link.startswith("modbus-tcp://")):
         return f"a bus fault needs a Modbus TCP PLC (link = \"{EMULATED}\" or modbus-tcp://...)"
     if kind == "plc_stop" and not (link == EMULATED or link.startswith("modbus-tcp://")):
         return f"plc_stop needs a Modbus TCP PLC: another client writes its control word (link = \"{EMULATED}\")"
-    if kind in PLANT_KINDS and not (link == EMULATED or link.startswith("fmu")):
-        return f"a plant fault needs the plant in the case's process (link = \"{EMULATED}\" or fmu:)"
+    if kind in IO_KINDS and not (link == EMULATED or link.startswith("fmu")):
+        return (f"a plant fault or the PLC's mode switch needs the plant in the case's process "
+                f"(link = \"{EMULATED}\" or fmu:)")
     return ""
 
 
