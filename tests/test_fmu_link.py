@@ -113,7 +113,7 @@ def test_link_check_cli_on_fmu(fmu_path, capsys):
     assert report["cycle_counter"] == 1 and "teeth_y_m" in report["extra"]
     assert main(["link", "check", f"fmu:{fmu_path}"]) == 0
     out = capsys.readouterr().out
-    assert "status word   0x0021  (ready, stopped)" in out
+    assert "status word   0x0060  (stopped, remote)" in out
 
 
 def test_emulate_plc_takes_surface_and_start_pose_from_files(tmp_path):
