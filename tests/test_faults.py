@@ -47,7 +47,8 @@ def test_the_builtin_suite_passes_against_the_emulated_plc(tmp_path, planned):
     assert {v.fault.expect for v in verdicts} == {"alarm", "fault_code", "watchdog_trip", "safe_stop",
                                                   "setpoints_zero"}
     suite = ET.parse(tmp_path / "junit.xml").getroot()
-    assert suite.get("tests") == str(len(verdicts)) and suite.get("failures") == "0"
+    # the first pass's junit.xml says what that pass saw (a case re-run above is one of its failures)
+    assert suite.get("tests") == str(len(verdicts)) and suite.get("failures") == str(len(failed))
     assert [c.get("name") for c in suite.iter("testcase")] == suite_names()
     # Every case recorded its run, with the injection on /events.
     from logs.reader import read_recording
