@@ -9,10 +9,13 @@ injected:
 - bus (latency, jitter, drop, exception, corrupt, disconnect): on the wire, by the Modbus proxy
   (plc_interface/modbus_proxy.py) put between the bench and the PLC;
 - PLC: `plc_stop` is another Modbus client writing "control word = STOP" in a loop (the PLC is
-  stopped under the bench); `heartbeat_lost` freezes the heartbeat the bench sends;
+  stopped under the bench); `heartbeat_lost` freezes the heartbeat the bench sends; `plc_local`
+  turns the PLC's local/remote switch (a digital input of its I/O image) to local;
 - plant: `frozen_encoder` holds a motor-speed output of the plant; `brake` drops the plant's
-  enable input, so its brakes close under a running PLC (the plant runs in this process behind
-  the emulated PLC or the `fmu:` link).
+  enable input, so its brakes close under a running PLC; `resistance_spike` (hard rock, a
+  boulder) multiplies the digging resistance and `motor_stall` jams a drum or pinion, both
+  through the FMU's disturbance inputs (the plant runs in this process behind the emulated PLC
+  or the `fmu:` link).
 
 After the run the recording is read back and each expected reaction is a PASS/FAIL check with its
 measured reaction time: watchdog_trip, fault_code, setpoints_zero, safe_stop, alarm.
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import random
 import threading
 import time
@@ -44,12 +48,14 @@ log = logging.getLogger(__name__)
 
 SIGNAL_KINDS = ("offset", "gain", "stuck", "noise", "dropout", "wire_break")
 BUS_KINDS = ("latency", "jitter", "drop", "exception", "corrupt", "disconnect")
-PLC_KINDS = ("plc_stop", "heartbeat_lost")
-PLANT_KINDS = ("frozen_encoder", "brake")
+PLC_KINDS = ("plc_stop", "heartbeat_lost", "plc_local")
+PLANT_KINDS = ("frozen_encoder", "brake", "resistance_spike", "motor_stall")
 KINDS = SIGNAL_KINDS + BUS_KINDS + PLC_KINDS + PLANT_KINDS
-# Plant faults that need FMU inputs the plant does not have (a resistance scale, a load torque):
-# refused with a message rather than faked.
-PLANT_NOT_AVAILABLE = ("resistance_spike", "boulder", "motor_stall")
+# Plant faults that change an FMU input (fmu.variables.DISTURBANCE_INPUTS) while active
+DISTURBANCE_KINDS = ("resistance_spike", "motor_stall")
+# Faults injected into the PLC's I/O image (the plant in this process): the plant's and the
+# PLC's local/remote switch, a digital input of the PLC
+IO_KINDS = PLANT_KINDS + ("plc_local",)
 REACTIONS = ("watchdog_trip", "fault_code", "setpoints_zero", "safe_stop", "alarm")
 FEEDBACK_FIELDS = ("hoist_speed_rpm", "crowd_speed_rpm", "hoist_force_N", "crowd_force_N")
 WATCHDOG_FAULT_CODE = 1  # plc_interface.plc_logic.FaultCode.WATCHDOG
@@ -69,7 +75,9 @@ class Fault(Section):
     # signal faults
     target: Literal["setpoint", "feedback"] = "setpoint"
     signal: str = "hoist"  # setpoint: hoist | crowd; feedback: one of FEEDBACK_FIELDS; plant: hoist | crowd
-    value: float = 0.0  # offset (mA or the feedback's unit), gain factor, noise standard deviation
+    # offset (mA or the feedback's unit), gain factor, noise standard deviation; resistance_spike:
+    # the factor on the digging resistance; motor_stall: the jam torque at the motor shaft, N.m
+    value: float = 0.0
     seed: int = 0
     # bus faults (the proxy)
     function_codes: tuple[Annotated[int, Field(ge=1, le=127)], ...] = ()
@@ -84,15 +92,15 @@ class Fault(Section):
     within_s: Annotated[float, Field(gt=0, le=3600)] = 1.0
     code: Annotated[int, Field(ge=0, le=65535)] = 0  # expect = "fault_code": the PLC's fault code
     outcome: str = ""  # expect = "safe_stop": the kind of stop required (late, deviation, link_lost, fault)
-    event: str = ""  # expect = "alarm": the event kind required ("" = any warning)
+    # expect = "alarm": the event kind required ("" = any warning); "safe_stop": the kind of the
+    # error event that caused the stop ("" = any)
+    event: str = ""
 
     @model_validator(mode="after")
     def _consistent(self):
-        if self.kind in PLANT_NOT_AVAILABLE:
-            raise ValueError(f"kind {self.kind!r} needs a plant input the FMU does not have yet (a resistance "
-                             "scale or a load torque to switch on at a time; its boulders are placed in the pile "
-                             "by the rig's [plant] section or the scan); available plant faults: "
-                             f"{', '.join(PLANT_KINDS)}")
+        if self.kind == "boulder":
+            raise ValueError("kind 'boulder': a boulder on the timeline is a resistance_spike (value = the factor "
+                             "on the digging resistance); boulders in the pile are the rig's [plant] section")
         if self.kind not in KINDS:
             raise ValueError(f"kind {self.kind!r} unknown; known: {', '.join(KINDS)}")
         if self.kind in SIGNAL_KINDS:
@@ -101,7 +109,11 @@ class Fault(Section):
                 raise ValueError(f"signal {self.signal!r} for a {self.target} fault: use one of {', '.join(allowed)}")
             if self.kind == "wire_break" and self.target != "setpoint":
                 raise ValueError("wire_break is a fault of an analog setpoint (target = \"setpoint\")")
-        if self.kind == "frozen_encoder" and self.signal not in ("hoist", "crowd"):
+        if self.kind in DISTURBANCE_KINDS and not (math.isfinite(self.value) and self.value > 0):
+            what = ("the factor on the digging resistance (e.g. 3)" if self.kind == "resistance_spike"
+                    else "the jam torque at the motor shaft in N.m (above the drive's torque limit it stalls)")
+            raise ValueError(f"value = {self.value:g} for {self.kind}: give {what}, > 0")
+        if self.kind in ("frozen_encoder", "motor_stall") and self.signal not in ("hoist", "crowd"):
             raise ValueError(f"signal {self.signal!r} for {self.kind}: use hoist or crowd")
         if len(self.registers) > 2 or (len(self.registers) == 2 and self.registers[0] > self.registers[1]):
             raise ValueError("registers: [first] or [first, last] with first <= last")
@@ -144,15 +156,22 @@ def parse_faults(items: list, label: str) -> tuple[Fault, ...]:
 # -- injection in the run ----------------------------------------------------------------------
 
 class _StopWriter:
-    """Another Modbus client writing "control word = STOP" (function 6) every few ms."""
+    """Another Modbus client writing "control word = STOP" (function 6) every few ms, from go().
+
+    It connects when it is made (at cycle 0) and waits: connecting is not part of the fault, and a
+    connect on a busy machine (a thread, a socket, pymodbus) took part of the reaction window."""
 
     def __init__(self, host: str, port: int, unit: int, register: int, every_s: float = 0.005):
         self.target = (host, port, unit, register)
         self.every_s = every_s
         self.writes = 0
+        self._go = threading.Event()
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="plc-stop-writer", daemon=True)
         self._thread.start()
+
+    def go(self) -> None:
+        self._go.set()
 
     def _loop(self) -> None:
         from pymodbus.client import ModbusTcpClient
@@ -161,6 +180,9 @@ class _StopWriter:
         client = ModbusTcpClient(host, port=port, timeout=0.2)
         try:
             client.connect()
+            while not self._go.wait(0.05):
+                if self._done.is_set():
+                    return
             while not self._done.is_set():
                 try:
                     client.write_register(register, CTRL_STOP, device_id=unit)
@@ -173,27 +195,51 @@ class _StopWriter:
 
     def stop(self) -> None:
         self._done.set()
+        self._go.set()
         self._thread.join(5)
 
 
 class _FaultyPlant:
-    """The plant with its faults applied: `brake` to its enable input, `frozen_encoder` to its
-    outputs (what the PLC reads)."""
+    """The plant with its faults applied: `brake` to its enable input, `resistance_spike` and
+    `motor_stall` to its disturbance inputs, `frozen_encoder` to its outputs (what the PLC reads)."""
 
     def __init__(self, plant, injector: Injector):
         self._plant, self._inj = plant, injector
         self._held: dict[int, float] = {}
+        self._disturbances: dict[str, float] = {}  # as last sent to the plant
+
+    def disturbances(self, t_s: float) -> dict[str, float]:
+        """The FMU's disturbance inputs at t_s: spikes multiply, jams on one drive add."""
+        values = {"resistance_factor": 1.0, "hoist_jam_torque_Nm": 0.0, "crowd_jam_torque_Nm": 0.0}
+        for f in self._inj.faults:
+            if not f.active(t_s):
+                continue
+            if f.kind == "resistance_spike":
+                values["resistance_factor"] *= f.value
+            elif f.kind == "motor_stall":
+                values[f"{f.signal}_jam_torque_Nm"] += f.value
+        return values
 
     def set_inputs(self, hoist_setpoint_mA: float, crowd_setpoint_mA: float, enable: bool = True) -> None:
+        t = self._inj.now_s
         # The plant has one enable for both drives: without it the FMU closes the brakes and
         # holds the motors at zero speed, whatever the PLC commands.
-        braked = any(f.kind == "brake" and f.active(self._inj.now_s) for f in self._inj.faults)
+        braked = any(f.kind == "brake" and f.active(t) for f in self._inj.faults)
         self._plant.set_inputs(hoist_setpoint_mA, crowd_setpoint_mA, enable=enable and not braked)
+        if any(f.kind in DISTURBANCE_KINDS for f in self._inj.faults):
+            values = self.disturbances(t)
+            changed = {k: v for k, v in values.items() if self._disturbances.get(k) != v}
+            if changed:  # only on a change: the FMU holds an input until it is set again
+                self._plant.set_disturbances(changed)
+                self._disturbances.update(changed)
 
     def step(self) -> Mapping[str, float]:
         out = self._plant.step()
         t = self._inj.now_s
         changed = None
+        if any(f.kind == "plc_local" and f.active(t) for f in self._inj.faults):
+            changed = dict(out)
+            changed["mode_remote"] = 0.0  # the PLC reads its mode switch from this image
         for i, f in enumerate(self._inj.faults):
             if f.kind != "frozen_encoder":
                 continue
@@ -241,6 +287,11 @@ class Injector:
     # -- the runner's hooks -------------------------------------------------------------------
     def start(self, t0_ns: int) -> None:
         self.t0_ns = t0_ns
+        for i, f in enumerate(self.faults):
+            if f.kind == "plc_stop":  # connected now, writing from at_s
+                parts = urlsplit(self.plc_url)
+                self._actors[i] = _StopWriter(parts.hostname, parts.port or 502, self.rig.plc.unit_id,
+                                              self.rig.registers.control_word)
 
     def tick(self, t_s: float) -> list[tuple[str, str]]:
         """Activate and clear faults at t_s; returns the (kind, message) events to record."""
@@ -254,9 +305,7 @@ class Injector:
                 events.append(("fault_injected", f"fault {f.label!r} ({f.kind}) injected at t = {t_s:.3f} s "
                                f"for {f.duration_s:g} s; expected: {f.expect} within {f.within_s:g} s"))
                 if f.kind == "plc_stop":
-                    parts = urlsplit(self.plc_url)
-                    self._actors[i] = _StopWriter(parts.hostname, parts.port or 502, self.rig.plc.unit_id,
-                                                  self.rig.registers.control_word)
+                    self._actors[i].go()
             elif state == "on" and not f.active(t_s):
                 self._state[i] = "off"
                 self._stop_actor(i)
@@ -320,7 +369,7 @@ class Injector:
     # -- what the plant and the bus need ------------------------------------------------------
     def wrap_plant_factory(self, factory: Callable[[], Any]) -> Callable[[], Any]:
         """A plant factory whose plant applies this run's plant faults."""
-        if not any(f.kind in PLANT_KINDS for f in self.faults):
+        if not any(f.kind in IO_KINDS for f in self.faults):
             return factory
 
         def make():
@@ -424,9 +473,12 @@ def check_reaction(fault: Fault, rec, outcome: str, lateness_budget_s: float = 0
             t = stop_t
         detail = "the PLC stopped driving (not RUNNING) or the bench sent zero setpoints"
     elif what == "safe_stop":
-        if stopped_in and (not fault.outcome or fault.outcome == outcome):
+        # with `event`: stopped for that reason (the error event that caused the stop)
+        cause = not fault.event or any(e["kind"] == fault.event and e["level"] == "error" and e.get("t_s") is not None
+                                       and lo <= float(e["t_s"]) <= hi + 1e-9 for e in events)
+        if stopped_in and (not fault.outcome or fault.outcome == outcome) and cause:
             t = stop_t
-        detail = f"the run stopped safely ({fault.outcome or 'any stop'})"
+        detail = f"the run stopped safely ({fault.outcome or 'any stop'}{', on ' + fault.event if fault.event else ''})"
     else:  # alarm: an alarm in the window, and no stop because of it
         alarm = next((e for e in events if e["level"] == "warning" and (not fault.event or e["kind"] == fault.event)
                       and e.get("t_s") is not None and lo <= float(e["t_s"]) <= hi), None)
@@ -502,9 +554,10 @@ def run_with_faults(scenario, faults, out_dir: Path, *, planned=None, progress: 
             path = link_url.split(":", 1)[1].removeprefix("//") or None
             factory = fmu_plant_factory(rig, path, planned.surface, planned.start_yz_m, step_s=scenario.cycle_s)
             link_kwargs["plant_factory"] = injector.wrap_plant_factory(factory)
-        elif any(f.kind in PLANT_KINDS for f in faults):
-            return FaultRun(None, [Verdict(f, None, f"a plant fault needs the plant in this process (fmu: or "
-                                           f"{EMULATED}); the link is {link_url}") for f in faults])
+        elif any(f.kind in IO_KINDS for f in faults):
+            return FaultRun(None, [Verdict(f, None, f"a plant fault or the PLC's mode switch needs the plant and "
+                                           f"the PLC's I/O image in this process (fmu: or {EMULATED}); the link is "
+                                           f"{link_url}") for f in faults])
         if bus and not link_url.startswith("modbus-tcp://"):
             return FaultRun(None, [Verdict(f, None, f"a bus fault needs a Modbus TCP link (the proxy goes between "
                                            f"bench and PLC); the link is {link_url}") for f in faults])

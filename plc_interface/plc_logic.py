@@ -7,10 +7,20 @@ publish its outputs as Feedback. The same object sits behind the emulated PLC an
 link, so a dig behaves the same whichever of the two carries it.
 
 State machine (docs/registers.md):
-- STOPPED: stop bit set or enable bit clear; analog outputs at the range's zero, drives disabled.
+- STOPPED: stop bit set or enable bit clear, or the PLC in local mode; analog outputs at the
+  range's zero, drives disabled.
 - READY (enabled): enable set, run clear; drives enabled at zero speed.
 - RUNNING: enable and run set, stop clear; the setpoints go to the inverters.
-- FAULT (latched): watchdog, wire break/short of an analog output, or a plant error. Outputs at
+The READY status bit says "enabled and no fault: a run bit will be obeyed" (states READY and
+RUNNING), so a bench that waits for it after enable waits for the PLC to have taken the enable.
+
+Mode: the PLC's local/remote switch is one of its digital inputs, read from the I/O image (the
+plant's output `mode_remote`; a plant without it, such as the FMU, is remote). In local the
+bench's control word is not obeyed (an operator has the machine): STOPPED, watchdog asleep,
+status bit REMOTE clear. Back in remote, run is obeyed only after the bench has cleared it once,
+so a run bit left standing does not start the machine by itself.
+- FAULT (latched): watchdog, wire break/short of an analog output, a stalled drive (at its torque
+  limit and not turning for plc.stall_s), or a plant error. Outputs at
   zero, drives disabled, until a rising edge of the fault-reset bit (and the cause gone).
 
 The watchdog is armed while the bench asks for enable; a heartbeat that does not change for
@@ -51,6 +61,8 @@ class FaultCode(enum.IntEnum):
     HOIST_SHORT = 4  # NE43: hoist analog output above the fault band
     CROWD_SHORT = 5
     PLANT = 6  # the plant failed to step, or reported a fault bit (plant_fault_mask)
+    HOIST_STALL = 7  # hoist at its torque limit below plc.stall_speed_rpm for longer than plc.stall_s
+    CROWD_STALL = 8
 
 
 WIRE_FAULTS = {FaultCode.HOIST_WIRE_BREAK, FaultCode.CROWD_WIRE_BREAK, FaultCode.HOIST_SHORT, FaultCode.CROWD_SHORT}
@@ -91,6 +103,8 @@ class PlcLogic:
         self.plant_fault_mask = int(plant_fault_mask)
         self.signal = rig.signal
         self.watchdog_s = rig.plc.watchdog_s
+        self.stall_s = rig.plc.stall_s
+        self.stall_speed_rpm = rig.plc.stall_speed_rpm
         self.cycle_counter = 0
         self.fault = FaultCode.NONE
         self.state = PlcState.STOPPED
@@ -99,6 +113,12 @@ class PlcLogic:
         self._armed = False
         self._prev_control = 0
         self._last_outputs: Mapping[str, float] = {}
+        # Stall protection: each drive's torque limit (the inverter's overload x rated torque)
+        self._torque_limit_Nm = tuple(getattr(rig.drives, d).overload * getattr(rig.drives, d).rated_torque_Nm
+                                      for d in ("hoist", "crowd"))
+        self._stalled_since_s: list[float | None] = [None, None]
+        self.remote = True  # the mode switch, as last read from the I/O image
+        self._run_blocked = False  # back from local: run waits for the bench to clear it once
 
     # -- pieces of the scan --------------------------------------------------------------------
     def _analog_fault(self, hoist_mA: float, crowd_mA: float) -> FaultCode:
@@ -119,6 +139,26 @@ class PlcLogic:
             log.warning("PLC fault %s (%d) at %.3f s", code.name, int(code), now_s)
             self.fault = code
 
+    def _stall(self, outputs: Mapping[str, float], now_s: float) -> FaultCode:
+        """A drive that holds its torque limit and does not turn has stalled: a jammed drum or
+        pinion, or a bank it cannot cut. Tripped after plc.stall_s, as an inverter's stall
+        protection would, before the motor overheats at standstill."""
+        stall_s = self.stall_s
+        for w, (drive, code) in enumerate((("hoist", FaultCode.HOIST_STALL), ("crowd", FaultCode.CROWD_STALL))):
+            torque = abs(float(outputs.get(f"{drive}_torque_Nm", 0.0) or 0.0))
+            speed = abs(float(outputs.get(f"{drive}_speed_rpm", 0.0) or 0.0))
+            # 2 % below the limit: the current loop's lag keeps the torque a hair under it
+            stalled = stall_s > 0 and torque >= 0.98 * self._torque_limit_Nm[w] and speed < self.stall_speed_rpm
+            if not stalled:
+                self._stalled_since_s[w] = None
+                continue
+            since = self._stalled_since_s[w]
+            if since is None:
+                self._stalled_since_s[w] = now_s
+            elif now_s - since >= stall_s:
+                return code
+        return FaultCode.NONE
+
     def _watchdog(self, enable_requested: bool, heartbeat: int, now_s: float) -> None:
         if heartbeat != self._last_heartbeat:
             self._last_heartbeat = heartbeat
@@ -130,9 +170,10 @@ class PlcLogic:
             self._latch(FaultCode.WATCHDOG, now_s)
 
     def status_word(self) -> int:
-        word = 0
+        word = Status.REMOTE if self.remote else 0
         if self.fault == FaultCode.NONE:
-            word |= Status.READY
+            if self.state in (PlcState.READY, PlcState.RUNNING):
+                word |= Status.READY
         else:
             word |= Status.FAULT
             if self.fault == FaultCode.WATCHDOG:
@@ -148,12 +189,16 @@ class PlcLogic:
     # -- the scan -------------------------------------------------------------------------------
     def scan(self, command: Setpoints, heartbeat: int, now_s: float) -> ScanResult:
         """One PLC cycle at time now_s (s, monotonic): state machine, watchdog, plant step."""
-        cw = int(command.control_word)
+        self.remote = float(self._last_outputs.get("mode_remote", 1.0) if self._last_outputs else 1.0) >= 0.5
+        # In local the bench's control word is not obeyed at all (nor its fault reset).
+        cw = int(command.control_word) if self.remote else 0
         reset_edge = bool(cw & Control.FAULT_RESET) and not (self._prev_control & Control.FAULT_RESET)
         self._prev_control = cw
         stop = bool(cw & Control.STOP)
         enable = bool(cw & Control.ENABLE) and not stop
-        run = enable and bool(cw & Control.RUN)
+        if not self.remote or not cw & Control.RUN:
+            self._run_blocked = not self.remote
+        run = enable and bool(cw & Control.RUN) and not self._run_blocked
 
         if reset_edge and self.fault != FaultCode.NONE:
             log.info("PLC fault %s reset", self.fault.name)
@@ -197,6 +242,13 @@ class PlcLogic:
         if self.plant_fault_mask and int(outputs.get("status_word", 0)) & self.plant_fault_mask:
             self._latch(FaultCode.PLANT, now_s)
             self.state = PlcState.FAULT
+        if self.state == PlcState.RUNNING:
+            code = self._stall(outputs, now_s)
+            if code != FaultCode.NONE:
+                self._latch(code, now_s)
+                self.state = PlcState.FAULT
+        else:
+            self._stalled_since_s = [None, None]
         self._last_outputs = outputs
         self.cycle_counter = (self.cycle_counter + 1) & 0xFFFF
         fb = self.feedback(outputs, heartbeat)

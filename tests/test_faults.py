@@ -39,14 +39,16 @@ def test_the_builtin_suite_passes_against_the_emulated_plc(tmp_path, planned):
         again = run_suite(None, tmp_path / "again", planned=planned, only=failed)
         still = [(v.fault.label, v.message) for v in again if v.passed is not True]
         assert not still, still
-    assert len(verdicts) == len(suite_names()) >= 18
+    assert len(verdicts) == len(suite_names()) >= 22
     kinds = {v.fault.kind for v in verdicts}
     assert {"offset", "gain", "stuck", "noise", "dropout", "wire_break", "latency", "jitter", "drop", "exception",
-            "corrupt", "disconnect", "plc_stop", "heartbeat_lost", "frozen_encoder", "brake"} <= kinds
+            "corrupt", "disconnect", "plc_stop", "heartbeat_lost", "plc_local", "frozen_encoder", "brake", "resistance_spike",
+            "motor_stall"} <= kinds
     assert {v.fault.expect for v in verdicts} == {"alarm", "fault_code", "watchdog_trip", "safe_stop",
                                                   "setpoints_zero"}
     suite = ET.parse(tmp_path / "junit.xml").getroot()
-    assert suite.get("tests") == str(len(verdicts)) and suite.get("failures") == "0"
+    # the first pass's junit.xml says what that pass saw (a case re-run above is one of its failures)
+    assert suite.get("tests") == str(len(verdicts)) and suite.get("failures") == str(len(failed))
     assert [c.get("name") for c in suite.iter("testcase")] == suite_names()
     # Every case recorded its run, with the injection on /events.
     from logs.reader import read_recording
@@ -67,9 +69,17 @@ def _no_ne43(monkeypatch):
     monkeypatch.setattr(PlcLogic, "_analog_fault", lambda self, *a: FaultCode.NONE)
 
 
+def _no_stall_protection(monkeypatch):
+    monkeypatch.setattr(PlcLogic, "_stall", lambda self, *a: FaultCode.NONE)
+
+
 def _no_second_writer_checks(monkeypatch):
     monkeypatch.setattr(Supervisor, "readback", lambda self, *a: None)
     monkeypatch.setattr(Supervisor, "_plc_state", lambda self, *a: None)
+
+
+def _no_plc_mode_check(monkeypatch):
+    monkeypatch.setattr(Supervisor, "_plc_mode", lambda self, *a: None)
 
 
 def _no_lateness_budget(monkeypatch):
@@ -109,11 +119,15 @@ REMOVED = [
     ("hoist setpoint wire break", _no_ne43, "fmu:"),
     ("crowd setpoint wire break", _no_ne43, "fmu:"),
     ("heartbeat lost", _no_watchdog, "fmu:"),
+    ("PLC switched to local", _no_plc_mode_check, "fmu:"),
     ("hoist encoder frozen", _no_tracking, "fmu:"),
     ("brakes closed under a running PLC", _no_tracking, "fmu:"),
+    ("boulder: digging resistance x6", _no_stall_protection, "fmu:"),
+    ("hoist drum jammed", _no_stall_protection, "fmu:"),
+    ("crowd pinion jammed", _no_stall_protection, "fmu:"),
     ("PLC stopped by another client", _no_second_writer_checks, EMULATED),
     ("20 ms latency per request", _no_lateness_budget, EMULATED),
-    ("jitter 0-14 ms on reads", _no_overrun_alarm, EMULATED),
+    ("jitter 0-20 ms on a quarter of the reads", _no_overrun_alarm, EMULATED),
     ("one write dropped", _no_missed_cycle_event, EMULATED),
     ("every request dropped", _no_link_loss, EMULATED),
     ("exception 4 on every write", _no_link_loss, EMULATED),
@@ -147,7 +161,11 @@ def test_bus_faults_on_a_link_without_a_bus_are_not_applicable(tmp_path, planned
 
 
 @pytest.mark.parametrize("entry,message", [
-    ({"kind": "boulder", "at_s": 1, "expect": "alarm"}, "needs a plant input the FMU does not have"),
+    ({"kind": "boulder", "at_s": 1, "expect": "alarm"}, "a boulder on the timeline is a resistance_spike"),
+    ({"kind": "resistance_spike", "at_s": 1, "expect": "alarm"}, "value = 0 for resistance_spike: give the factor"),
+    ({"kind": "motor_stall", "value": -5, "at_s": 1, "expect": "alarm"}, "give the jam torque at the motor shaft"),
+    ({"kind": "motor_stall", "signal": "boom", "value": 100, "at_s": 1, "expect": "alarm"},
+     "signal 'boom' for motor_stall: use hoist or crowd"),
     ({"kind": "flood", "at_s": 1, "expect": "alarm"}, "kind 'flood' unknown; known: offset"),
     ({"kind": "wire_break", "target": "feedback", "signal": "hoist_speed_rpm", "at_s": 1, "expect": "alarm"},
      "wire_break is a fault of an analog setpoint"),

@@ -21,6 +21,7 @@ from plc_interface.link import (
     STATUS_WATCHDOG,
     STATUS_WIRE_BREAK,
     Setpoints,
+    Status,
 )
 from plc_interface.plc_logic import FaultCode, PlcLogic, PlcState
 
@@ -53,17 +54,18 @@ def test_starts_stopped_with_outputs_at_zero_and_drives_disabled():
     res = plc.scan(Setpoints(10.0, 5.0, 0), 0, 0.0)
     assert res.state == PlcState.STOPPED
     assert plant.inputs[-1] == (0.0, 0.0, False)
-    assert res.feedback.status_word == STATUS_READY | STATUS_STOPPED
+    assert res.feedback.status_word == STATUS_STOPPED | Status.REMOTE  # not enabled: not ready
     assert res.feedback.fault_code == 0 and res.feedback.cycle_counter == 1
 
 
 def test_enable_then_run_passes_the_setpoints_to_the_plant_and_stop_wins():
     plc, plant = make()
-    assert plc.scan(Setpoints(10.0, 5.0, CTRL_ENABLE), 1, 0.00).state == PlcState.READY
+    res = plc.scan(Setpoints(10.0, 5.0, CTRL_ENABLE), 1, 0.00)
+    assert res.state == PlcState.READY and res.feedback.status_word == STATUS_READY | STATUS_STOPPED | Status.REMOTE
     assert plant.inputs[-1] == (0.0, 0.0, True)  # enabled, holding zero speed
     res = plc.scan(Setpoints(10.0, 5.0, RUN), 2, 0.01)
     assert res.state == PlcState.RUNNING and plant.inputs[-1] == (10.0, 5.0, True)
-    assert res.feedback.status_word == STATUS_READY | STATUS_RUNNING
+    assert res.feedback.status_word == STATUS_READY | STATUS_RUNNING | Status.REMOTE
     assert res.feedback.hoist_speed_rpm == 730.0 and res.feedback.extra["teeth_y_m"] == 2.5
     assert res.feedback.heartbeat_echo == 2
     res = plc.scan(Setpoints(10.0, 5.0, RUN | CTRL_STOP), 3, 0.02)
@@ -86,7 +88,7 @@ def test_watchdog_trips_on_a_stale_heartbeat_and_holds_until_a_fault_reset():
     t += 0.01
     res = plc.scan(Setpoints(10.0, 5.0, RUN), hb, t)
     assert res.state == PlcState.FAULT
-    assert res.feedback.status_word == STATUS_FAULT | STATUS_WATCHDOG | STATUS_STOPPED
+    assert res.feedback.status_word == STATUS_FAULT | STATUS_WATCHDOG | STATUS_STOPPED | Status.REMOTE
     assert res.feedback.fault_code == FaultCode.WATCHDOG
     assert plant.inputs[-1] == (0.0, 0.0, False)  # setpoints zero, drives stopped
     for _ in range(5):  # a heartbeat that comes back does not clear the latch
@@ -97,7 +99,7 @@ def test_watchdog_trips_on_a_stale_heartbeat_and_holds_until_a_fault_reset():
     t += 0.01
     res = plc.scan(Setpoints(0.0, 0.0, CTRL_FAULT_RESET), hb, t)
     assert res.state == PlcState.STOPPED and res.feedback.fault_code == 0
-    assert res.feedback.status_word == STATUS_READY | STATUS_STOPPED
+    assert res.feedback.status_word == STATUS_STOPPED | Status.REMOTE  # cleared; ready once enabled
     hb += 1
     t += 0.01
     assert plc.scan(Setpoints(10.0, 5.0, RUN), hb, t).state == PlcState.RUNNING
@@ -177,10 +179,10 @@ class ScriptedPlant:
         return self.outputs
 
 
-def test_a_fresh_plc_is_stopped_and_ready_before_its_first_scan():
+def test_a_fresh_plc_is_stopped_in_remote_and_not_ready_before_its_first_scan():
     plc, _ = make()
     assert plc.state is PlcState.STOPPED and plc.fault is FaultCode.NONE
-    assert plc.status_word() == STATUS_READY | STATUS_STOPPED
+    assert plc.status_word() == STATUS_STOPPED | Status.REMOTE  # READY needs the bench's enable
 
 
 @pytest.mark.parametrize("watchdog_s", [0.2, 0.25, 0.5])
@@ -229,7 +231,7 @@ def test_ne43_is_checked_only_on_what_the_plc_drives_while_running():
     assert res.state == PlcState.RUNNING and (res.hoist_output_mA, res.crowd_output_mA) == (12.0, 8.0)
     res = plc.scan(Setpoints(12.0, 1.0, RUN), 3, 0.02)
     assert res.feedback.fault_code == FaultCode.CROWD_WIRE_BREAK
-    assert res.feedback.status_word == STATUS_FAULT | STATUS_WIRE_BREAK | STATUS_STOPPED
+    assert res.feedback.status_word == STATUS_FAULT | STATUS_WIRE_BREAK | STATUS_STOPPED | Status.REMOTE
 
 
 def test_plant_status_bits_fault_the_plc_only_where_the_mask_says():
@@ -268,10 +270,86 @@ def test_feedback_carries_each_plant_output_once_and_never_a_non_finite_value():
     # The four measured values are not repeated in extra; the plant's own status word is renamed
     # so it cannot be taken for the PLC's; a non-numeric output is skipped, not the ones after it.
     assert fb.extra == {"teeth_y_m": 2.5, "plant_status_word": 3.0}
-    assert fb.status_word == STATUS_READY | STATUS_RUNNING and fb.heartbeat_echo == 4
+    assert fb.status_word == STATUS_READY | STATUS_RUNNING | Status.REMOTE and fb.heartbeat_echo == 4
     bad = {"hoist_speed_rpm": float("nan"), "crowd_speed_rpm": float("-inf"), "hoist_force_N": float("inf")}
     fb = PlcLogic(load_rig(), ScriptedPlant(bad)).scan(Setpoints(1.0, 1.0, RUN), 4, 0.0).feedback
     assert (fb.hoist_speed_rpm, fb.crowd_speed_rpm, fb.hoist_force_N, fb.crowd_force_N) == (0.0, 0.0, 0.0, 0.0)
     # No outputs at all (a plant that has not stepped): zeros.
     empty = PlcLogic(load_rig(), ScriptedPlant({})).feedback(None, 70000)
     assert (empty.hoist_speed_rpm, empty.crowd_force_N, empty.extra, empty.heartbeat_echo) == (0.0, 0.0, {}, 70000 & 0xFFFF)
+
+
+class TorquePlant(RecordingPlant):
+    """A plant whose hoist torque and speed the test sets."""
+
+    torque_Nm, speed_rpm = 0.0, 0.0
+
+    def step(self):
+        out = super().step()
+        out.update(hoist_torque_Nm=self.torque_Nm, hoist_speed_rpm=self.speed_rpm)
+        return out
+
+
+@pytest.mark.parametrize("torque_frac, speed_rpm, stalls", [
+    (1.0, 20.0, True),      # at the torque limit, not turning: stalled
+    (-1.0, -20.0, True),    # either direction
+    (1.0, 300.0, False),    # at the limit but turning (accelerating a heavy load)
+    (0.9, 0.0, False),      # standing still below the limit (holding)
+])
+def test_a_drive_at_its_torque_limit_that_does_not_turn_faults_after_the_stall_time(torque_frac, speed_rpm, stalls):
+    rig = load_rig()
+    plant = TorquePlant()
+    plc = PlcLogic(rig, plant)
+    hd = rig.drives.hoist
+    plant.torque_Nm, plant.speed_rpm = torque_frac * hd.overload * hd.rated_torque_Nm, speed_rpm
+    t, hb, codes = 0.0, 0, []
+    while t < rig.plc.stall_s + 0.1:
+        hb += 1
+        codes.append(plc.scan(Setpoints(10.0, 5.0, RUN), hb, t).feedback.fault_code)
+        t += 0.01
+    if not stalls:
+        assert set(codes) == {0}
+        return
+    first = codes.index(FaultCode.HOIST_STALL)
+    assert first * 0.01 == pytest.approx(rig.plc.stall_s, abs=0.011)  # after the stall time, not before
+    assert set(codes[:first]) == {0} and plant.inputs[-1] == (0.0, 0.0, False)
+
+
+def test_a_stall_is_only_counted_while_running_and_stall_s_0_turns_it_off():
+    plant = TorquePlant()
+    rig = load_rig()
+    hd = rig.drives.hoist
+    plant.torque_Nm = hd.overload * hd.rated_torque_Nm
+    plc = PlcLogic(rig, plant)
+    for k in range(100):  # READY for 1 s with the torque reading at the limit: no stall
+        assert plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), k, k * 0.01).feedback.fault_code == 0
+    off = PlcLogic(parse_rig("[plc]\nstall_s = 0\n", "off.toml"), plant)
+    for k in range(100):
+        assert off.scan(Setpoints(10.0, 5.0, RUN), k, k * 0.01).feedback.fault_code == 0
+
+
+class SwitchPlant(RecordingPlant):
+    """A plant whose I/O image carries the PLC's local/remote switch."""
+
+    remote = 1.0
+
+    def step(self):
+        return {**super().step(), "mode_remote": self.remote}
+
+
+def test_in_local_the_bench_is_not_obeyed_and_back_in_remote_run_needs_a_fresh_edge():
+    plant = SwitchPlant()
+    plc = PlcLogic(load_rig(), plant)
+    assert plc.scan(Setpoints(10.0, 5.0, RUN), 1, 0.00).feedback.status_word & Status.REMOTE
+    plant.remote = 0.0  # the operator turns the key; the PLC reads it at its next scan
+    plc.scan(Setpoints(10.0, 5.0, RUN), 2, 0.01)
+    for k in range(3, 40):  # 0.4 s without a heartbeat change: the watchdog sleeps in local
+        res = plc.scan(Setpoints(10.0, 5.0, RUN), 3, k * 0.01)
+        assert res.state == PlcState.STOPPED and res.feedback.fault_code == 0
+        assert res.feedback.status_word == STATUS_STOPPED and plant.inputs[-1] == (0.0, 0.0, False)
+    plant.remote = 1.0
+    plc.scan(Setpoints(10.0, 5.0, RUN), 4, 0.40)
+    res = plc.scan(Setpoints(10.0, 5.0, RUN), 5, 0.41)  # remote again, run still standing: not obeyed
+    assert res.state == PlcState.READY and res.feedback.status_word == STATUS_READY | STATUS_STOPPED | Status.REMOTE
+    plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 6, 0.42)  # the bench clears run ...
+    assert plc.scan(Setpoints(10.0, 5.0, RUN), 7, 0.43).state == PlcState.RUNNING  # ... and sets it again
