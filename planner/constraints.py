@@ -114,18 +114,21 @@ def constraint_values(st: DigState, section: Section | None, dipper_bottom_offse
     v_r = st.rope.speed_m_s
     r_dot = st.joint.r_dot_m_s
     V = st.volume_m3[-1]
+    F_h, F_c = st.hoist_force_N, st.crowd_force_N
+    # array methods rather than np.max & co.: this runs at every evaluation of the optimiser,
+    # where numpy's dispatch costs more than the reductions over a few hundred samples
     return np.array([
-        np.min(st.z_m - floor) - dipper_bottom_offset_m,
+        (st.z_m - floor).min() - dipper_bottom_offset_m,
         z_end - h_mf,
-        np.max(st.joint.r_m),
+        st.joint.r_m.max(),
         V,
         V,
-        np.max(v_r),
-        np.max(r_dot),
-        np.min(v_r),
-        np.min(r_dot) if crowd is None else np.min(crowd_speed_rpm(r_dot, st.joint.theta_dot_rad_s, crowd)),
-        np.max(np.abs(st.hoist_force_N)),
-        np.max(np.abs(st.crowd_force_N)),
-        np.max(np.abs(st.hoist_force_N * v_r)),
-        np.max(np.abs(st.crowd_force_N * r_dot)),
+        v_r.max(),
+        r_dot.max(),
+        v_r.min(),
+        r_dot.min() if crowd is None else crowd_speed_rpm(r_dot, st.joint.theta_dot_rad_s, crowd).min(),
+        max(F_h.max(), -F_h.min()),
+        max(F_c.max(), -F_c.min()),
+        np.abs(F_h * v_r).max(),
+        np.abs(F_c * r_dot).max(),
     ])

@@ -32,9 +32,10 @@ class ObjectiveValue:
 
 def energies_J(st: DigState) -> tuple[float, float]:
     """E_h = int F_h v_r dt (Eq. 15) and E_c = int F_c r_dot dt (Eq. 16), trapezoidal rule."""
-    t = st.t_s
-    return (float(np.trapezoid(st.hoist_force_N * st.rope.speed_m_s, t)),
-            float(np.trapezoid(st.crowd_force_N * st.joint.r_dot_m_s, t)))
+    half_dt = 0.5 * np.diff(st.t_s)  # the trapezoidal rule as dot products (np.trapezoid's dispatch costs more)
+    p_h = st.hoist_force_N * st.rope.speed_m_s
+    p_c = st.crowd_force_N * st.joint.r_dot_m_s
+    return float(half_dt @ (p_h[1:] + p_h[:-1])), float(half_dt @ (p_c[1:] + p_c[:-1]))
 
 
 def normalise(value: float, bounds: tuple[float, float]) -> float:

@@ -54,8 +54,9 @@ class DigProblem:
     """One dig: a method (its path family and box) on the shovel model and the pile section."""
 
     def __init__(self, method: Method, start_yz_m, geo: Geometry, section: Section | None, rig,
-                 samples: int | None = None, ground=None):
+                 samples: int | None = None, ground=None, xtol_unit: float = XTOL_UNIT):
         self.method = method
+        self.xtol_unit = float(xtol_unit)
         self.ground = ground  # (y_toe, z_toe, slope) of the ground line for C1, or None (z = 0)
         self.start = (float(start_yz_m[0]), float(start_yz_m[1]))
         self.geo = geo
@@ -152,7 +153,7 @@ class DigProblem:
                                      np.full(len(self.limits), 0.5 * opt.constraint_tolerance))
         o.set_maxeval(opt.max_evaluations)
         o.set_initial_step(np.full(n, opt.rhobeg))
-        o.set_xtol_abs(np.full(n, XTOL_UNIT))
+        o.set_xtol_abs(np.full(n, self.xtol_unit))
         try:
             o.optimize(np.clip(u0, 0.0, 1.0))
             message = {nlopt.MAXEVAL_REACHED: "evaluation budget reached", nlopt.XTOL_REACHED:

@@ -160,12 +160,13 @@ class Optimizer(Section):
     constraint_tolerance: Annotated[float, Field(gt=0, lt=1)]
     rhobeg: Annotated[float, Field(gt=0, le=1)]
     samples: Annotated[int, Field(ge=20, le=100000)]
-    starts: Annotated[int, Field(ge=1, le=256)] = 6
+    starts: Annotated[int, Field(ge=1, le=256)] = 16
     seed: Annotated[int, Field(ge=0)] = 0
     workers: Annotated[int, Field(ge=1, le=64)] = 1
     backend: Literal["nlopt", "scipy"] = "nlopt"
     screen_samples: Annotated[int, Field(ge=0, le=100000)] = 150
     polish: Annotated[int, Field(ge=1, le=256)] = 2
+    screen_xtol: Annotated[float, Field(gt=0, le=0.5)] = 0.02
 
 
 class Material(Section):

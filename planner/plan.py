@@ -23,7 +23,7 @@ from planner.geometry import Geometry
 from planner.optimize import DigProblem, Solution, StartResult, solve_multistart, start_points
 from planner.profile import SetpointProfile
 from planner.resistance import Section
-from planner.search_box import NoDigInReach, SearchBox, paper_box, search_box
+from planner.search_box import NoDigInReach, SearchBox, paper_box, search_box, widened
 from planner.start import StartPose, Toe, start_pose, toe_from_points, toe_from_section
 from planner.surface import Surface
 from planner.trajectory import METHOD_NAMES, initial_unit, make_method, tvp_accelerations
@@ -157,7 +157,8 @@ def starts_summary(starts) -> dict | None:
 
     return {
         "count": len(search), "feasible": len(feas),
-        "polished": len(starts) - len(search),
+        "polished": sum(s.stage == "polish" for s in starts),
+        "widened": sum(s.stage == "widen" for s in starts),
         "J": spread([s.J for s in feas]) if feas else None,
         "fill_factor": spread([s.fill_factor for s in feas]) if feas else None,
         "runs": [{"stage": s.stage, "J": _finite(s.J), "fill_factor": _finite(s.fill_factor), "feasible": s.feasible,
@@ -272,7 +273,8 @@ def plan_dig(surface_or_points, rig, method: str = "ptp", start_yz_m=None, k: in
     if opt.screen_samples and len(u) > 1:
         # search every start on a coarser time grid, then polish the best few on the full one
         def coarse():
-            return DigProblem(m, yz, geo, section, rig, samples=opt.screen_samples, ground=ground)
+            return DigProblem(m, yz, geo, section, rig, samples=opt.screen_samples, ground=ground,
+                              xtol_unit=opt.screen_xtol)
 
         _, _, screened, screen_hist = solve_multistart(coarse, u, opt.workers)
         order = sorted(range(len(screened)), key=lambda i: ((0, screened[i].J, i) if screened[i].feasible
@@ -283,6 +285,16 @@ def plan_dig(surface_or_points, rig, method: str = "ptp", start_yz_m=None, k: in
         histories = screen_hist + polish_hist
     else:
         problem, sol, runs, histories = solve_multistart(factory, u, opt.workers)
+    grown = widened(box, m.variables, m.lower, m.upper, sol.x)
+    if grown is not None:
+        # the optimum sits on a side of the machine box: search once more in the box grown there
+        m2 = make_method(method, rig.bounds, yz, geo.O, grown)
+        p2, s2, r2, h2 = solve_multistart(lambda: DigProblem(m2, yz, geo, section, rig, ground=ground),
+                                          m2.encode(sol.x)[None, :])
+        runs = runs + [dataclasses.replace(r, stage="widen") for r in r2]
+        histories = histories + h2
+        if _rank(s2, p2) < _rank(sol, problem):
+            problem, sol, box = p2, s2, grown
     # the convergence history of every start in turn (Fig. 11), and their total effort
     sol = dataclasses.replace(sol, solve_time_s=float(sum(r.solve_time_s for r in runs)),
                               evaluations=int(sum(r.evaluations for r in runs)),
@@ -296,6 +308,13 @@ def plan_dig(surface_or_points, rig, method: str = "ptp", start_yz_m=None, k: in
     if check and not plan.feasible:
         raise PlanError(infeasible_message(plan), plan)
     return plan
+
+
+def _rank(sol: Solution, problem: DigProblem):
+    """Order of two optima: feasible before infeasible, then by J, or by the largest violation."""
+    if sol.feasible:
+        return (0, float(sol.best.objective.J))
+    return (1, float(max(0.0, np.nanmax(sol.best.constraints.scaled))))
 
 
 def infeasible_message(plan: Plan) -> str:

@@ -35,8 +35,14 @@ class Section:
                    float(plane_x_m))
 
     def height_m(self, y_m):
-        """Pile height f_s(x0, y) in m."""
-        return P.polyval((np.asarray(y_m, dtype=float) - self.y_c) / self.y_s, self.coef)
+        """Pile height f_s(x0, y) in m (Horner's rule as numpy's polyval, without its checks:
+        the optimiser calls this at every evaluation)."""
+        w = (np.asarray(y_m, dtype=float) - self.y_c) / self.y_s
+        c = self.coef
+        out = c[-1] + 0.0 * w
+        for ci in c[-2::-1]:
+            out = ci + out * w
+        return out
 
     def slope(self, y_m):
         """df_s/dy along the section (dimensionless)."""

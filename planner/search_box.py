@@ -23,6 +23,7 @@ When no end point passes, `NoDigInReach` says which requirement failed in the ma
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -39,6 +40,7 @@ T_FACTOR = (0.9, 2.5)  # [X] t_f box as multiples of the least / largest chord t
 T_MIN_S = 2.0  # [X] no dig shorter than this
 BOW_FRACTION = 0.4  # [X] largest bump of the PTP path as a fraction of the chord
 BOW_MIN_M = 0.6  # [X] ... and at least this (a short chord still bows into the face)
+CUT_SAMPLES = 48  # [X] points along each candidate path for its cut area
 QUINTIC_PEAK = 1.875  # peak / mean speed of 10 s^3 - 15 s^4 + 6 s^5
 
 
@@ -96,13 +98,17 @@ def machine_box(start_yz_m, section: Section, geo: Geometry, limits, width_m: fl
     reach = np.hypot(Y - geo.O_y_m, Z - geo.O_z_m) <= R
     above = Z >= _height(section, Y, y_support_m) + limits.h_e_m
     need = limits.fill_min * limits.V_n_m3 / width_m
-    length = np.maximum(np.hypot(Y - y0, Z - z0) * BOW_FRACTION, BOW_MIN_M) / BOW_FRACTION
+    # the cut areas only where the end is in reach and above the pile (the others fail anyway)
+    cand = reach & above
+    Yc, Zc = Y[cand], Z[cand]
+    length = np.maximum(np.hypot(Yc - y0, Zc - z0) * BOW_FRACTION, BOW_MIN_M) / BOW_FRACTION
     # the most a path to each end can cut: the chord bowed down by the largest bump (the PTP bump
     # shape 64 s^3 (1 - s)^3, BOW_FRACTION of the chord at mid-stroke), never below the ground
     # line, against the surface; and what a moderate bow (for the starting guess) cuts
-    area = _cut_area(section, y0, z0, ye, Z, BOW_FRACTION * length, ground, y_support_m)
+    area = np.zeros(Y.shape)
+    area[cand] = _cut_area(section, y0, z0, Yc, Zc, BOW_FRACTION * length, ground, y_support_m)
     cuts = area >= need
-    ok = reach & above & cuts
+    ok = cand & cuts
     if not ok.any():
         raise NoDigInReach(_why_not(reach, above, cuts, area, need, R, geo, limits, width_m))
     Ye, Ze = Y[ok], Z[ok]
@@ -120,32 +126,77 @@ def machine_box(start_yz_m, section: Section, geo: Geometry, limits, width_m: fl
     c_max = 64.0 * max(BOW_FRACTION * chord_len, BOW_MIN_M)
     # a starting point: the end whose chord alone comes nearest the nominal fill, reached
     # unhurried, bowing moderately into the face
-    a_mid = _cut_area(section, y0, z0, ye, Z, X0_BOW * BOW_FRACTION * length, ground, y_support_m)[ok]
+    sel = ok[cand]
+    a_mid = _cut_area(section, y0, z0, Ye, Ze, X0_BOW * BOW_FRACTION * length[sel], ground, y_support_m)
     best = int(np.argmin(np.abs(a_mid - limits.V_n_m3 / width_m) + 1e-3 * t_need))
     x0 = {"c_y6": -X0_BOW * c_max, "c_z6": X0_BOW * c_max, "p_y_tf_m": float(Ye[best] - y0),
           "p_z_tf_m": float(Ze[best] - z0), "t_f_s": float(min(max(1.4 * t_need[best], t_lo), t_hi))}
-    return SearchBox((-c_max, 0.0), (0.0, c_max), (float(Ye.min() - y0), float(Ye.max() - y0) + 1e-6),
-                     (float(Ze.min() - z0), float(Ze.max() - z0) + 1e-6), (t_lo, t_hi), "machine", x0,
-                     int(ok.sum()))
+    # the box reaches one grid step beyond the outermost passing ends: the true edge of the ends
+    # that pass lies between grid points, and a box cut at the last one clips digs that end on
+    # the edge of reach (C3 itself keeps the optimum in reach)
+    return SearchBox((-c_max, 0.0), (0.0, c_max),
+                     (max(float(Ye.min() - y0) - GRID_M, 0.0), float(Ye.max() - y0) + GRID_M),
+                     (max(float(Ze.min() - z0) - GRID_M, 0.0), float(Ze.max() - z0) + GRID_M),
+                     (t_lo, t_hi), "machine", x0, int(ok.sum()))
 
 
-def _cut_area(section, y0, z0, ye, Z, bow_m, ground, y_support_m, n: int = 48):
-    """Area (m^2) between the surface and a path from (y0, z0) to each end (ye[i], Z[i, j]): the
-    chord bowed by bow_m[i, j] * 64 s^3 (1 - s)^3 into the pile (forward, down, or both at 45
+# the sides of the machine box an optimum may press against although the machine would allow more:
+# the bump's outer bounds, the end box's four sides, the slow end of t_f. Not the bump's zero
+# sides (the scooping direction is the box's design) nor t_f's fast end (the speed limits, C6 and
+# C7, forbid faster digs anyway).
+WIDEN_SIDES = (("c_y6", 0), ("c_z6", 1), ("p_y_tf_m", 0), ("p_y_tf_m", 1), ("p_z_tf_m", 0),
+               ("p_z_tf_m", 1), ("t_f_s", 1))
+AT_BOUND_UNIT = 2e-3  # [X] an optimum this close to a side (in the unit box) sits on it
+
+
+def widened(box: SearchBox, variables, lower, upper, x) -> SearchBox | None:
+    """The machine box grown by its own width on each side the optimum x sits on (None if it
+    sits on none, or for another preset).
+
+    The machine box is a guess at where digs lie, drawn from sufficient conditions (the cut of a
+    bowed chord, a few times the chord time); an optimum on its side says the guess cut the
+    feasible set there, e.g. a marginal pile whose only feasible digs are slower than
+    T_FACTOR[1] chord times (C8 and C9 bound the rope's and crowd motor's reversal speed, which
+    falls as 1 / t_f). One more search in the grown box finds the digs beyond it."""
+    if box.preset != "machine":
+        return None
+    idx = {n: i for i, n in enumerate(variables)}
+    grown = {}
+    for name, side in WIDEN_SIDES:
+        if name not in idx:
+            continue
+        i = idx[name]
+        width = float(upper[i] - lower[i])
+        u = (float(x[i]) - float(lower[i])) / width
+        if (u <= AT_BOUND_UNIT) if side == 0 else (u >= 1.0 - AT_BOUND_UNIT):
+            lo, hi = grown.get(name, getattr(box, name))
+            if side == 0:
+                lo = max(lo - width, 0.0) if name.startswith("p_") else lo - width
+            else:
+                hi = hi + width
+            grown[name] = (lo, hi)
+    if not grown or all(grown[n] == getattr(box, n) for n in grown):
+        return None
+    return dataclasses.replace(box, **grown, preset="machine")
+
+
+def _cut_area(section, y0, z0, ye, ze, bow_m, ground, y_support_m, n: int = CUT_SAMPLES):
+    """Area (m^2) between the surface and a path from (y0, z0) to each end (ye[i], ze[i]): the
+    chord bowed by bow_m[i] * 64 s^3 (1 - s)^3 into the pile (forward, down, or both at 45
     degrees: the PTP bump acts in y and z; the largest of the three), held above the ground line
     (y_t, z_t, slope)."""
     frac = np.linspace(0.0, 1.0, n)
     bump = 64.0 * frac ** 3 * (1.0 - frac) ** 3
-    ys = y0 + (ye - y0)[:, None, None] * frac  # (ny, 1, n)
-    zc = z0 + (Z[:, :, None] - z0) * frac  # (ny, nz, n)
-    b = bow_m[:, :, None] * bump
-    best = np.zeros(Z.shape)
+    ys = y0 + (ye - y0)[:, None] * frac  # (ends, n)
+    zc = z0 + (ze - z0)[:, None] * frac
+    b = bow_m[:, None] * bump
+    best = np.zeros(ye.shape)
     for fy, fz in ((1.0, 0.0), (0.0, 1.0), (math.sqrt(0.5), math.sqrt(0.5))):
-        yp = ys + fy * b  # the bowed path's points
+        yp = ys + fy * b if fy else ys  # the bowed path's points
         zp = zc - fz * b
         floor = ground[1] + ground[2] * (yp - ground[0])
         depth = np.maximum(_height(section, yp, y_support_m) - np.maximum(zp, floor), 0.0)
-        best = np.maximum(best, np.trapezoid(depth, axis=-1) * ((ye - y0) / (n - 1))[:, None])
+        best = np.maximum(best, np.trapezoid(depth, axis=-1) * ((ye - y0) / (n - 1)))
     return best
 
 
