@@ -114,3 +114,40 @@ def test_every_plan_json_shape_is_read_by_the_one_reader(tmp_path, capsys):
         read_plan_json(bad)
     with pytest.raises(EmulateArgsError, match="missing key 'surface'"):
         plan_inputs(_ns(plan=str(bad)))
+
+
+def test_the_box_is_grown_where_the_optimum_sits_on_its_side():
+    from planner.search_box import SearchBox, widened
+
+    box = SearchBox((-40.0, 0.0), (0.0, 40.0), (0.5, 1.5), (0.6, 1.8), (5.0, 25.0), "machine")
+    names = ("c_y6", "c_z6", "p_y_tf_m", "p_z_tf_m", "t_f_s")
+    lo, hi = np.array([-40.0, 0.0, 0.5, 0.6, 5.0]), np.array([0.0, 40.0, 1.5, 1.8, 25.0])
+    inside = np.array([-10.0, 15.0, 1.0, 1.0, 10.0])
+    assert widened(box, names, lo, hi, inside) is None  # an optimum inside: the box stands
+    # on the scooping sides (c6 = 0) and the fast end of t_f the box is right by design
+    assert widened(box, names, lo, hi, np.array([0.0, 0.0, 1.0, 1.0, 5.0])) is None
+    slow_far = widened(box, names, lo, hi, np.array([-10.0, 15.0, 0.5, 1.0, 25.0]))
+    assert slow_far.t_f_s == (5.0, 45.0) and slow_far.p_y_tf_m == (0.0, 1.5)  # never behind the start
+    assert slow_far.c_y6 == box.c_y6 and slow_far.p_z_tf_m == box.p_z_tf_m
+    paper = SearchBox(*(tuple(v) for v in zip(lo, hi)), "paper")
+    assert widened(paper, names, lo, hi, np.array([-10.0, 15.0, 0.5, 1.0, 25.0])) is None  # Table 3 stays
+
+
+def test_a_marginal_pile_is_planned_in_the_grown_box():
+    # a 38 deg face far out (seed 18 of the corpus): its only feasible digs are slower than the
+    # machine box allows (the rope's and crowd motor's reversal at the start shrinks as 1 / t_f);
+    # the first search ends on the box's slow side, infeasible, and the grown box finds them
+    from planner.geometry import Geometry
+    from planner.resistance import Section
+    from planner.search_box import search_box
+
+    pile = prepare_pile(generate_scan(pile_spec(18)).points, RIG)
+    plan = plan_dig(pile, RIG, check=False)
+    ms = plan.to_json_dict()["multistart"]
+    assert ms["widened"] == 1 and plan.feasible
+    searched = [r for r in ms["runs"] if r["stage"] != "widen"]
+    assert not any(r["feasible"] for r in searched)  # without the grown box: infeasible
+    box = search_box(RIG.bounds, plan.start_yz_m, Section.of(pile.surface, RIG.dig.plane_x_m),
+                     Geometry.from_structure(RIG.structure), RIG.limits, RIG.material.dipper_width_m,
+                     pile.y_support_m, (pile.toe.y_m, pile.toe.z_m, pile.toe.ground_slope))
+    assert plan.t_f_s > box.t_f_s[1] and plan.box.t_f_s[1] > box.t_f_s[1]
