@@ -7,6 +7,11 @@ dig exists and its best J. A pile is plannable when the reference or the planner
 dig. Reported against the targets: share of plannable piles planned feasibly, toe error, median /
 p95 full plan time, median single-start time, J against the reference's best. A second pass
 over a few piles measures whether running the starts in 2 processes pays on this machine.
+
+Two corpora: the development corpus (seeds 0-31), on which the planner's multi-start was
+chosen, and a fresh one (seeds 100-131) that was not looked at while choosing it: a setting tuned
+to the first corpus's seeds would show here. On both, the trade-off of the number of starts
+against plan time and J (the same piles, fits and references; only rig optimizer.starts differs).
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ import time
 import numpy as np
 
 PILES, PILES_QUICK = 32, 8
+CORPORA = (("development", 0), ("fresh", 100))  # (name, first seed)
+TRADE_STARTS = (1, 6, 16, 24)  # rig optimizer.starts in the trade-off table
 REF_STARTS, REF_STARTS_QUICK = 20, 8
 REF_BOX = {"c_y6": (-40.0, 0.0), "c_z6": (0.0, 40.0), "p_y_tf_m": (0.3, 2.5), "p_z_tf_m": (0.5, 2.2),
            "t_f_s": (8.0, 30.0)}
@@ -52,21 +59,60 @@ def _load() -> str:
         return "unknown"
 
 
+def _with_starts(rig, starts: int):
+    opt = rig.optimizer.model_copy(update={"starts": starts, "polish": min(rig.optimizer.polish, starts)})
+    return rig.model_copy(update={"optimizer": opt})
+
+
+def _trade_off(rows, piles, rig) -> list[str]:
+    """The same piles planned with TRADE_STARTS starts: share within 2 % of the reference, median
+    and worst J ratio, median CPU and wall time of the full plan (fit and toe included)."""
+    from planner.plan import plan_dig
+
+    out = []
+    for starts in TRADE_STARTS:
+        r2 = _with_starts(rig, starts)
+        ratios, cpu, wall, feas = [], [], [], 0
+        for row, pile in zip(rows, piles):
+            t0, c0 = time.perf_counter(), time.process_time()
+            plan = plan_dig(pile, r2, check=False)
+            _ = plan.profile
+            cpu.append(time.process_time() - c0 + row["c_prep"])
+            wall.append(time.perf_counter() - t0 + row["t_prep"])
+            feas += plan.feasible
+            if plan.feasible and row["J_ref"] is not None:
+                ratios.append(plan.J / row["J_ref"])
+        ratios = np.array(ratios)
+        out.append(f"| {starts}{' (default)' if starts == rig.optimizer.starts else ''} | {feas}/{len(piles)} | "
+                   f"{np.mean(ratios <= 1.02):.0%} | {np.median(ratios):.4f} | {ratios.max():.4f} | "
+                   f"{np.median(cpu):.3f} s | {np.median(wall):.3f} s |")
+    return out
+
+
 def run(quick: bool = False) -> str:
     from hil.rig import load_rig
+
+    rig = load_rig()
+    parts = []
+    for name, first in (CORPORA[:1] if quick else CORPORA):
+        parts.append(_corpus(rig, name, first, quick))
+    return "## Pile corpus\n\n" + "\n".join(parts)
+
+
+def _corpus(rig, name: str, first: int, quick: bool) -> str:
     from planner.pile_gen import generate_scan, pile_spec
     from planner.plan import plan_dig, prepare_pile
 
-    rig = load_rig()
     n = PILES_QUICK if quick else PILES
     ref_starts = REF_STARTS_QUICK if quick else REF_STARTS
-    rows, scans = [], []
-    for seed in range(n):
+    rows, scans, piles = [], [], []
+    for seed in range(first, first + n):
         scan = generate_scan(pile_spec(seed))
         scans.append(scan)
         t0, c0 = time.perf_counter(), time.process_time()
         try:
             pile = prepare_pile(scan.points, rig)
+            t_prep, c_prep = time.perf_counter() - t0, time.process_time() - c0
             plan = plan_dig(pile, rig, check=False)
             _ = plan.profile
             err = None
@@ -84,7 +130,8 @@ def run(quick: bool = False) -> str:
                        toe_err=abs(plan.start.toe.y_m - scan.truth.toe_y_m), feasible=plan.feasible,
                        J=plan.J, fill=plan.fill_factor, J_ref=J_ref, ref_evals=ref_evals,
                        start_times=[s.solve_time_s for s in plan.starts], evals=plan.evaluations,
-                       reason=plan.reasons[0] if plan.reasons else "")
+                       reason=plan.reasons[0] if plan.reasons else "", t_prep=t_prep, c_prep=c_prep)
+            piles.append(pile)
         rows.append(row)
 
     planned = [r for r in rows if r["error"] is None]
@@ -118,8 +165,8 @@ def run(quick: bool = False) -> str:
     def pct(a, q):
         return float(np.percentile(a, q)) if len(a) else float("nan")
 
-    lines = ["## Pile corpus", "",
-             f"{n} generated piles (seeds 0-{n - 1}; faces {min(r['face'] for r in rows):.0f}-"
+    lines = [f"### {name.capitalize()} corpus", "",
+             f"{n} generated piles (seeds {first}-{first + n - 1}; faces {min(r['face'] for r in rows):.0f}-"
              f"{max(r['face'] for r in rows):.0f} deg, toes {min(r['toe'] for r in rows):.2f}-"
              f"{max(r['toe'] for r in rows):.2f} m, crests {min(r['crest'] for r in rows):.2f}-"
              f"{max(r['crest'] for r in rows):.2f} m, boulders, dust, ground tilt), default rig "
@@ -142,6 +189,11 @@ def run(quick: bool = False) -> str:
              f"{np.mean(ratio <= 1.02):.0%} within 2 % ({len(both)} piles) |",
              f"| 2 worker processes vs 1 ({len(t1)} piles, median full plan) | - | {np.median(t1):.2f} s -> "
              f"{np.median(t2):.2f} s ({np.median(t1) / np.median(t2):.2f}x), same plans: {'yes' if same else 'NO'} |",
+             "", f"Starts against time and J on the {len(planned)} planned piles (load average {_load()}; CPU "
+             "and wall time of the full plan, fit and toe included):", "",
+             "| starts | feasible | J within 2 % | J ratio, median | J ratio, max | plan, CPU (median) | "
+             "plan, wall (median) |", "|---|---|---|---|---|---|---|",
+             *_trade_off([r for r in rows if r["error"] is None], piles, rig),
              "", "| seed | face (deg) | toe (m) | toe found (m) | +- sigma | feasible | ref feasible | J | ref J | "
              "fill | plan (s) | note |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
