@@ -17,7 +17,7 @@ from planner.cloud import crop, load_sample_pile
 from planner.holes import find_holes
 from planner.outliers import remove_outliers, spacing_statistic
 from planner.params import LidarPose
-from planner.plan import fit_points, plan_dig
+from planner.plan import fit_points, plan_dig, prepare_pile
 from planner.pose import Pose
 from planner.prs import fit_surface
 from planner.scans import Scan, dig_strip, ground_plane, prepare
@@ -247,8 +247,8 @@ def _pose_errors(rig) -> list[str]:
         keys = dict(MAST) if key is None else {**MAST, key: MAST[key] + d}
         pc = prepare([Scan("s", S, Pose.from_params(LidarPose(**keys)))], fast)
         fit = fit_points(pc.points, fast)
-        try:
-            plan = plan_dig(fit.surface, fast, check=False)
+        try:  # as `hil plan` does: the toe from the placed points, the machine box, the multi-start
+            plan = plan_dig(prepare_pile(pc.points, fast), fast, check=False)
             toe, J = f"{plan.start.toe_y_m:.3f}", f"{plan.J:.4f}{'' if plan.feasible else ' (infeasible)'}"
         except Exception as exc:  # a pose so wrong that no toe is found
             toe, J = "-", type(exc).__name__
