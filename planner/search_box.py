@@ -18,6 +18,10 @@ on this pile must satisfy instead:
   longest chord (at least ``BOW_MIN_M``), in the scooping directions of Table 3 (c_y6 <= 0 forward, c_z6 >= 0 low), so the
   path can bow into the face instead of following the chord within 7.8 cm.
 
+The end box reaches one grid step past the outermost passing ends (the true edge lies between grid
+points). These are sufficient conditions, a guess at where digs lie: when the optimum sits on a
+side the machine would allow beyond, `widened` grows the box there for one more search.
+
 When no end point passes, `NoDigInReach` says which requirement failed in the machine's terms.
 """
 
