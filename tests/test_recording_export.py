@@ -109,7 +109,9 @@ def test_csv_round_trip_for_spreadsheets(run_file, tmp_path):
 def test_hil_export_cli_prints_the_files_and_notes_a_cut_off_recording(run_file, tmp_path, capsys):
     cut = tmp_path / "cut.mcap"
     data = run_file.read_bytes()
-    cut.write_bytes(data[: len(data) * 2 // 3])
+    # the last sixth cut off: the summary and the last chunks go, the feedback chunks before them
+    # stay (the /plan record, with every start's history, is a large part of a 3 s run's file)
+    cut.write_bytes(data[: len(data) * 5 // 6])
     assert hil_main(["export", str(cut), "--to", "parquet", "--out", str(tmp_path / "x")]) == 0
     cap = capsys.readouterr()
     assert "CUT OFF" in cap.err and str(tmp_path / "x" / "feedback.parquet") in cap.out
