@@ -102,6 +102,10 @@ EQUIVALENT = [
          r'int\.from_bytes\((.+), "big"\)', r"int\.from_bytes\((.+), \)",
          "int.from_bytes(b, \"big\") -> int.from_bytes(b): since Python 3.11 (the project's minimum) byteorder "
          "defaults to \"big\", so the call is the same."),
+    Rule("plc-run-blocked-none",
+         r"^self\._run_blocked = False", r"^self\._run_blocked = None",
+         "PlcLogic._run_blocked is only read as `not self._run_blocked`: None and False are both falsy, "
+         "so run is obeyed in the same scans (it is set to a bool whenever run is clear or the PLC is local)."),
     Rule("modbus-wrote-flag-none",
          r"^self\._wrote_since_heartbeat = False$", r"^self\._wrote_since_heartbeat = None$",
          "ModbusLink._wrote_since_heartbeat is only read as `if not self._wrote_since_heartbeat`: None and "

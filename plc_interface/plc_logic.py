@@ -65,6 +65,7 @@ class FaultCode(enum.IntEnum):
     CROWD_STALL = 8
 
 
+NO_SWITCH = 1.0  # the mode switch of a plant whose I/O image has none (the FMU): remote
 WIRE_FAULTS = {FaultCode.HOIST_WIRE_BREAK, FaultCode.CROWD_WIRE_BREAK, FaultCode.HOIST_SHORT, FaultCode.CROWD_SHORT}
 
 
@@ -145,8 +146,8 @@ class PlcLogic:
         protection would, before the motor overheats at standstill."""
         stall_s = self.stall_s
         for w, (drive, code) in enumerate((("hoist", FaultCode.HOIST_STALL), ("crowd", FaultCode.CROWD_STALL))):
-            torque = abs(float(outputs.get(f"{drive}_torque_Nm", 0.0) or 0.0))
-            speed = abs(float(outputs.get(f"{drive}_speed_rpm", 0.0) or 0.0))
+            torque = abs(float(outputs.get(f"{drive}_torque_Nm") or 0.0))  # none reported: 0
+            speed = abs(float(outputs.get(f"{drive}_speed_rpm") or 0.0))
             # 2 % below the limit: the current loop's lag keeps the torque a hair under it
             stalled = stall_s > 0 and torque >= 0.98 * self._torque_limit_Nm[w] and speed < self.stall_speed_rpm
             if not stalled:
@@ -189,7 +190,7 @@ class PlcLogic:
     # -- the scan -------------------------------------------------------------------------------
     def scan(self, command: Setpoints, heartbeat: int, now_s: float) -> ScanResult:
         """One PLC cycle at time now_s (s, monotonic): state machine, watchdog, plant step."""
-        self.remote = float(self._last_outputs.get("mode_remote", 1.0) if self._last_outputs else 1.0) >= 0.5
+        self.remote = float(self._last_outputs.get("mode_remote", NO_SWITCH)) >= 0.5
         # In local the bench's control word is not obeyed at all (nor its fault reset).
         cw = int(command.control_word) if self.remote else 0
         reset_edge = bool(cw & Control.FAULT_RESET) and not (self._prev_control & Control.FAULT_RESET)

@@ -353,3 +353,83 @@ def test_in_local_the_bench_is_not_obeyed_and_back_in_remote_run_needs_a_fresh_e
     assert res.state == PlcState.READY and res.feedback.status_word == STATUS_READY | STATUS_STOPPED | Status.REMOTE
     plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 6, 0.42)  # the bench clears run ...
     assert plc.scan(Setpoints(10.0, 5.0, RUN), 7, 0.43).state == PlcState.RUNNING  # ... and sets it again
+
+
+class TwoDrivePlant(RecordingPlant):
+    """A plant whose torques and speeds (either drive, or none at all) the test sets."""
+
+    values: dict = {}
+
+    def step(self):
+        out = {k: v for k, v in super().step().items() if not k.endswith("_speed_rpm")}
+        out.update(self.values)
+        return out
+
+
+def _limit_Nm(rig, drive):
+    d = getattr(rig.drives, drive)
+    return d.overload * d.rated_torque_Nm
+
+
+def _run_until(plc, t_end, t0=0.0, dt=0.25):
+    """Scan while running from t0 to t_end (inclusive) every dt; the results by time."""
+    out, t, hb = {}, t0, 0
+    while t <= t_end + 1e-9:
+        hb += 1
+        out[t] = plc.scan(Setpoints(10.0, 5.0, RUN), hb, t)
+        t += dt
+    return out
+
+
+def test_the_crowd_stalls_alone_and_trips_exactly_at_the_stall_time_from_when_it_began():
+    rig = parse_rig("[plc]\nstall_s = 0.5\n", "stall.toml")
+    plant = TwoDrivePlant()
+    plant.values = {"hoist_torque_Nm": 0.0, "hoist_speed_rpm": 500.0,  # the hoist turns freely
+                    "crowd_torque_Nm": -0.98 * _limit_Nm(rig, "crowd"), "crowd_speed_rpm": 0.0}
+    plc = PlcLogic(rig, plant)
+    res = _run_until(plc, 10.5, t0=10.0)  # the stall begins at t = 10 s, not at 0
+    assert [r.feedback.fault_code for r in res.values()] == [0, 0, FaultCode.CROWD_STALL]
+    assert res[10.5].state == PlcState.FAULT and res[10.5].feedback.status_word & STATUS_FAULT
+
+
+def test_a_stall_that_lets_go_restarts_its_timer_and_the_limits_are_inclusive_where_documented():
+    rig = parse_rig("[plc]\nstall_s = 0.5\nstall_speed_rpm = 40.0\n", "stall.toml")
+    plant = TwoDrivePlant()
+    at_limit = {"hoist_torque_Nm": 0.98 * _limit_Nm(rig, "hoist"), "hoist_speed_rpm": 39.0}
+    plant.values = at_limit
+    plc = PlcLogic(rig, plant)
+    assert plc.scan(Setpoints(10.0, 5.0, RUN), 1, 0.0).feedback.fault_code == 0
+    assert plc.scan(Setpoints(10.0, 5.0, RUN), 2, 0.25).feedback.fault_code == 0
+    plant.values = {**at_limit, "hoist_speed_rpm": 40.0}  # at the stall speed: turning, not stalled
+    assert plc.scan(Setpoints(10.0, 5.0, RUN), 3, 0.5).feedback.fault_code == 0
+    plant.values = at_limit  # stalled again: the timer starts over
+    assert plc.scan(Setpoints(10.0, 5.0, RUN), 4, 0.75).feedback.fault_code == 0
+    assert plc.scan(Setpoints(10.0, 5.0, RUN), 5, 1.0).feedback.fault_code == 0
+    assert plc.scan(Setpoints(10.0, 5.0, RUN), 6, 1.25).feedback.fault_code == FaultCode.HOIST_STALL
+
+
+def test_a_plant_without_torque_or_speed_outputs_is_never_taken_for_stalled_nor_for_turning():
+    # A torque limit just under 1 N m and a stall speed below 1 rpm: a missing torque must read as
+    # 0 (not stalled), a missing or zero speed as 0 (standing still).
+    rig = parse_rig("[drives.hoist]\nrated_torque_Nm = 0.7\noverload = 1.4\n[plc]\nstall_speed_rpm = 0.5\n", "tiny.toml")
+    plant = TwoDrivePlant()
+    plant.values = {}  # neither torque nor speed
+    assert {r.feedback.fault_code for r in _run_until(PlcLogic(rig, plant), 1.0).values()} == {0}
+    plant.values = {"hoist_torque_Nm": 0.0, "hoist_speed_rpm": 0.0}
+    assert {r.feedback.fault_code for r in _run_until(PlcLogic(rig, plant), 1.0).values()} == {0}
+    plant.values = {"hoist_torque_Nm": _limit_Nm(rig, "hoist")}  # at the limit, no speed output: standing
+    codes = [r.feedback.fault_code for r in _run_until(PlcLogic(rig, plant), 1.0).values()]
+    assert FaultCode.HOIST_STALL in codes
+    plant.values = {"hoist_torque_Nm": _limit_Nm(rig, "hoist"), "hoist_speed_rpm": 0.0}
+    codes = [r.feedback.fault_code for r in _run_until(PlcLogic(rig, plant), 1.0).values()]
+    assert FaultCode.HOIST_STALL in codes
+
+
+@pytest.mark.parametrize("switch, remote", [(0.5, True), (0.49, False), (1.0, True), (0.0, False)])
+def test_the_mode_switch_reads_remote_from_half_scale_up(switch, remote):
+    plant = SwitchPlant()
+    plant.remote = switch
+    plc = PlcLogic(load_rig(), plant)
+    plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 1, 0.0)  # the switch is read from the I/O image the scan left
+    res = plc.scan(Setpoints(0.0, 0.0, CTRL_ENABLE), 2, 0.01)
+    assert bool(res.feedback.status_word & Status.REMOTE) is remote
