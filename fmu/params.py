@@ -56,7 +56,7 @@ class PlantParams(Section):
     boulder_y_m: tuple[float, float] = (2.0, 3.2)
     boulder_seed: Annotated[int, Field(ge=0)] = 3
     boulders_from_scan: bool = True
-    boulder_scan_height_m: Pos = 0.05
+    boulder_scan_height_m: Pos = 0.04
     boulder_scan_window_m: Pos = 0.8
     force_measurement: Literal["load_cell", "torque"] = "load_cell"
     ideal_limits: IdealLimits = IdealLimits()
