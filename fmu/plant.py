@@ -110,9 +110,10 @@ class ShovelPlant:
     `surface` is a `planner.surface.Surface` (None: no pile, no resistance); `start_yz_m` the
     teeth position at t = 0 (None: the rig's `dig.start_y_m`, `dig.start_z_m`). `step_s` must be
     a multiple of the rig's `fmu.internal_step_s`. `parameters` overrides FMU parameters by name
-    after the rig's (for studies outside the rig's validated ranges). `boulders_yz`: boulder
-    centres (y, z) in the dig plane, as `fmu.boulders.boulders_from_scan` finds them in the
-    scan (the machine set adds them to its seeded ones). Raises PlantError if the FMU
+    after the rig's (for studies outside the rig's validated ranges). `boulders_yz`: the
+    boulders the scan shows (`fmu.boulders.ScanBoulder`s as `boulders_from_scan` finds them, or
+    (y, z[, radius]) in the dig plane); the machine set adds them to its seeded ones, the ideal
+    set has none; `boulders()` says which the plant has. Raises PlantError if the FMU
     rejects a parameter; the message carries the FMU's own log lines.
     """
 
@@ -182,6 +183,8 @@ class ShovelPlant:
                 # fails; that directory is removed by close().
                 os.chdir(cwd)
                 raise PlantError(self._failure(f"the FMU could not be loaded and instantiated ({exc})")) from None
+            self._scan_boulders = list(boulders_yz or [])
+            self._boulders = None
             values = parameter_values(rig, surface, start_yz_m, boulders_yz)
             values.update(parameters or {})
             self._set_parameters(values)
@@ -356,6 +359,25 @@ class ShovelPlant:
     @property
     def time_s(self) -> float:
         return self._k * self.step_s
+
+    def boulders(self) -> list[dict]:
+        """The boulders the plant has, fixed at initialisation: centre (y_m, z_m) in the dig plane,
+        radius_m, and source: "seeded" (`[plant] boulder_count`, `boulder_seed`: buried ones the
+        scan cannot show) or "scan" (`boulders_yz`, with the bump's height_m when given)."""
+        if self._boulders is None:
+            vr = lambda n: self._vars[n].valueReference  # noqa: E731
+            total, seeded = self._slave.getInteger([vr("boulder_total"), vr("boulder_seeded")])
+            out = []
+            for i in range(total):
+                y, z, r = self._slave.getReal([vr(f"boulder_{i}_{c}") for c in ("y_m", "z_m", "radius_m")])
+                b = {"y_m": y, "z_m": z, "radius_m": r, "source": "seeded" if i < seeded else "scan"}
+                given = self._scan_boulders[i - seeded] if seeded <= i < seeded + len(self._scan_boulders) else None
+                height = given.get("height_m") if isinstance(given, dict) else getattr(given, "height_m", None)
+                if height is not None:
+                    b["height_m"] = float(height)
+                out.append(b)
+            self._boulders = out
+        return [dict(b) for b in self._boulders]
 
     @property
     def outputs(self) -> PlantOutputs:

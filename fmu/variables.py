@@ -22,6 +22,8 @@ from planner.surface import Surface
 MODEL_IDENTIFIER = "ShovelDrive"
 MAX_K = 10  # largest PRS order the FMU carries (Eq. 2, k <= 10)
 MAX_SCAN_BOULDERS = 8  # boulders the FMU takes from the scan (fmu.boulders)
+MAX_SEEDED_BOULDERS = 16  # rig plant.boulder_count's upper bound
+MAX_BOULDERS = MAX_SEEDED_BOULDERS + MAX_SCAN_BOULDERS
 # FMI 3.0 value references are unique across types: Float64 keep their index, the others are offset
 VR3_INT_BASE = 10000
 VR3_BOOL_BASE = 20000
@@ -186,8 +188,22 @@ SURFACE_REAL = [
 ]
 
 # Boulders the scan shows (fmu.boulders.boulders_from_scan), set by ShovelPlant(boulders_yz=...)
-SCAN_BOULDER_REAL = [(f"scan_boulder_{i}_{c}_m", "m", 0.0, {}, f"boulder {i} from the scan: centre {c}")
-                     for i in range(MAX_SCAN_BOULDERS) for c in ("y", "z")]
+SCAN_BOULDER_REAL = [v for i in range(MAX_SCAN_BOULDERS) for v in (
+    (f"scan_boulder_{i}_y_m", "m", 0.0, {}, f"boulder {i} from the scan: centre y"),
+    (f"scan_boulder_{i}_z_m", "m", 0.0, {}, f"boulder {i} from the scan: centre z"),
+    (f"scan_boulder_{i}_radius_m", "m", 0.0, NONNEG, f"boulder {i} from the scan: radius (0 = boulder_radius_m)"))]
+
+# The boulders the plant has (seeded first, then the scan's), fixed at initialisation: what a
+# recording and a report say the plant dug into (fmu.plant.ShovelPlant.boulders()). Not among
+# REAL_OUTPUTS: they do not change, so the per-step paths do not read them.
+BOULDER_OUTPUTS = [v for i in range(MAX_BOULDERS) for v in (
+    (f"boulder_{i}_y_m", "m", f"boulder {i} of the plant: centre y (0 past boulder_total)"),
+    (f"boulder_{i}_z_m", "m", f"boulder {i} of the plant: centre z"),
+    (f"boulder_{i}_radius_m", "m", f"boulder {i} of the plant: radius"))]
+BOULDER_INT_OUTPUTS = [
+    ("boulder_total", "boulders the plant has: boulder_seeded of them seeded, then those from the scan"),
+    ("boulder_seeded", "boulders seeded by boulder_count and boulder_seed (the first boulder_seeded of boulder_*)"),
+]
 
 INPUTS = [
     ("hoist_setpoint_mA", "Real", "mA", 0.0, "hoist inverter analog speed reference"),
@@ -305,6 +321,10 @@ def variable_table(rig=None) -> tuple[Variable, ...]:
         add(name, "Real", "output", unit, None, desc)
     for name, desc in INT_OUTPUTS:
         add(name, "Integer", "output", None, None, desc)
+    for name, unit, desc in BOULDER_OUTPUTS:
+        add(name, "Real", "output", unit, None, desc)
+    for name, desc in BOULDER_INT_OUTPUTS:
+        add(name, "Integer", "output", None, None, desc)
     return tuple(out)
 
 
@@ -345,14 +365,26 @@ def parameter_values(rig, surface: Surface | None = None,
     if start_yz_m is not None:
         vals["start_teeth_y_m"], vals["start_teeth_z_m"] = float(start_yz_m[0]), float(start_yz_m[1])
     vals.update(surface_values(surface))
-    found = list(boulders_yz or [])[:MAX_SCAN_BOULDERS]
+    found = [scan_boulder_yzr(b) for b in list(boulders_yz or [])[:MAX_SCAN_BOULDERS]]
     vals["scan_boulder_count"] = len(found)
     for i in range(MAX_SCAN_BOULDERS):
-        y, z = found[i] if i < len(found) else (0.0, 0.0)
+        y, z, r = found[i] if i < len(found) else (0.0, 0.0, 0.0)
         vals[f"scan_boulder_{i}_y_m"], vals[f"scan_boulder_{i}_z_m"] = float(y), float(z)
+        vals[f"scan_boulder_{i}_radius_m"] = float(r)
     if rig.plant.set == "ideal":
         vals["scan_boulder_count"] = 0
     return vals
+
+
+def scan_boulder_yzr(b) -> tuple[float, float, float]:
+    """(y, z, radius) of a boulder given as a `fmu.boulders.ScanBoulder`, a dict with y_m, z_m
+    (radius_m), or a (y, z[, radius]) pair; radius 0 = the rig's boulder_radius_m."""
+    if isinstance(b, dict):
+        return float(b["y_m"]), float(b["z_m"]), float(b.get("radius_m", 0.0))
+    if hasattr(b, "y_m"):
+        return float(b.y_m), float(b.z_m), float(getattr(b, "radius_m", 0.0))
+    y, z, *r = b
+    return float(y), float(z), float(r[0]) if r else 0.0
 
 
 def surface_values(surface: Surface | None) -> dict[str, float | int]:
@@ -403,10 +435,18 @@ def c_header(table: tuple[Variable, ...], guid: str) -> str:
         f'#define MODEL_GUID "{guid}"',
         f"#define MAX_K {MAX_K}",
         f"#define MAX_SCAN_BOULDERS {MAX_SCAN_BOULDERS}",
+        f"#define MAX_SEEDED_BOULDERS {MAX_SEEDED_BOULDERS}",
+        f"#define MAX_BOULDERS {MAX_BOULDERS}",
         f"#define VR3_INT_BASE {VR3_INT_BASE}u",
         f"#define VR3_BOOL_BASE {VR3_BOOL_BASE}u",
         f"#define VR3_TIME {VR3_TIME}u",
     ]
+    # the boulders' value references by name, one array per coordinate (the C code indexes
+    # these, never an offset from the first)
+    for arr, fmt, n in (("R_SCAN_BOULDER", "scan_boulder_{i}_{c}", MAX_SCAN_BOULDERS), ("R_BOULDER", "boulder_{i}_{c}", MAX_BOULDERS)):
+        for c in ("y_m", "z_m", "radius_m"):
+            names = ", ".join("R_" + fmt.format(i=i, c=c) for i in range(n))
+            lines.append(f"#define {arr}_{c.split('_')[0].upper()}_VRS {{{names}}}")
     lines += [f"#define ST_{name.upper()} (1u << {bit})  /* {desc} */" for bit, (name, desc) in enumerate(STATUS_BITS)]
     for typ, prefix, ctype in (("Real", "R", "double"), ("Integer", "I", "int"), ("Boolean", "B", "int")):
         vs = _by_type(table, typ)

@@ -82,6 +82,7 @@ class Planned:
     plan_json: Path | None = None
     surface: object | None = None  # planner.surface.Surface
     start_yz_m: tuple[float, float] | None = None
+    boulders: tuple = ()  # the boulders the scan shows (fmu.boulders.ScanBoulder or plan.json dicts)
 
     @property
     def method(self) -> str:
@@ -90,13 +91,28 @@ class Planned:
 
 def _plan_json_context(path: Path):
     """Surface and start pose from a plan.json written by `hil plan` (either shape)."""
+    return _plan_file(path)[:2]
+
+
+def _plan_file(path: Path):
+    """Surface, start pose and the scan's boulders from a plan.json (either shape)."""
     from planner.plan_json import PlanFileError, read_plan_json
 
     try:
         pf = read_plan_json(path)
     except PlanFileError as exc:
         raise ScenarioError(str(exc)) from None
-    return pf.surface, pf.start_yz_m
+    return pf.surface, pf.start_yz_m, pf.boulders
+
+
+def scan_document(cloud, dig_warnings, rig) -> dict:
+    """plan.json's `scan` entry: the prepared scans (planner.scans), the dig's warnings and the
+    boulders the scan shows in the dig plane (fmu.boulders; [] when `[plant] boulders_from_scan`
+    is off), which a simulated machine plant adds to its own."""
+    from fmu.boulders import boulders_from_scan
+
+    return {**cloud.to_dict(), "dig_warnings": dig_warnings,
+            "boulders": [b.to_dict() for b in boulders_from_scan(cloud.points, rig)]}
 
 
 def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
@@ -106,8 +122,8 @@ def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
         profile = SetpointProfile.read_csv(scenario.setpoints)
         pj = scenario.setpoints.with_name("plan.json")
         if pj.exists():
-            surface, start = _plan_json_context(pj)
-            return Planned(profile, None, pj, surface, start)
+            surface, start, boulders = _plan_file(pj)
+            return Planned(profile, None, pj, surface, start, boulders)
         log.warning("%s: no plan.json beside it; a simulated plant digs no pile", scenario.setpoints)
         return Planned(profile)
     from planner.plan import plan_dig
@@ -123,10 +139,10 @@ def make_plan(scenario: Scenario, out_dir: Path) -> Planned:
         log.warning("%s", w)
     log.info("planned %s dig in %.3f s", scenario.method, time.perf_counter() - t0)
     out_dir.mkdir(parents=True, exist_ok=True)
-    plan_json = write_plan_json(out_dir / "plan.json", [plan],
-                                scan={**cloud.to_dict(), "dig_warnings": dig_warnings})
+    scan = scan_document(cloud, dig_warnings, scenario.rig)
+    plan_json = write_plan_json(out_dir / "plan.json", [plan], scan=scan)
     plan.profile.write_csv(out_dir / "setpoints.csv")
-    return Planned(plan.profile, plan, plan_json, plan.surface, tuple(plan.start_yz_m))
+    return Planned(plan.profile, plan, plan_json, plan.surface, tuple(plan.start_yz_m), tuple(scan["boulders"]))
 
 
 def plant_label(link_url: str, plant_set: str) -> str:
@@ -134,6 +150,32 @@ def plant_label(link_url: str, plant_set: str) -> str:
     if link_url.startswith("fmu"):
         return f"ShovelDrive FMU, {plant_set} plant set (in process)"
     return f"behind {link_url}: the ShovelDrive FMU's {plant_set} plant set if it is an emulated PLC or drives with this rig"
+
+
+def plant_boulders_record(link, scan_boulders, plant_fmu, rig, planned: Planned) -> dict[str, str]:
+    """The `plant_boulders` metadata record: which boulders the plant had (centre, radius,
+    source "seeded" or "scan"). An in-process plant (fmu:, CANopen emulation) says so itself;
+    behind an emulated PLC the caller names its FMU (`plant_fmu`, the demo) and the same plant is
+    made once here to ask it; otherwise only what was sent is known: the scan's boulders."""
+    from logs.boulders import boulders_metadata
+
+    plant = getattr(link, "plant", None) or getattr(getattr(link, "emulation", None), "plant", None)
+    if plant is not None and hasattr(plant, "boulders"):
+        return boulders_metadata(plant.boulders(), "the plant (in process)")
+    if plant_fmu is not None and planned.surface is not None:
+        from fmu.plant import ShovelPlant
+
+        with ShovelPlant(plant_fmu, rig, surface=planned.surface, start_yz_m=planned.start_yz_m,
+                         boulders_yz=list(scan_boulders)) as p:
+            return boulders_metadata(p.boulders(), "the plant behind the link (same rig and FMU, asked before the run)")
+    from fmu.variables import scan_boulder_yzr
+
+    sent = []
+    for b in scan_boulders:
+        y, z, r = scan_boulder_yzr(b)
+        sent.append({"y_m": y, "z_m": z, "radius_m": r or rig.plant.boulder_radius_m, "source": "scan",
+                     **({"height_m": b["height_m"]} if isinstance(b, dict) and "height_m" in b else {})})
+    return boulders_metadata(sent, "the scan only (the plant behind the link adds its own seeded ones)")
 
 
 def run_metadata(scenario: Scenario, link_url: str, planned: Planned, fmu_path: Path | None) -> dict[str, str]:
@@ -215,6 +257,9 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
         kwargs.setdefault("surface", planned.surface)
     if planned.start_yz_m is not None:
         kwargs.setdefault("start_yz_m", planned.start_yz_m)
+    scan_boulders = tuple(planned.boulders) if rig.plant.boulders_from_scan else ()
+    if scan_boulders:
+        kwargs.setdefault("boulders", scan_boulders)
     kwargs.setdefault("cycle_s", scenario.cycle_s)  # an in-process plant steps at the runner's cycle
     fmu_path = plant_fmu
     if scenario.link.startswith("fmu"):
@@ -242,6 +287,8 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
                 raise
             for notice in link.notices:  # said once, at open (a PLC without the extra inputs...)
                 rec.event(time.time_ns(), "link_notice", notice, level="warning", t_s=0.0)
+            rec.add_metadata("plant_boulders", plant_boulders_record(link, kwargs.get("boulders", ()), plant_fmu, rig,
+                                                                     planned))
             runner = Runner(link, profile, cycle_s=scenario.cycle_s, realtime=scenario.realtime,
                             settle_s=scenario.settle_s, duration_s=scenario.duration_s, recorder=rec,
                             watchdog_s=rig.plc.watchdog_s, zero_mA=rig.signal.zero_mA, progress=progress,

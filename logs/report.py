@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from logs import plots
+from logs.boulders import boulder_rows, plant_boulders
 from logs.compare import SIGNALS, RunComparison, RunSummary, cycle_s, summarise_runs
 from logs.interactive import write_interactive
 from logs.junit import write_junit
@@ -85,8 +86,11 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path,
     }
     paths["interactive"] = write_interactive(rec, out / "report_interactive.html", plotly_js=plotly_js)
     paths["junit"] = write_junit([comparison], out / "junit.xml", [run_span_s(rec)], [run_start_iso(rec)])
+    boulders = plant_boulders(rec)
     doc = {"recording": str(rec.path), "status": rec.status_line(), "plant": plant_of(rec), "metadata": rec.metadata,
-           "plan_meta": rec.plan_meta, **comparison.to_dict()}
+           "plan_meta": rec.plan_meta,
+           "plant_boulders": None if boulders is None else {"known": boulders[1], "boulders": boulders[0]},
+           **comparison.to_dict()}
     paths["metrics"] = out / "metrics.json"
     paths["metrics"].write_text(json.dumps(doc, indent=2, allow_nan=False))
 
@@ -99,6 +103,7 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path,
         f"{sum(m.checked and m.passed is None for m in comparison.metrics)} not evaluated</div>",
         '<p><a href="report_interactive.html">Interactive plots</a> (zoom and pan on one time axis; '
         "open it from this folder, beside plotly.min.js)</p>",
+        "<h2>Boulders in the plant</h2>", _boulders_html(rec, boulders),
         "<h2>Metrics</h2>",
         _table(METRIC_HEAD, metric_rows(comparison),
                [m.status.replace("N/A", "NA") if m.checked else "" for m in comparison.metrics], METRIC_NUM),
@@ -119,6 +124,17 @@ def write_report(rec: Recording, comparison: RunComparison, out_dir: str | Path,
     paths["html"] = out / "report.html"
     paths["html"].write_text(_page(f"Run report: {rec.label}", body), encoding="utf-8")
     return paths
+
+
+def _boulders_html(rec: Recording, boulders) -> str:
+    if boulders is None:
+        return "<p>not recorded (a recording made before the plant's boulders were recorded)</p>"
+    rows, known = boulder_rows(rec), boulders[1]
+    if not rows:
+        return f"<p>none (from {html.escape(known)})</p>"
+    return (f"<p>{len(rows)} boulder(s), from {html.escape(known)}; seeded: buried ones of the rig's "
+            "<code>[plant] boulder_count</code>; scan: where the scan shows a bump (height above the pile's shape)</p>"
+            + _table(["source", "y / m", "z / m", "radius / m", "height / m"], rows, num_cols=(1, 2, 3, 4)))
 
 
 def plant_of(rec: Recording) -> str:

@@ -11,7 +11,8 @@ Two shapes, both written here and only here:
 An infeasible plan is written in either shape with ``feasible: false`` and its reasons; no setpoint
 table goes with it. `read_plan_json` takes either shape and returns the exported plan's surface and
 start pose, what the simulated plant needs to dig the same pile (`hil emulate-plc --plan`,
-`hil run` with a setpoint table and the plan.json beside it).
+`hil run` with a setpoint table and the plan.json beside it), and the boulders the scan shows
+(``scan.boulders``, `fmu.boulders`), which the machine plant adds to its own.
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ class PlanFile:
     reasons: tuple[str, ...]
     entry: dict  # the exported plan's entry, as written
     document: dict  # the whole file
+    boulders: tuple[dict, ...] = ()  # the boulders the scan shows (scan.boulders: y_m, z_m, radius_m, height_m)
 
 
 def read_plan_json(path) -> PlanFile:
@@ -95,5 +97,10 @@ def read_plan_json(path) -> PlanFile:
         raise PlanFileError(f"{p}: no surface and start pose in it ({exc}); expected the plan.json "
                             "that `hil plan`/`hil run` write") from None
     feasible = doc.get("feasible", entry.get("feasible"))
+    scan = doc.get("scan")
+    boulders = scan.get("boulders", []) if isinstance(scan, dict) else []
+    if not isinstance(boulders, list) or not all(
+            isinstance(b, dict) and all(isinstance(b.get(k), (int, float)) for k in ("y_m", "z_m")) for b in boulders):
+        raise PlanFileError(f"{p}: scan.boulders must be a list of objects with numbers y_m and z_m")
     return PlanFile(p, str(entry.get("method", "")), None if feasible is None else bool(feasible),
-                    surface, start, tuple(entry.get("infeasible_reasons", ()) or ()), entry, doc)
+                    surface, start, tuple(entry.get("infeasible_reasons", ()) or ()), entry, doc, tuple(boulders))

@@ -164,7 +164,8 @@ class CanopenLink(Link):
             args["emulation"] = InProcessDrives(
                 rig, interface=interface, channel=channel, hoist_node=args.get("hoist_node", 1),
                 crowd_node=args.get("crowd_node", 2), bitrate=args.get("bitrate"), surface=ctx.surface,
-                start_yz_m=ctx.start_yz_m, fmu_path=ctx.fmu_path, step_s=ctx.cycle_s or rig.plc.cycle_s)
+                start_yz_m=ctx.start_yz_m, fmu_path=ctx.fmu_path, step_s=ctx.cycle_s or rig.plc.cycle_s,
+                boulders=ctx.boulders)
         return cls(rig, interface=interface, channel=channel, **args)
 
     @property

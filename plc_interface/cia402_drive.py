@@ -482,21 +482,21 @@ class InProcessDrives:
 
     def __init__(self, rig: Rig, *, interface: str, channel: str, hoist_node: int = 1, crowd_node: int = 2,
                  bitrate: int | None = None, surface=None, start_yz_m=None, fmu_path=None,
-                 step_s: float | None = None):
+                 step_s: float | None = None, boulders=None):
         self.rig = rig
         self.step_s = step_s or rig.plc.cycle_s  # one plant step per SYNC
         self._bus = dict(interface=interface, channel=channel, hoist_node=hoist_node, crowd_node=crowd_node,
                          bitrate=bitrate)
-        self._plant_args = (surface, start_yz_m, fmu_path)
+        self._plant_args = (surface, start_yz_m, fmu_path, boulders)
         self.plant = None
         self.drives: EmulatedDrives | None = None
 
     def start(self) -> None:
         from fmu.plant import ShovelPlant, ensure_fmu
 
-        surface, start_yz_m, fmu_path = self._plant_args
+        surface, start_yz_m, fmu_path, boulders = self._plant_args
         self.plant = ShovelPlant(fmu_path or ensure_fmu(), self.rig, surface=surface, start_yz_m=start_yz_m,
-                                 step_s=self.step_s)
+                                 step_s=self.step_s, boulders_yz=boulders)
         self.drives = EmulatedDrives(self.rig, self.plant, **self._bus)
         self.drives.start()
 

@@ -7,7 +7,8 @@ exactly as over Modbus; the feedback comes back as float64 with every plant outp
 `Feedback.extra` (teeth pose, volume, fill factor, torques, energies).
 
 URLs: `fmu:` (the project's FMU, built on first use) or `fmu:PATH/TO/ShovelDrive.fmu`.
-From the LinkContext: the plan's `surface` (planner.surface.Surface) and `start_yz_m=(y, z)`;
+From the LinkContext: the plan's `surface` (planner.surface.Surface), `start_yz_m=(y, z)` and the
+`boulders` the scan shows (fmu.boulders, added to the machine plant's seeded ones);
 without a surface the plant has no pile (free motion, no resistance), without a start pose it
 starts at the rig's dig.start_y_m/start_z_m. `cycle_s` sets the scan (= plant step) length
 when the runner's cycle differs from plc.cycle_s; `plant_factory` replaces the FMU.
@@ -36,15 +37,17 @@ def fmu_fault_mask() -> int:
 
 
 def fmu_plant_factory(rig: Rig, fmu_path: str | None, surface, start_yz_m,
-                      step_s: float | None = None) -> Callable[[], Any]:
+                      step_s: float | None = None, boulders=None) -> Callable[[], Any]:
     """A factory of the FMU plant (fmu.plant.ShovelPlant), imported only when needed. The plant
-    steps `step_s` (default the PLC cycle, plc.cycle_s) per call: one step per PLC scan."""
+    steps `step_s` (default the PLC cycle, plc.cycle_s) per call: one step per PLC scan.
+    `boulders`: the boulders the scan shows (fmu.boulders), added to the plant's seeded ones."""
 
     def make():
         from fmu.plant import ShovelPlant, ensure_fmu
 
         path = fmu_path or ensure_fmu()
-        return ShovelPlant(path, rig, surface=surface, start_yz_m=start_yz_m, step_s=step_s or rig.plc.cycle_s)
+        return ShovelPlant(path, rig, surface=surface, start_yz_m=start_yz_m, step_s=step_s or rig.plc.cycle_s,
+                           boulders_yz=boulders)
 
     return make
 
@@ -77,7 +80,7 @@ class FmuLink(Link):
             rest = rest[2:]
         fmu_path = rest or ctx.fmu_path
         factory = ctx.plant_factory or fmu_plant_factory(ctx.rig, fmu_path, ctx.surface, ctx.start_yz_m,
-                                                        step_s=ctx.cycle_s)
+                                                        step_s=ctx.cycle_s, boulders=ctx.boulders)
         return cls(ctx.rig, factory, url=url, cycle_s=ctx.cycle_s)
 
     # -- lifecycle ------------------------------------------------------------------------------

@@ -94,6 +94,8 @@ class LinkContext:
     rig: the rig (register map, unit id, timeouts, signal range, drives).
     surface: the pile an in-process plant digs (planner.surface.Surface), None = no pile.
     start_yz_m: the teeth's start pose (y, z) in m, None = the rig's dig.start_y_m/start_z_m.
+    boulders: the boulders the scan shows (`fmu.boulders.ScanBoulder`s or dicts with y_m, z_m,
+      radius_m), which an in-process machine plant adds to its seeded ones; None = none.
     cycle_s: the runner's cycle (s) = one plant step of a lock-step link; None = plc.cycle_s.
     fmu_path: the FMU an in-process plant loads; None = the project's (built on first use).
     plant_factory: a callable returning the plant, instead of the FMU (tests, other plants).
@@ -103,6 +105,7 @@ class LinkContext:
     rig: Rig
     surface: Any = None
     start_yz_m: tuple[float, float] | None = None
+    boulders: tuple | None = None
     cycle_s: float | None = None
     fmu_path: str | None = None
     plant_factory: Callable[[], Any] | None = None
@@ -330,7 +333,7 @@ def _legacy_signature(cls: type[Link]) -> bool:
 
 def open_link(url: str, rig: Rig | LinkContext, **kwargs) -> Link:
     """Build (not yet open) the link for `url`. `rig` is the rig (keyword arguments fill the
-    LinkContext: surface=, start_yz_m=, cycle_s=, fmu_path=, plant_factory=) or a LinkContext.
+    LinkContext: surface=, start_yz_m=, boulders=, cycle_s=, fmu_path=, plant_factory=) or a LinkContext.
     Unknown schemes raise LinkError listing the known ones."""
     ctx = rig if isinstance(rig, LinkContext) else LinkContext.make(rig, **kwargs)
     scheme = url.split(":", 1)[0]  # not urlsplit: a malformed rest is the link's to report

@@ -133,8 +133,9 @@ static double power_of(double x, double n) {
 /* Extra resistance of the boulders at the teeth, in units of the material's: sum of smooth
  * bumps (1 - d^2/R^2)^2 inside each boulder's radius. */
 static double boulders(const ModelData *m, double y, double z, int *inside) {
-    double R = P(boulder_radius_m), s = 0.0;
+    double s = 0.0;
     for (int n = 0; n < m->n_boulders; ++n) {
+        double R = m->boulder_r[n];
         double dy = y - m->boulder_y[n], dz = z - m->boulder_z[n], q = (dy * dy + dz * dz) / (R * R);
         if (q < 1.0) { s += (1.0 - q) * (1.0 - q); *inside = 1; }
     }
@@ -439,23 +440,33 @@ void model_prepare(ModelData *m) {
      * one radius to boulder_depth_m below the surface (seeded). */
     uint64_t sb = (uint64_t)m->i[I_boulder_seed] * 0xD1B54A32D192ED03ull + 5u;
     int nb = m->i[I_boulder_count];
-    m->n_boulders = m->k > 0 ? (nb < 0 ? 0 : (nb > MAX_BOULDERS ? MAX_BOULDERS : nb)) : 0;
+    m->n_boulders = m->k > 0 ? (nb < 0 ? 0 : (nb > MAX_SEEDED_BOULDERS ? MAX_SEEDED_BOULDERS : nb)) : 0;
     for (int n = 0; n < m->n_boulders; ++n) {
+        m->boulder_r[n] = P(boulder_radius_m);
         double y = P(boulder_y_min_m) + (P(boulder_y_max_m) - P(boulder_y_min_m)) * next_uniform(&sb);
         double depth = P(boulder_radius_m) + (P(boulder_depth_m) - P(boulder_radius_m)) * next_uniform(&sb);
         m->boulder_y[n] = y;
         m->boulder_z[n] = surface_height(m, y) - (depth > 0.0 ? depth : 0.0);
     }
-    /* and the boulders the scan shows, by name */
-    static const int scan_y[] = {R_scan_boulder_0_y_m, R_scan_boulder_1_y_m, R_scan_boulder_2_y_m, R_scan_boulder_3_y_m,
-                                 R_scan_boulder_4_y_m, R_scan_boulder_5_y_m, R_scan_boulder_6_y_m, R_scan_boulder_7_y_m};
-    static const int scan_z[] = {R_scan_boulder_0_z_m, R_scan_boulder_1_z_m, R_scan_boulder_2_z_m, R_scan_boulder_3_z_m,
-                                 R_scan_boulder_4_z_m, R_scan_boulder_5_z_m, R_scan_boulder_6_z_m, R_scan_boulder_7_z_m};
+    m->n_seeded_boulders = m->n_boulders;
+    /* and the boulders the scan shows (radius 0: boulder_radius_m) */
     int ns = m->k > 0 ? m->i[I_scan_boulder_count] : 0;
-    for (int n = 0; n < ns && n < MAX_SCAN_BOULDERS && m->n_boulders < MAX_BOULDERS; ++n, ++m->n_boulders) {
+    static const int scan_y[] = R_SCAN_BOULDER_Y_VRS, scan_z[] = R_SCAN_BOULDER_Z_VRS, scan_r[] = R_SCAN_BOULDER_RADIUS_VRS;
+    for (int n = 0; n < ns && n < MAX_SCAN_BOULDERS; ++n, ++m->n_boulders) {
         m->boulder_y[m->n_boulders] = m->r[scan_y[n]];
         m->boulder_z[m->n_boulders] = m->r[scan_z[n]];
+        m->boulder_r[m->n_boulders] = m->r[scan_r[n]] > 0.0 ? m->r[scan_r[n]] : P(boulder_radius_m);
     }
+    /* what the plant has, as outputs (fixed from here on) */
+    static const int out_y[] = R_BOULDER_Y_VRS, out_z[] = R_BOULDER_Z_VRS, out_r[] = R_BOULDER_RADIUS_VRS;
+    for (int n = 0; n < MAX_BOULDERS; ++n) {
+        int has = n < m->n_boulders;
+        m->r[out_y[n]] = has ? m->boulder_y[n] : 0.0;
+        m->r[out_z[n]] = has ? m->boulder_z[n] : 0.0;
+        m->r[out_r[n]] = has ? m->boulder_r[n] : 0.0;
+    }
+    m->i[I_boulder_total] = m->n_boulders;
+    m->i[I_boulder_seeded] = m->n_seeded_boulders;
     m->noise_rng = (uint64_t)m->i[I_noise_seed] * 0x9E3779B97F4A7C15ull + 7u;
 
     prepare_drive(m, HOIST);

@@ -15,7 +15,6 @@
 #include "shovel_variables.h"
 
 #define N_FIELD 8            /* sinusoids in the resistance random field */
-#define MAX_BOULDERS 24     /* 16 seeded + 8 from the scan */
 #define AO_DELAY_MAX 1024    /* internal steps of PLC analog-output delay the model can hold */
 #define FIELD_TABLE 4096     /* the random field tabulated at 1 mm from 1 m behind the start pose */
 #define FIELD_DY 0.001
@@ -100,7 +99,8 @@ typedef struct ModelData {
     double field_k[N_FIELD], field_phase[N_FIELD], field_w[N_FIELD];
     double field_y0, field_tab[FIELD_TABLE];
     int n_boulders;
-    double boulder_y[MAX_BOULDERS], boulder_z[MAX_BOULDERS];
+    double boulder_y[MAX_BOULDERS], boulder_z[MAX_BOULDERS], boulder_r[MAX_BOULDERS];
+    int n_seeded_boulders;
 
     /* PLC analog-output delay line, one per drive */
     double ao_buf[2][AO_DELAY_MAX];

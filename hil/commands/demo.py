@@ -46,13 +46,20 @@ def free_port() -> int:
 
 
 def start_emulated_plc(out: Path, rig_path, surface, start_yz_m, port: int, timeout_s: float = 20.0,
-                       fmu_path: Path | None = None):
-    """Start `hil emulate-plc` as its own process (with `fmu_path` as its plant, if given);
-    return the Popen once the port accepts."""
+                       fmu_path: Path | None = None, boulders=()):
+    """Start `hil emulate-plc` as its own process (with `fmu_path` as its plant, if given, and
+    the scan's `boulders`, fmu.boulders); return the Popen once the port accepts."""
+    from fmu.variables import scan_boulder_yzr
+
     surface_json = out / "surface.json"
     surface_json.write_text(json.dumps(surface.to_dict()) + "\n")
     cmd = [sys.executable, "-m", "hil", "emulate-plc", "--port", str(port), "--surface", str(surface_json),
            "--start-y", repr(float(start_yz_m[0])), "--start-z", repr(float(start_yz_m[1]))]
+    if boulders:
+        boulders_json = out / "boulders.json"
+        boulders_json.write_text(json.dumps([dict(zip(("y_m", "z_m", "radius_m"), scan_boulder_yzr(b)))
+                                             for b in boulders]) + "\n")
+        cmd += ["--boulders", str(boulders_json)]
     if rig_path:
         cmd += ["--rig", str(rig_path)]
     if fmu_path:
@@ -123,7 +130,8 @@ def _demo(args) -> int:
             plant_fmu = ensure_fmu()  # the PLC's plant: recorded as the run's fmu_sha256
             port = free_port()
             proc, log_file = start_emulated_plc(out, args.rig, plan.surface, plan.start_yz_m, port,
-                                                fmu_path=plant_fmu)
+                                                fmu_path=plant_fmu,
+                                                boulders=planned.boulders if scenario.rig.plant.boulders_from_scan else ())
             scenario = _with(scenario, link=f"modbus-tcp://127.0.0.1:{port}", realtime=True)
             run_s = scenario.duration_s if scenario.duration_s > 0 else profile.duration_s + scenario.settle_s
             print(f"emulated PLC (pid {proc.pid}) serving Modbus TCP on 127.0.0.1:{port}; running "

@@ -15,7 +15,7 @@ import logging
 import signal
 import threading
 
-from hil.commands.emulate_plc import EmulateArgsError, plan_inputs
+from hil.commands.emulate_plc import EmulateArgsError, boulder_inputs, plan_inputs
 from hil.rig import load_rig
 from plc_interface.link import LinkLost
 
@@ -31,7 +31,8 @@ def register(sub) -> None:
     p.add_argument("--crowd-node", type=int, default=2, help="crowd drive node id (default 2)")
     p.add_argument("--rig", metavar="FILE", help="rig file (default: the embedded rig)")
     p.add_argument("--surface", metavar="JSON", help="pile surface (Surface.to_dict JSON) the plant digs")
-    p.add_argument("--plan", metavar="PLAN_JSON", help="take surface and start pose from a plan.json")
+    p.add_argument("--plan", metavar="PLAN_JSON", help="take surface, start pose and the scan's boulders from a plan.json")
+    p.add_argument("--boulders", metavar="JSON", help="the boulders the scan shows: a list of {y_m, z_m, radius_m} (fmu.boulders)")
     p.add_argument("--start-y", type=float, help="start pose of the teeth, y (m)")
     p.add_argument("--start-z", type=float, help="start pose of the teeth, z (m)")
     p.add_argument("--fmu", metavar="FMU", help="plant FMU (default: the project's, built if needed)")
@@ -51,6 +52,7 @@ def _run(args) -> int:
         raise EmulateArgsError(f"--hoist-node and --crowd-node must differ (both {args.hoist_node})")
     rig = load_rig(args.rig)
     surface, start = plan_inputs(args)
+    boulders = boulder_inputs(args, rig)
     if args.interface == "virtual":
         log.warning("the virtual interface reaches only this process: no link elsewhere will see these drives")
     done = threading.Event()
@@ -61,7 +63,7 @@ def _run(args) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with ShovelPlant(args.fmu or ensure_fmu(), rig, surface=surface, start_yz_m=start,
-                         step_s=rig.plc.cycle_s) as plant:
+                         step_s=rig.plc.cycle_s, boulders_yz=boulders) as plant:
             drives = EmulatedDrives(rig, plant, channel=args.channel, interface=args.interface,
                                     hoist_node=args.hoist_node, crowd_node=args.crowd_node,
                                     bitrate=args.bitrate)

@@ -10,7 +10,8 @@ warning: Modbus has no authentication (docs/security.md). One client controls at
 
 Prints the address it serves and runs until SIGINT or SIGTERM, then stops cleanly (plant
 closed, port released). The plan's surface and start pose come from `--surface`/`--start-y/-z`
-or `--plan DIR/plan.json`; without them the plant uses the sample pile's defaults.
+or `--plan DIR/plan.json`; without them the plant uses the sample pile's defaults. The boulders
+the scan shows (fmu.boulders) come from `--boulders FILE.json` or the plan.json.
 """
 
 from __future__ import annotations
@@ -47,7 +48,9 @@ def register(sub) -> None:
     p.add_argument("--baud", type=int, default=19200, help="RTU baud rate (default 19200)")
     p.add_argument("--parity", default="N", choices=["N", "E", "O"], help="RTU parity (default N)")
     p.add_argument("--surface", metavar="JSON", help="pile surface (Surface.to_dict JSON) the plant digs")
-    p.add_argument("--plan", metavar="PLAN_JSON", help="take surface and start pose from a plan.json")
+    p.add_argument("--plan", metavar="PLAN_JSON", help="take surface, start pose and the scan's boulders from a plan.json")
+    p.add_argument("--boulders", metavar="JSON", help="the boulders the scan shows: a list of {y_m, z_m, radius_m} "
+                   "(fmu.boulders), added to the machine plant's seeded ones (with rig plant.boulders_from_scan)")
     p.add_argument("--start-y", type=float, help="start pose of the teeth, y (m)")
     p.add_argument("--start-z", type=float, help="start pose of the teeth, z (m)")
     p.add_argument("--fmu", metavar="FMU", help="plant FMU (default: the project's, built if needed)")
@@ -96,6 +99,27 @@ def plan_inputs(args):
     return surface, start
 
 
+def boulder_inputs(args, rig) -> list[dict]:
+    """The scan's boulders for the plant: `--boulders` JSON, else the plan.json's `scan.boulders`;
+    none when the rig's `[plant] boulders_from_scan` is off."""
+    from planner.plan_json import PlanFileError, read_plan_json
+
+    if not rig.plant.boulders_from_scan:
+        return []
+    if getattr(args, "boulders", None):
+        rows = _read_json(args.boulders, "boulders")
+        if not isinstance(rows, list) or not all(
+                isinstance(b, dict) and all(isinstance(b.get(k), (int, float)) for k in ("y_m", "z_m")) for b in rows):
+            raise EmulateArgsError(f"boulders {args.boulders}: not a list of objects with numbers y_m and z_m")
+        return rows
+    if args.plan:
+        try:
+            return list(read_plan_json(args.plan).boulders)
+        except PlanFileError as exc:
+            raise EmulateArgsError(f"plan {exc}") from None
+    return []
+
+
 def _opcua_plc(args, rig, factory, cycle_s, fault_mask):
     import os
 
@@ -128,8 +152,10 @@ def _run(args) -> int:
 
     rig = load_rig(args.rig)
     surface, start = plan_inputs(args)
+    boulders = boulder_inputs(args, rig)
     cycle_s = args.cycle_ms / 1000.0 if args.cycle_ms else None
-    factory = fmu_plant_factory(rig, args.fmu, surface, start, step_s=cycle_s)  # one plant step per scan
+    # one plant step per scan
+    factory = fmu_plant_factory(rig, args.fmu, surface, start, step_s=cycle_s, boulders=boulders)
     if args.opcua:
         plc = _opcua_plc(args, rig, factory, cycle_s, fmu_fault_mask())
     else:
@@ -161,7 +187,8 @@ def _run(args) -> int:
             login = f", login as {args.user}" if args.user else ", anonymous"
             rtu = f" (endpoint {plc.endpoint}, security {'/'.join(plc.security)}{login})"
         print(f"emulated PLC serving {plc.url}{rtu}; scan {plc.cycle_s * 1e3:g} ms, "
-              f"watchdog {rig.plc.watchdog_s * 1e3:g} ms; SIGINT/SIGTERM stops", flush=True)
+              f"watchdog {rig.plc.watchdog_s * 1e3:g} ms; {len(boulders)} boulder(s) from the scan; "
+              "SIGINT/SIGTERM stops", flush=True)
         while not done.is_set():
             if not plc.running:
                 print("emulated PLC stopped on an error (see the log)", file=sys.stderr)
