@@ -23,7 +23,8 @@ stand out of the pile's own shape:
    returns), less what the median's own noise can give (3 x 1.25 sigma / sqrt(n));
 5. a boulder is two or more neighbouring 0.05 m steps whose best cell scores above
    `boulder_scan_height_m` (0.04 m); it is put at the highest score, its top on the scan there,
-   its centre one radius below the top, the radius half the bump's extent along y (at least
+   its centre one radius below the top, the radius half the bump's extent along y or its height,
+   whichever is larger (a rock on a muck pile shows at most its upper half; at least
    `[plant] boulder_radius_m`, at most MAX_RADIUS_M).
 
 Measured on the pile generator's corpus (planner.pile_gen: it knows where it planted each
@@ -131,7 +132,8 @@ def boulders_from_scan(points: np.ndarray, rig) -> list[ScanBoulder]:
         if not hit[run[0]] or len(run) < MIN_STEPS:
             continue
         top = run[int(np.argmax(score[run]))]
-        radius = float(np.clip(0.5 * len(run) * STEP_M, pl.boulder_radius_m, MAX_RADIUS_M))
+        # a rock shows at most its upper half: the radius is at least the bump's height
+        radius = float(np.clip(max(0.5 * len(run) * STEP_M, score[top]), pl.boulder_radius_m, MAX_RADIUS_M))
         found.append(ScanBoulder(float(steps[top]), float(top_z[top]) - radius, radius, float(score[top])))
     found.sort(key=lambda b: -b.height_m)
     return found[:MAX_SCAN_BOULDERS]

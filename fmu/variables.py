@@ -277,7 +277,7 @@ STATUS_BITS: tuple[tuple[str, str], ...] = (
     ("hoist_deadband", "a non-zero hoist command below the deadband was suppressed"),
     ("crowd_deadband", "a non-zero crowd command below the deadband was suppressed"),
     ("spilling", "material is spilling from the dipper"),
-    ("boulder", "the teeth are in a boulder"),
+    ("boulder", "the teeth meet a seeded boulder, or the slice being cut holds one the scan shows"),
 )
 
 

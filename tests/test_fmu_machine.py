@@ -170,7 +170,7 @@ def test_boulders_the_scan_shows_are_found_and_dug_into(fmu_path):
     x0 = MACHINE.dig.plane_x_m
     spec = pile_spec(3, dig_x_m=x0, boulders=((x0, 0.5, 0.25, 0.15),))
     found = boulders_from_scan(generate_scan(spec).points, MACHINE)
-    assert any(abs(y - (spec.toe_y_m + 0.5)) < 0.1 for y, _z in found)
+    assert any(abs(b.y_m - (spec.toe_y_m + 0.5)) < 0.1 for b in found)
     # the plant puts a boulder where it is told, and the teeth meet it there
     face = Surface(np.array([[0.05, 1.2], [0.0, 0.0]]), 0.0, 1.0, 2.3, 1.0)
     names = ("status_word", "teeth_y_m", "teeth_z_m")

@@ -130,13 +130,18 @@ static double power_of(double x, double n) {
     return pow(x, n);
 }
 
-/* Extra resistance of the boulders at the teeth, in units of the material's: sum of smooth
- * bumps (1 - d^2/R^2)^2 inside each boulder's radius. */
-static double boulders(const ModelData *m, double y, double z, int *inside) {
+/* Extra resistance of the boulders, in units of the material's: sum of smooth bumps
+ * (1 - d^2/R^2)^2 inside each boulder's radius. For a seeded (buried) boulder d is its distance
+ * from the teeth: the lip strikes it. A boulder the scan shows sits on the face, above the PRS
+ * surface the plant cuts to, so the teeth pass beneath it; it is in the slice being cut, which
+ * has to be sheared round it and broken out with it: d is its distance from the nearest point of
+ * that slice at the teeth's y (from the teeth at z_lo up to the surface at z_hi). */
+static double boulders(const ModelData *m, double y, double z_lo, double z_hi, int *inside) {
     double s = 0.0;
     for (int n = 0; n < m->n_boulders; ++n) {
-        double R = m->boulder_r[n];
-        double dy = y - m->boulder_y[n], dz = z - m->boulder_z[n], q = (dy * dy + dz * dz) / (R * R);
+        double R = m->boulder_r[n], bz = m->boulder_z[n];
+        double zc = n < m->n_seeded_boulders ? z_lo : (bz < z_lo ? z_lo : (bz > z_hi ? z_hi : bz));
+        double dy = y - m->boulder_y[n], dz = zc - bz, q = (dy * dy + dz * dz) / (R * R);
         if (q < 1.0) { s += (1.0 - q) * (1.0 - q); *inside = 1; }
     }
     return s;
@@ -213,7 +218,7 @@ static void material_hold(const ModelData *m, const double *x, const Geometry *g
     }
     if (h > 0.0) {
         if (m->b[B_resistance_field_enabled]) k *= 1.0 + P(resistance_field_amplitude) * field(m, g.D_y);
-        if (m->n_boulders > 0) k *= 1.0 + (P(boulder_factor) - 1.0) * boulders(m, g.D_y, g.D_z, &hd->in_boulder);
+        if (m->n_boulders > 0) k *= 1.0 + (P(boulder_factor) - 1.0) * boulders(m, g.D_y, g.D_z, g.D_z + h, &hd->in_boulder);
         if (m->i[I_resistance_law] != 0) {
             /* Zelenin: cutting force ~ h^1.35 (1 + 0.0075 delta), K1 the specific resistance at
              * the reference depth and cutting angle */
