@@ -130,3 +130,22 @@ def test_hil_run_digs_into_the_boulder_the_scan_shows(tmp_path, fmu_path):
     assert at["on_bit"] and not at["off_bit"]
     assert at["on"] > 1.3 * at["off"]  # the rise at the boulder ...
     assert at["on_far"] == pytest.approx(at["off_far"], rel=0.1)  # ... and only there
+
+
+def test_the_recording_says_which_boulders_a_plant_behind_a_link_had(fmu_path):
+    """Behind an emulated PLC (hil demo) the runner asks a plant made with the same rig and FMU;
+    without the FMU it records only the scan's boulders it sent, and says so."""
+    from hil.session import Planned, plant_boulders_record
+    from planner.surface import Surface
+
+    face = Surface(np.array([[0.05, 1.2], [0.0, 0.0]]), 0.0, 1.0, 2.3, 1.0)
+    planned = Planned(profile=None, surface=face, start_yz_m=(2.2, 0.1))
+    sent = [{"y_m": 2.6, "z_m": 0.6, "radius_m": 0.2, "height_m": 0.2}]
+    asked = plant_boulders_record(object(), sent, fmu_path, RIG, planned)
+    rows = json.loads(asked["boulders"])
+    assert asked["seeded"] == str(RIG.plant.boulder_count) and asked["scan"] == "1"
+    assert rows[-1] == {"y_m": 2.6, "z_m": 0.6, "radius_m": 0.2, "source": "scan", "height_m": 0.2}
+    only = plant_boulders_record(object(), sent, None, RIG, planned)
+    assert only["scan"] == "1" and only["seeded"] == "0" and "scan only" in only["known"]
+    ideal = plant_boulders_record(object(), sent, fmu_path, parse_rig('[plant]\nset = "ideal"\n'), planned)
+    assert ideal["count"] == "0"  # the consistency check's plant has no boulders, and says so

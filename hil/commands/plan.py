@@ -77,8 +77,10 @@ def run(args) -> int:
                           if exported.feasible else [])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    write_plan_json(out / "plan.json", plans, exported.method,
-                    scan={**cloud.to_dict(), "dig_warnings": dig_warnings})
+    from hil.session import scan_document
+
+    scan = scan_document(cloud, dig_warnings, rig)  # with the boulders the scan shows, for a simulated plant
+    write_plan_json(out / "plan.json", plans, exported.method, scan=scan)
     written = ["plan.json"]
     if exported.feasible:
         exported.profile.write_csv(out / "setpoints.csv")
@@ -102,6 +104,9 @@ def run(args) -> int:
         print(p.summary_line())
     for w in dig_warnings:
         print(f"warning: {w}")
+    for b in scan["boulders"]:
+        print(f"boulder in the scan at y = {b['y_m']:.2f} m, z = {b['z_m']:.2f} m (radius {b['radius_m']:.2f} m, "
+              f"{b['height_m']:.2f} m above the pile's shape): a simulated machine plant digs into it")
     print(f"wrote {', '.join(str(out / w) for w in written)}")
     if not exported.feasible:
         raise PlanError(f"{infeasible_message(exported)}; no setpoints exported, the least-violating "
