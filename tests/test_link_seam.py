@@ -122,7 +122,7 @@ def test_the_default_stop_sends_the_rigs_zero_not_0_mA(signal_range, zero_mA):
 
 
 def test_link_context_refuses_unknown_arguments_and_schemes_are_listed():
-    with pytest.raises(LinkError, match=r"unexpected argument\(s\) surfce; known: cycle_s"):
+    with pytest.raises(LinkError, match=r"unexpected argument\(s\) surfce; known: boulders, cycle_s"):
         open_link("fmu:", RIG, surfce=None)
     with pytest.raises(LinkError, match="unknown scheme 'modbus'; known: canopen, fmu, modbus-rtu, modbus-tcp"):
         open_link("modbus://127.0.0.1", RIG)
