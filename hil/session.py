@@ -163,11 +163,14 @@ def plant_boulders_record(link, scan_boulders, plant_fmu, rig, planned: Planned)
     if plant is not None and hasattr(plant, "boulders"):
         return boulders_metadata(plant.boulders(), "the plant (in process)")
     if plant_fmu is not None and planned.surface is not None:
-        from fmu.plant import ShovelPlant
+        from fmu.plant import PlantError, ShovelPlant
 
-        with ShovelPlant(plant_fmu, rig, surface=planned.surface, start_yz_m=planned.start_yz_m,
-                         boulders_yz=list(scan_boulders)) as p:
-            return boulders_metadata(p.boulders(), "the plant behind the link (same rig and FMU, asked before the run)")
+        try:
+            with ShovelPlant(plant_fmu, rig, surface=planned.surface, start_yz_m=planned.start_yz_m,
+                             boulders_yz=list(scan_boulders)) as p:
+                return boulders_metadata(p.boulders(), "the plant behind the link (same rig and FMU, asked before the run)")
+        except PlantError as exc:  # the run does not depend on it: record what was sent
+            log.warning("could not ask the plant for its boulders: %s", exc)
     from fmu.variables import scan_boulder_yzr
 
     sent = []
@@ -268,6 +271,10 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
         named = scenario.link.split(":", 1)[1].removeprefix("//")  # fmu:PATH runs that FMU
         fmu_path = Path(named) if named else ensure_fmu()
     link = open_link(scenario.link, rig, **kwargs)
+    # A plant behind the link is asked before the link opens: once it is open, the far end's
+    # watchdog counts, and making a plant to ask takes a few hundred ms.
+    in_process = hasattr(link, "plant") or getattr(link, "emulation", None) is not None
+    boulders_record = None if in_process else plant_boulders_record(link, kwargs.get("boulders", ()), plant_fmu, rig, planned)
     recording = out / "run.mcap"
     meta = run_metadata(scenario, scenario.link, planned, fmu_path)
     with Recorder(recording, meta, live=live) as rec:
@@ -287,8 +294,9 @@ def run_session(scenario: Scenario, out_dir: str | Path, *, link_kwargs: dict | 
                 raise
             for notice in link.notices:  # said once, at open (a PLC without the extra inputs...)
                 rec.event(time.time_ns(), "link_notice", notice, level="warning", t_s=0.0)
-            rec.add_metadata("plant_boulders", plant_boulders_record(link, kwargs.get("boulders", ()), plant_fmu, rig,
-                                                                     planned))
+            if boulders_record is None:  # an in-process plant exists now
+                boulders_record = plant_boulders_record(link, kwargs.get("boulders", ()), plant_fmu, rig, planned)
+            rec.add_metadata("plant_boulders", boulders_record)
             runner = Runner(link, profile, cycle_s=scenario.cycle_s, realtime=scenario.realtime,
                             settle_s=scenario.settle_s, duration_s=scenario.duration_s, recorder=rec,
                             watchdog_s=rig.plc.watchdog_s, zero_mA=rig.signal.zero_mA, progress=progress,
