@@ -131,6 +131,7 @@ class ModbusLink(Link):
         self.client = None
         self._wrote_since_heartbeat = False
         self.reconnects = 0
+        self._request_timeout_s = timeout_s  # what a request waits now (the open allows more)
 
     # -- to be provided by TCP/RTU --------------------------------------------------------------
     def _make_client(self):  # pragma: no cover - abstract
@@ -167,6 +168,7 @@ class ModbusLink(Link):
                 self._set_timeout(self.timeout_s)
 
     def _set_timeout(self, timeout_s: float) -> None:
+        self._request_timeout_s = timeout_s
         self.client.comm_params.timeout_connect = timeout_s  # read per request by the TCP client
         port = getattr(self.client, "socket", None)
         if port is not None and hasattr(port, "write_timeout"):  # a serial port keeps its own
@@ -239,7 +241,7 @@ class ModbusLink(Link):
                 if "No response" not in str(exc):  # an answer for another unit or transaction
                     raise LinkError(f"{self.device}: {what}: mismatched answer: {exc}") from None
                 hint = " (wrong unit id, baud rate or parity?)" if isinstance(self, ModbusRtuLink) else ""
-                raise LinkTimeout(f"{self.device}: {what}: no answer within {self.timeout_s} s{hint}") from None
+                raise LinkTimeout(f"{self.device}: {what}: no answer within {self._request_timeout_s} s{hint}") from None
             except (ConnectionException, OSError):  # a reset socket surfaces as a bare OSError
                 if attempt == 0 and self._reconnect():
                     continue

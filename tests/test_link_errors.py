@@ -246,7 +246,7 @@ def test_a_link_registered_in_code_or_in_a_module_imported_on_first_use_opens(mo
 
 
 def test_unknown_link_context_arguments_are_listed_with_the_known_ones():
-    with pytest.raises(LinkError, match=r"^open_link: unexpected argument\(s\) rate, surfce; known: cycle_s, fmu_path, "
+    with pytest.raises(LinkError, match=r"^open_link: unexpected argument\(s\) rate, surfce; known: boulders, cycle_s, fmu_path, "
                                         r"plant_factory, start_yz_m, surface$"):
         open_link("fmu:", RIG, surfce=None, rate=1)
 
@@ -361,9 +361,9 @@ def test_no_answer_is_a_timeout_and_drops_the_connection():
         link = open_link(f"modbus-tcp://127.0.0.1:{dev.port}?timeout=0.2&retries=0", RIG)
         t0 = time.monotonic()
         with pytest.raises(LinkTimeout, match=rf"^modbus-tcp://127\.0\.0\.1:{dev.port} unit 1: reading input \(extras\) "
-                                              r"registers 12\.\.23: no answer within 0\.2 s$"):
-            link.open()
-        assert time.monotonic() - t0 < 2.0
+                                              r"registers 12\.\.23: no answer within 1\.0 s$"):
+            link.open()  # the open's own allowance (OPEN_TIMEOUT_S), not the cycle's 0.2 s
+        assert time.monotonic() - t0 < 3.0
         assert link.client is None
     finally:
         dev.close()
@@ -374,7 +374,7 @@ def test_a_lost_connection_is_reconnected_once_and_then_reported(plc):
     link = open_link(plc.url + "&timeout=0.3", RIG)
     link.open()
     try:
-        assert link.read().status_word & Status.READY and link.reconnects == 0
+        assert link.read().status_word == Status.STOPPED | Status.REMOTE and link.reconnects == 0  # not yet enabled
         plc.stop()
         with pytest.raises(LinkLost, match=r"unit 1: writing holding registers 0\.\.3: connection lost and one "
                                            r"reconnect failed$"):
@@ -471,7 +471,7 @@ def test_a_holding_feedback_map_reads_with_fc3_and_heartbeats_go_out_alone(plc):
     try:
         with open_link(s7.url, rig) as link:
             fb = link.read()
-            assert fb.status_word == Status.READY | Status.STOPPED and link.feedback_kind == "holding"
+            assert fb.status_word == Status.STOPPED | Status.REMOTE and link.feedback_kind == "holding"
     finally:
         s7.stop()
     with open_link(plc.url, RIG) as link:

@@ -30,7 +30,7 @@ from plc_interface.link import (
     Status,
     open_link,
 )
-from plc_interface.modbus_link import LinkUnreachable, ModbusExceptionError, WrongUnitId
+from plc_interface.modbus_link import OPEN_TIMEOUT_S, LinkUnreachable, ModbusExceptionError, WrongUnitId
 from plc_interface.plc_logic import FaultCode
 from plc_interface.regmap import SetpointOutOfRange
 
@@ -139,9 +139,10 @@ def test_a_device_that_never_answers_times_out():
         threading.Thread(target=lambda: held.append(srv.accept()), daemon=True).start()
         link = open_link(f"modbus-tcp://127.0.0.1:{port}?timeout=0.2", RIG)
         t0 = time.monotonic()
-        with pytest.raises(LinkTimeout, match="no answer within 0.2 s"):
+        # The open's requests have their own allowance (OPEN_TIMEOUT_S, before any watchdog runs).
+        with pytest.raises(LinkTimeout, match=f"no answer within {OPEN_TIMEOUT_S} s"):
             link.open()
-        assert time.monotonic() - t0 < 1.5
+        assert time.monotonic() - t0 < OPEN_TIMEOUT_S * (RIG.plc.retries + 1) + 1.5
         link.close()
         for conn, _ in held:
             conn.close()
