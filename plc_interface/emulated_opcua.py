@@ -38,7 +38,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from planner import signal as sig
-from planner.errors import UserError
 from plc_interface.emulated_plc import EmulatedPlcError, ServerThread
 from plc_interface.link import Setpoints
 from plc_interface.opcua_map import READ_MEASURED, READ_WORDS, WRITE_NODES, OpcUaMap
@@ -177,28 +176,13 @@ class EmulatedOpcUaPLC(ServerThread):
         self.stop()
 
     # -- the thread -----------------------------------------------------------------------------
-    def _thread_main(self) -> None:
-        try:
-            asyncio.run(self._main())
-        except BaseException as exc:  # reported to start() or logged
-            if not self._ready.is_set():
-                self._error = exc
-                self._ready.set()
-            else:
-                log.error("emulated OPC UA PLC stopped on an error: %s", exc)
+    _what = "emulated OPC UA PLC"
+    _log = log
 
     async def _main(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._stop_event = asyncio.Event()
-        try:
-            plant_obj = self._plant_factory()
-        except UserError:
-            raise
-        except Exception as exc:
-            raise EmulatedPlcError(f"the plant did not start: {exc}") from exc
-        entered = hasattr(plant_obj, "__enter__")
-        plant = plant_obj.__enter__() if entered else plant_obj
-        try:
+        with self._plant() as plant:
             self.logic = PlcLogic(self.rig, plant, plant_fault_mask=self._fault_mask)
             server = await self._make_server()
             try:
@@ -214,9 +198,6 @@ class EmulatedOpcUaPLC(ServerThread):
                 await self._scan_loop()
             finally:
                 await server.stop()
-        finally:
-            if entered:
-                plant_obj.__exit__(None, None, None)
 
     # -- address space --------------------------------------------------------------------------
     async def _make_server(self):

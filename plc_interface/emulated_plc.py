@@ -28,6 +28,7 @@ forgotten or hostile client leaves open.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import contextvars
 import ipaddress
 import logging
@@ -140,13 +141,44 @@ class _GuardedTcpServer(ModbusTcpServer):
 class ServerThread:
     """The lifecycle both emulated PLCs share: an asyncio loop in a background thread that sets
     `_ready` once serving (or `_error` if it could not start), and stops when `_stop_event` is
-    set. Subclasses provide `_thread_main` and these attributes."""
+    set. Subclasses provide `_main` (the coroutine), `_plant_factory` and these attributes."""
 
     _thread: threading.Thread | None
     _ready: threading.Event
     _error: BaseException | None
     _loop: asyncio.AbstractEventLoop | None
     _stop_event: asyncio.Event | None
+
+    _what = "emulated PLC"  # how the log names it
+    _log = log
+
+    def _thread_main(self) -> None:
+        try:
+            asyncio.run(self._main())
+        except BaseException as exc:  # reported to start() or logged
+            if not self._ready.is_set():
+                self._error = exc
+                self._ready.set()
+            else:
+                self._log.error("%s stopped on an error: %s", self._what, exc)
+
+    @contextlib.contextmanager
+    def _plant(self):
+        """The plant from `_plant_factory()`, in this (the server's) thread; a plant that is a
+        context manager is entered here and exited when the server stops."""
+        try:
+            plant_obj = self._plant_factory()
+        except UserError:
+            raise
+        except Exception as exc:
+            raise EmulatedPlcError(f"the plant did not start: {exc}") from exc
+        entered = hasattr(plant_obj, "__enter__")
+        plant = plant_obj.__enter__() if entered else plant_obj
+        try:
+            yield plant
+        finally:
+            if entered:
+                plant_obj.__exit__(None, None, None)
 
     def _start_thread(self, thread_name: str, what: str, timeout_s: float):
         if self._thread is not None:
@@ -374,58 +406,39 @@ class EmulatedPLC(ServerThread):
                     conn.close()
 
     # -- the thread and its loop --------------------------------------------------------------------
-    def _thread_main(self) -> None:
-        try:
-            asyncio.run(self._main())
-        except BaseException as exc:  # reported to start() or logged
-            if not self._ready.is_set():
-                self._error = exc
-                self._ready.set()
-            else:
-                log.error("emulated PLC stopped on an error: %s", exc)
-
     async def _main(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._stop_event = asyncio.Event()
-        try:
-            plant_obj = self._plant_factory()
-        except UserError:
-            raise
-        except Exception as exc:
-            raise EmulatedPlcError(f"the plant did not start: {exc}") from exc
-        entered = hasattr(plant_obj, "__enter__")
-        plant = plant_obj.__enter__() if entered else plant_obj
         servers = []
-        try:
-            self.logic = PlcLogic(self.rig, plant, plant_fault_mask=self._fault_mask)
-            devices = [self._device(), self._absent_unit()]
-            tcp = _GuardedTcpServer(self, devices, address=(self._host, self._port))
-            if not await tcp.listen():
-                raise EmulatedPlcError(f"cannot listen on {self._host}:{self._port} (port in use?)")
-            servers.append(tcp)
-            sock = tcp.transport.sockets[0]
-            self.address = (self._host, sock.getsockname()[1])
-            rtu_port, baud, parity = self._rtu
-            if rtu_port:
-                rtu = ModbusSerialServer(devices, framer=FramerType.RTU, port=rtu_port, baudrate=baud, parity=parity)
-                rtu.context = tcp.context  # one register image behind both transports
-                if not await rtu.listen():
-                    raise EmulatedPlcError(f"cannot open serial port {rtu_port}")
-                servers.append(rtu)
-            self._server = tcp
-            await self._publish(await self._scan_once())
-            self._ready.set()
-            log.info("emulated PLC serving %s", self.url)
-            idle = asyncio.create_task(self._idle_loop())
+        with self._plant() as plant:
             try:
-                await self._scan_loop()
+                self.logic = PlcLogic(self.rig, plant, plant_fault_mask=self._fault_mask)
+                devices = [self._device(), self._absent_unit()]
+                tcp = _GuardedTcpServer(self, devices, address=(self._host, self._port))
+                if not await tcp.listen():
+                    raise EmulatedPlcError(f"cannot listen on {self._host}:{self._port} (port in use?)")
+                servers.append(tcp)
+                sock = tcp.transport.sockets[0]
+                self.address = (self._host, sock.getsockname()[1])
+                rtu_port, baud, parity = self._rtu
+                if rtu_port:
+                    rtu = ModbusSerialServer(devices, framer=FramerType.RTU, port=rtu_port, baudrate=baud, parity=parity)
+                    rtu.context = tcp.context  # one register image behind both transports
+                    if not await rtu.listen():
+                        raise EmulatedPlcError(f"cannot open serial port {rtu_port}")
+                    servers.append(rtu)
+                self._server = tcp
+                await self._publish(await self._scan_once())
+                self._ready.set()
+                log.info("emulated PLC serving %s", self.url)
+                idle = asyncio.create_task(self._idle_loop())
+                try:
+                    await self._scan_loop()
+                finally:
+                    idle.cancel()
             finally:
-                idle.cancel()
-        finally:
-            for s in servers:
-                await s.shutdown()
-            if entered:
-                plant_obj.__exit__(None, None, None)
+                for s in servers:
+                    await s.shutdown()
 
     @property
     def _feedback_fc(self) -> int:
