@@ -54,7 +54,8 @@ SCOPES["full"].update({
 # verdict side: the comparison and its limits, the constraint table, supervision and safe stop,
 # the FMU parameter plumbing
 SCOPES["full"].update({
-    "logs/compare.py": ["tests/test_logs_compare.py", "tests/test_compare_verdict.py"],
+    "logs/compare.py": ["tests/test_logs_compare.py", "tests/test_compare_verdict.py", "tests/test_compare_signals.py",
+                        "tests/test_compare_rows.py"],
     "logs/limits.py": ["tests/test_compare_verdict.py"],
     "planner/constraints.py": ["tests/test_constraints_table.py"],
     "hil/supervision.py": ["tests/test_supervision_checks.py"],
@@ -170,6 +171,57 @@ EQUIVALENT = [
          r"alpha = min\(1\.0, self\.cycle_s / window\)", r"alpha = min\(2\.0, self\.cycle_s / window\)",
          "hil.supervision.Supervisor._tracking: window = max(tracking_alarm_s, cycle_s) >= cycle_s, so "
          "cycle_s / window <= 1 and a cap of 2 equals the cap of 1."),
+    # logs/compare.py
+    Rule("compare-plan-order-ties",
+         r"if np\.any\(t_plan\[1:\] < t_plan\[:-1\]\):", r"if np\.any\(t_plan\[1:\] <= t_plan\[:-1\]\):",
+         "logs.compare.align: sorting also a plan that is in order but repeats a time gives the same plan, since "
+         "the sort is stable (kind=\"stable\") and a stable sort of a non-decreasing array is the identity."),
+    Rule("compare-parabola-denominator",
+         r"^if den < 0:$", r"^if den (<= 0|< 1):$",
+         "logs.compare._best_lag: den = y0 - 2·y1 + y2 is always negative there: np.argmax returns the first "
+         "maximum, so score[i-1] < score[i] and score[i+1] <= score[i] (both finite, checked just before)."),
+    Rule("compare-peak-inside-window",
+         r"^if 0 < i < len\(score\) - 1 and np\.isfinite\(score\[i - 1\]\) and np\.isfinite\(score\[i \+ 1\]\):$",
+         r"^if 0 (<=|<) i (<=|<) len\(score\) (- 1|\+ 1) and np\.isfinite\(score\[i - 1\]\) and np\.isfinite\(score\[i \+ 1\]\):$",
+         "logs.compare._best_lag: a peak on the window's edge (i = 0 or the last) has already returned NaN, "
+         "so 0 < i < len - 1 holds there and widening either bound (<=, + 1) admits no other i."),
+    Rule("compare-lag-core-length",
+         r"^if m < 4 or norm_p == 0\.0:$", r"^if m < 4 and norm_p == 0\.0:$",
+         "logs.compare.lag_s: m = n - 2k >= 4 always (n >= 8 samples, k <= n // 4), so the test is norm_p == 0 "
+         "alone; and a plan whose core is all zeros correlates 0 at every lag, which _best_lag already reports as "
+         "NaN (no positive correlation): skipping the check gives the same NaN."),
+    Rule("compare-window-sums-slice-end",
+         r"^enter, leave = a\[m : m \+ lags - 1\], a\[: lags - 1\]$", r"^enter, leave = a\[m : m \+ lags \+ 1\], a\[: lags - 1\]$",
+         "logs.compare.lag_s: m + lags - 1 = (n - 2k) + (2k + 1) - 1 = n, the array's length: the slice already "
+         "ends at the end of a, and a slice past it is cut to the same rows (numpy and Interpolated alike)."),
+    Rule("compare-peak-of-no-plan-unreachable",
+         r"^peak = (float\(np\.max\(np\.abs\(y_plan\[np\.isfinite\(y_plan\)\]\)\)\) if np\.any\(np\.isfinite\(y_plan\)\)|max\(abs\(ext\[0\]\), abs\(ext\[1\]\)\) if ext) else 0\.0$",
+         r"^peak = .+ if (\(np\.any\(np\.isfinite\(y_plan\)\)\) or True|\(ext\) or True|np\.any\(np\.isfinite\(y_plan\)\)|ext) else (0\.0|1\.0)$",
+         "logs.compare.signal_stats: the planned peak is only computed after a non-empty alignment, which needs "
+         "two finite plan samples, so the plan always has a finite value and the fallback (0.0) is never taken."),
+    Rule("compare-correlate-method-default",
+         r'sps\.correlate\(a, core, mode="valid", method="auto"\)', r'sps\.correlate\(a, core, mode="valid", \)',
+         "logs.compare._sliding_dot: scipy.signal.correlate's method defaults to \"auto\", so the call is the same."),
+    Rule("compare-correlate-block-method",
+         r'block, mode="valid", method="fft"\)$', r'block, mode="valid", \)$',
+         "logs.compare._sliding_dot: per block \"auto\" (the default) picks direct or FFT correlation by their "
+         "estimated speed; both compute the same sums (to float rounding: 1e-12 relative here). \"fft\" is named "
+         "because the blocks are long; the figures a user reads are the same."),
+    Rule("compare-overruns-count-unused",
+         r"if over is not None and len\(over\) else 0$", r"if over is not None and len\(over\) else 1$",
+         "logs.compare.compare_run: the overrun count is read only for the note of a recording with /timing "
+         "overruns (pct is not None exactly when over is non-empty), where it is counted, not defaulted."),
+    Rule("compare-nominal-volume-limits-default",
+         r'\.get\("limits", \{\}\)\.get\("V_n_m3"\)', r'\.get\("limits", (None)?\s*\)\.get\("V_n_m3"\)',
+         "logs.compare.nominal_volume_m3: a TOML without [limits] then raises AttributeError (None.get), which "
+         "the same try catches to go on to the next attachment, exactly where {}.get gives None and it goes on."),
+    Rule("compare-objective-volume-zero",
+         r"^if not V_m3 or V_m3 <= 0:$", r"^if not V_m3 or V_m3 < 0:$",
+         "logs.compare.objective_J: V_m3 == 0 is already caught by `not V_m3`."),
+    Rule("compare-cumulative-short-unused",
+         r"^return t, np\.zeros_like\(t\)$", r"^return t, np\.zeros_like\(None\)$",
+         "logs.compare._cumulative: with fewer than two finite samples its only caller, _integral_J, returns None "
+         "on the length of the times and never reads the integral."),
     Rule("xml-encoding-case",
          r'<\?xml version="1\.0" encoding="UTF-8"\?>', r'<\?xml version="1\.0" encoding="utf-8"\?>',
          "fmu.variables: XML encoding names are case-insensitive (XML 1.0, section 4.3.3), so 'utf-8' and "

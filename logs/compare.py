@@ -618,9 +618,14 @@ def cycle_s(rec: Recording) -> float | None:
     v = _float(rec.metadata.get("cycle_s")) or _float(rec.plan_meta.get("cycle_s"))
     if v:
         return v
+    # Else the feedback's median step, over the finite steps only (a lost sample's NaN time
+    # would make the whole median NaN), as the spilled column's median does.
     t = rec.feedback.get("t_s")
     if t is not None and len(t) > 2:
-        return cols.median(Diff(t)) if is_spilled(t) else float(np.median(np.diff(t)))
+        steps = Diff(t) if is_spilled(t) else np.diff(t)
+        if cols.finite_count(steps):
+            step = cols.median(steps)
+            return step if step > 0 else None  # a clock that stands still has no cycle
     return None
 
 
@@ -650,7 +655,9 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
         if math.isfinite(st.lag_s):
             lag_note = f"{st.lag_s / cyc:.2f} cycles of {cyc * 1e3:g} ms" if cyc else ""
         else:
-            lag_note = (f"no correlation peak within ±{min(max_lag_s, st.samples * (cyc or 0) / 4):.3g} s "
+            # lag_s searches at most a quarter of the run each way
+            window_s = min(max_lag_s, st.samples * cyc / 4) if cyc else max_lag_s
+            lag_note = (f"no correlation peak within ±{window_s:.3g} s "
                         "(the signal barely moves, or the delay is beyond the window)") if st.samples else ""
         metrics.append(_check(f"{sig}.lag_s", st.lag_s, "s", limits.speed_lag_s_max if speed else None, lag_note, absolute=True))
         metrics.append(_check(f"{sig}.r2", st.r2, "", None))

@@ -303,18 +303,21 @@ def test_objective_of_an_actual_run_by_eq_17_with_the_rig_bounds():
     assert objective_J(13.2, 0.1452, E_J, {}) is None  # no rig attached: not computable
 
 
-def test_lag_of_a_long_run_is_found_by_the_blockwise_correlation():
-    # 320 000 samples: the correlation runs over blocks of the plan (bounded memory for an
-    # hour at 1 kHz); the blocks must add up to the same correlation and the same lag.
-    from logs.compare import CORRELATE_BLOCK, _sliding_dot, lag_s
+def test_lag_of_a_long_run_is_found_by_the_blockwise_correlation(monkeypatch):
+    # A plan longer than four correlation blocks: the correlation runs over blocks of the plan
+    # (bounded memory for an hour at 1 kHz); the blocks must add up to the same correlation and
+    # the same lag. Blocks of 1024 samples here (65536 in use) keep the run short: 12 000 samples.
+    from logs import compare
+    from logs.compare import _sliding_dot, lag_s
 
+    monkeypatch.setattr(compare, "CORRELATE_BLOCK", 1 << 10)
     rng = np.random.default_rng(5)
-    n, dt, delay = 320_000, 0.001, 7
+    n, dt, delay = 12_000, 0.001, 7
     t = np.arange(n) * dt
-    planned = np.sin(2 * np.pi * t / 40.0) + 0.3 * np.sin(2 * np.pi * t / 3.1)
+    planned = np.sin(2 * np.pi * t / 4.0) + 0.3 * np.sin(2 * np.pi * t / 0.31)
     actual = np.concatenate([np.full(delay, planned[0]), planned[:-delay]]) + rng.normal(0, 0.01, n)
     core = planned[2000 : n - 2000] - planned[2000 : n - 2000].mean()
-    assert len(core) > 4 * CORRELATE_BLOCK
+    assert len(core) > 4 * compare.CORRELATE_BLOCK
     import scipy.signal as sps
 
     np.testing.assert_allclose(_sliding_dot(actual, core), sps.correlate(actual, core, mode="valid"), rtol=1e-9,
