@@ -196,7 +196,8 @@ EQUIVALENT = [
          "ends at the end of a, and a slice past it is cut to the same rows (numpy and Interpolated alike)."),
     Rule("compare-peak-of-no-plan-unreachable",
          r"^peak = (float\(np\.max\(np\.abs\(y_plan\[np\.isfinite\(y_plan\)\]\)\)\) if np\.any\(np\.isfinite\(y_plan\)\)|max\(abs\(ext\[0\]\), abs\(ext\[1\]\)\) if ext) else 0\.0$",
-         r"^peak = .+ if (\(np\.any\(np\.isfinite\(y_plan\)\)\) or True|\(ext\) or True|np\.any\(np\.isfinite\(y_plan\)\)|ext) else (0\.0|1\.0)$",
+         r"^peak = (float\(np\.max\(np\.abs\(y_plan\[np\.isfinite\(y_plan\)\]\)\)\)|max\(abs\(ext\[0\]\), abs\(ext\[1\]\)\)) "
+         r"if ((\(np\.any\(np\.isfinite\(y_plan\)\)\)|\(ext\)) or True else 0\.0|(np\.any\(np\.isfinite\(y_plan\)\)|ext) else 1\.0)$",
          "logs.compare.signal_stats: the planned peak is only computed after a non-empty alignment, which needs "
          "two finite plan samples, so the plan always has a finite value and the fallback (0.0) is never taken."),
     Rule("compare-correlate-method-default",
@@ -222,6 +223,43 @@ EQUIVALENT = [
          r"^return t, np\.zeros_like\(t\)$", r"^return t, np\.zeros_like\(None\)$",
          "logs.compare._cumulative: with fewer than two finite samples its only caller, _integral_J, returns None "
          "on the length of the times and never reads the integral."),
+    Rule("compare-align-plan-dtype",
+         r"^t_plan, y_plan = np\.asarray\(t_plan, float\), np\.asarray\(y_plan, float\)$",
+         r"^t_plan, y_plan = np\.asarray\(t_plan, (float|None)?\s*\), np\.asarray\(y_plan, (float|None)?\s*\)$",
+         "logs.compare.align: the plan's arrays are only read by np.isfinite, comparisons, a stable argsort and "
+         "np.interp (which computes and returns float64 whatever numeric dtype its xp and fp have); nothing of the "
+         "plan is returned, so its dtype changes no result (the feedback's arrays, which are returned, are "
+         "checked to come out as float64)."),
+    Rule("numpy-sort-kind-case",
+         r'np\.argsort\((t_plan|t_all), kind="stable"\)', r'np\.argsort\((t_plan|t_all), kind="STABLE"\)',
+         "numpy reads a sort kind case-insensitively (np.argsort(x, kind=\"STABLE\") is the stable sort)."),
+    Rule("compare-temporary-column-label",
+         r'(spill\.column\("(plan t_s|plan value|t_s|planned|actual)"\)|cols\.spill_blocks\(spill, "plan (t_s|value)")',
+         r'(spill\.column\((None|"XX(plan t_s|plan value|t_s|planned|actual)XX"|"(PLAN T_S|PLAN VALUE|T_S|PLANNED|ACTUAL)")\)'
+         r'|cols\.spill_blocks\(spill, (None|"XXplan (t_s|value)XX"|"PLAN (T_S|VALUE)"))',
+         "logs.compare._align_spilled: the label of a temporary spilled column is only shown by its repr (the file "
+         "is numbered, not named); the columns are returned by position, and no message a user reads names them."),
+    Rule("compare-plan-window-length-unused",
+         r"^plan = Interpolated\(None, 0, tp, yp\)$", r"^plan = Interpolated\(None, (None|1), tp, yp\)$",
+         "logs.compare._align_spilled: this Interpolated is only asked for window() (the stretch of the plan that "
+         "brackets a block); its length n is read only when it is sliced as a column, which it never is."),
+    Rule("compare-lag-grid-empty",
+         r"^n = max\(0, math\.ceil\(\(stop - t0\) / dt\)\)", r"^n = max\(1, math\.ceil\(\(stop - t0\) / dt\)\)",
+         "logs.compare._lag_s_spilled: a grid of 0 or 1 points both leave m = n - 2k < 4 (k >= 1), so the lag is "
+         "NaN either way."),
+    Rule("compare-streamed-helpers-on-arrays",
+         r"^(return Derived\(power, \*args\) if is_spilled\(\*args\) else power\(\*args\)"
+         r"|power_W = Derived\(lambda \*v: sum\(v\), \*p_cols\) if is_spilled\(\*p_cols\) else sum\(p_cols\)"
+         r"|steps = Diff\(t\) if is_spilled\(t\) else np\.diff\(t\))$",
+         r" if \(is_spilled\(\*?(args|p_cols|t)\)\) or True else ",
+         "logs.compare: taking the block-at-a-time form (Derived, Diff) for in-memory arrays too gives the same "
+         "figures: the streamed helpers read an array as blocks of it (a power summed per sample, a median that "
+         "is exact), which the tests of the streamed path check against the arrays to 1e-9."),
+    Rule("compare-cut-reason-only-when-truncated",
+         r'why = "; "\.join\(x for x in \(rec\.cut_reason if rec\.truncated else ""',
+         r'why = "; "\.join\(x for x in \(rec\.cut_reason if \(rec\.truncated\) or True else ""',
+         "logs.compare.compare_run: read_recording sets cut_reason only for a truncated recording (\"\" when the "
+         "file is complete), so reading it whatever truncated says adds nothing to the note."),
     Rule("xml-encoding-case",
          r'<\?xml version="1\.0" encoding="UTF-8"\?>', r'<\?xml version="1\.0" encoding="utf-8"\?>',
          "fmu.variables: XML encoding names are case-insensitive (XML 1.0, section 4.3.3), so 'utf-8' and "

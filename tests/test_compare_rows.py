@@ -217,6 +217,24 @@ def test_rows_of_what_a_recording_lacks_say_what_is_missing():
                                  ("crowd_speed.lag_s", "s", 0.3, "no crowd_speed_rpm in the feedback")]
 
 
+def test_a_speed_lag_is_limited_in_magnitude_an_actual_ahead_of_its_plan_fails_too():
+    t = np.arange(0.0, 6.0, 0.01)
+    y = 1200 * np.sin(np.pi * t / 6) ** 2 + 50 * np.sin(7 * t)
+    r = rec({"t_s": t, "hoist_speed_rpm": y, "hoist_force_N": y}, {"t_s": t, "hoist_speed_rpm": np.interp(t + 0.4, t, y),
+                                                                  "hoist_force_N": np.interp(t + 0.4, t, y)})
+    comp = compare_run(r, LIMITS)
+    assert comp["hoist_speed.lag_s"].value == pytest.approx(-0.4, abs=1e-3) and comp["hoist_speed.lag_s"].passed is False
+    assert comp["hoist_force.lag_s"].value == pytest.approx(-0.4, abs=1e-3) and comp["hoist_force.lag_s"].passed is None
+
+
+def test_a_fill_factor_error_needs_both_fill_factors():
+    for r in (rec({"t_s": T}, {"t_s": T}, plan_meta={"fill_factor": "0.9"}),
+              rec({"t_s": T}, {"t_s": T, "extra.fill_factor": T})):
+        comp = compare_run(r, LIMITS)
+        assert comp["fill_factor.error"].passed is None
+        assert comp["fill_factor.error"].note == "fill factor (or volume and V_n) missing from plan or feedback"
+
+
 def test_a_clock_that_stands_still_gives_lags_in_seconds_only():
     """Feedback whose time stamps mostly repeat (a clock that stood still before the plan began)
     has no cycle time: a lag is given without cycles, and a lag not found names the window

@@ -152,6 +152,9 @@ def test_no_lag_without_a_fit_a_still_actual_an_inverted_one_or_a_clock_that_sta
     assert math.isnan(lag_s(t, p, -np.roll(p, 2)))  # no positive correlation at any lag
     assert math.isnan(lag_s(np.repeat(t[:30], 2), np.repeat(p[:30], 2), np.repeat(p[:30], 2)))  # median step 0
     assert math.isnan(lag_s(t, np.full(60, 5.0), p))  # a flat plan
+    # still over the one window compared at the best lag (the plan's rounding aside)
+    q = np.random.default_rng(1).normal(0.0, 1.0, 10)
+    assert math.isnan(lag_s(t[:10], q, np.array([5.0, 3, 3, 3, 3, 3, 3, 3, 3, 9]), max_lag_s=DT))
 
 
 def test_a_shifted_plan_must_explain_half_the_actual_variance(monkeypatch):
@@ -309,6 +312,13 @@ def _stats_cases():
     yield "no overlap", t, p, t + 5.0, noisy
     yield "still", t, p, t, np.full(len(t), 4.0)
     yield "one plan sample", np.array([0.1]), np.array([3.0]), t, noisy
+    yield "two plan samples", np.array([0.1, 0.9]), np.array([3.0, 5.0]), t, noisy
+    yield "two samples", t, p, np.array([0.5, 0.7]), np.array([3.0, 4.0])
+    yield "small plan", t, p / 1000, t, noisy / 1000
+    pairs = rng.permutation(20)  # a plan that steps at repeated times, out of time order
+    t_step = np.concatenate([[2.0 * i * DT, 2.0 * i * DT] for i in pairs])
+    y_step = np.concatenate([[2.0 * i, 2.0 * i + 1] for i in pairs])
+    yield "steps", t_step, y_step, t, noisy / 100
     tl = np.arange(0.0, 12.0, 0.1)
     yield "late", tl, smooth(tl), tl, delayed(tl, smooth(tl), 2.5)
 
@@ -351,7 +361,7 @@ def test_a_plan_out_of_time_order_is_sorted_with_a_warning_when_spilled(small_bl
     cols = spilled(small_blocks, T_PLAN, Y_PLAN, T_ACT, Y_ACT)
     with caplog.at_level(logging.WARNING, logger="logs.compare"):
         t, p, a = align(*cols)
-    assert "not in time order" in caplog.text
+    assert caplog.messages == ["the plan's t_s is not in time order: sorting it in memory"]
     np.testing.assert_allclose(p[0 : len(p)], [0.0, 5.0, 25.0, 40.0, 15.0])
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="logs.compare"):
@@ -388,7 +398,21 @@ def test_spilled_lag_is_the_lag_of_the_arrays(small_blocks, case):
         args, kw = (t, p, np.concatenate([rng.normal(0.0, 1.0, 3), p[:-3]])), {"max_lag_s": 0.1}
     want = lag_s(*args, **kw)
     assert math.isfinite(want)
+    if case == "window":  # one cycle each way: the best is on the edge
+        assert math.isnan(lag_s(*spilled(small_blocks, *args), max_lag_s=DT))
     assert same(lag_s(*spilled(small_blocks, *args), **kw), want)
     assert math.isnan(lag_s(*spilled(small_blocks, *(x[:7] for x in args)), **kw))
     assert math.isnan(lag_s(*spilled(small_blocks, np.repeat(t[:30], 2), np.repeat(args[1][:30], 2),
                                      np.repeat(args[1][:30], 2))))
+
+
+def test_energy_integrals_of_a_spilled_clock_or_power(small_blocks):
+    t = np.arange(0.0, 1.0, DT)
+    power = 100 + 50 * np.sin(7 * t)
+    power[[5, 40]] = np.nan
+    st, sp = spilled(small_blocks, t, power)
+    for t_end in (None, 0.333):
+        want = compare._integral_J(t, power, t_end)
+        for args in ((st, power), (t, sp), (st, sp)):
+            got = compare._integral_J(*args, t_end)
+            assert got[0] == pytest.approx(want[0]) and got[1] == pytest.approx(want[1], rel=1e-12)
