@@ -314,7 +314,7 @@ def _stats_cases():
     yield "one plan sample", np.array([0.1]), np.array([3.0]), t, noisy
     yield "two plan samples", np.array([0.1, 0.9]), np.array([3.0, 5.0]), t, noisy
     yield "two samples", t, p, np.array([0.5, 0.7]), np.array([3.0, 4.0])
-    yield "small plan", t, p / 1000, t, noisy / 1000
+    yield "small plan", t, p / 10000, t, noisy / 10000  # a peak below 1
     pairs = rng.permutation(20)  # a plan that steps at repeated times, out of time order
     t_step = np.concatenate([[2.0 * i * DT, 2.0 * i * DT] for i in pairs])
     y_step = np.concatenate([[2.0 * i, 2.0 * i + 1] for i in pairs])
