@@ -263,7 +263,7 @@ def test_a_run_that_was_cut_off_or_damaged_says_why_and_fails_complete():
     assert both.notes == [both.notes[0]] and "DAMAGED" in both.notes[0]
     damaged = compare_run(rec({"t_s": T}, {"t_s": T}, damage=damage), LIMITS)
     assert damaged["recording.complete"].note.startswith("DAMAGED") and damaged.truncated is False
-    assert damaged.notes[0].startswith("mem.mcap: DAMAGED") or "DAMAGED" in damaged.notes[0]
+    assert len(damaged.notes) == 1 and damaged.notes[0].startswith("mem.mcap: DAMAGED — 1 part(s)")
     d = damaged.to_dict()
     assert d["truncated"] is False and d["notes"] == damaged.notes
     with pytest.raises(KeyError, match="no.such"):
@@ -305,18 +305,33 @@ def test_spilled_columns_give_every_row_of_the_arrays(small_blocks):
         "hoist_speed.lag_s"].note == "0.00 cycles of 10 ms"
 
 
-def test_runs_side_by_side_from_spilled_columns(small_blocks):
+def test_runs_side_by_side_from_spilled_columns(small_blocks, monkeypatch):
     runs = [full_run(), rec(*forces_and_speeds()), motor_speed_run()]
     want = summarise_runs(runs)
-    got = summarise_runs([spill_recording(r, small_blocks) for r in runs])
+    spilled_runs = [spill_recording(r, small_blocks) for r in runs]
+    made, discarded = [], []
+    column, discard = columns.SpillDir.column, columns.SpillColumn.discard
+
+    def made_column(self, name):
+        made.append(column(self, name))
+        return made[-1]
+
+    def discard_column(self):
+        discarded.append(self)
+        discard(self)
+
+    monkeypatch.setattr(columns.SpillDir, "column", made_column)
+    monkeypatch.setattr(columns.SpillColumn, "discard", discard_column)
+    got = summarise_runs(spilled_runs)
     for w, g in zip(want, got):
         assert g.rmse_vs_reference.keys() == w.rmse_vs_reference.keys()
         for k in w.rmse_vs_reference:
             assert g.rmse_vs_reference[k] == pytest.approx(w.rmse_vs_reference[k], rel=1e-9)
         assert (g.V_m3, g.fill_factor, g.t_f_s, g.J_actual) == (w.V_m3, w.fill_factor, w.t_f_s, w.J_actual)
-    assert list(small_blocks.path.glob("*.f64"))  # the recordings' own columns stay...
-    n_cols = sum(len(r.topics[t]) for r in runs for t in ("/plan", "/feedback", "/timing"))
-    assert len(list(small_blocks.path.glob("*.f64"))) == n_cols  # ... the aligned ones are removed
+    # every column the alignment made on disk is freed once its RMSE is taken
+    assert made and all(any(c is d for d in discarded) for c in made)
+    # per signal compared: the plan's finite samples (t, value) and the aligned t, planned, actual
+    assert len(made) == 5 * sum(len(s.rmse_vs_reference) for s in got)
 
 
 # -- fallbacks ------------------------------------------------------------------------------------
