@@ -4,6 +4,15 @@ The search runs in the unit box (each variable mapped from its bounds) so one tr
 all variables; the box itself enters as 2n inequality constraints, as COBYLA knows no bounds of
 its own in Powell's formulation. Constraints are scaled by their limits (`constraints.py`), so
 the tolerance 0.01 of Section 5.2 means 1 %. scipy's `maxiter` counts function evaluations.
+
+COBYLA is given the problem a plan is judged by: a plan is feasible when no scaled C_i exceeds the
+tolerance, so COBYLA's constraints are C_i / scale_i <= TARGET_SHARE * tolerance, not <= 0. Given
+<= 0, COBYLA converges towards points that meet every limit exactly, and the plan was the best
+point it happened to pass on the way within the tolerance: on piles where several constraints
+meet at the optimum (fill at 80 %, the reversal speeds C8 and C9, the reach) J falls steeply
+across that 1 % band (on a corpus pile from 2.14 at 0.71 % to 1.34 at 1.00 %), so J was the luck
+of the iterates, not a property of the dig. TARGET_SHARE keeps COBYLA's converged point (its
+constraint values land within about 1e-5 of the target) inside the tolerance.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ from planner.trajectory import Method, TeethPath
 log = logging.getLogger(__name__)
 
 XTOL_UNIT = 1e-3  # stop when COBYLA's steps in the unit box fall below this (J then moves < 1e-3)
+TARGET_SHARE = 0.99  # [X] COBYLA aims at C_i / scale_i <= this share of the constraint tolerance
 
 
 @dataclass(frozen=True)
@@ -68,6 +78,8 @@ class DigProblem:
         self.history_violation: list[float] = []
         self._last_u: bytes | None = None
         self._last: tuple[float, np.ndarray] | None = None
+        # the scaled constraint level COBYLA aims at: inside the tolerance a plan is judged by
+        self.target = TARGET_SHARE * float(rig.optimizer.constraint_tolerance)
 
     def evaluate_x(self, x, n: int | None = None, *, rope_length: bool = True) -> Evaluation:
         """The full model at decision vector x (not recorded in the history)."""
@@ -100,10 +112,10 @@ class DigProblem:
         return self._eval_unit(u)[0]
 
     def ineq(self, u) -> np.ndarray:
-        """COBYLA's c(u) >= 0 form: -C_i/scale_i, then the unit box u >= 0 and 1 - u >= 0."""
+        """COBYLA's c(u) >= 0 form: target - C_i/scale_i, then the unit box u >= 0 and 1 - u >= 0."""
         g = self._eval_unit(u)[1]
         u = np.asarray(u, dtype=float)
-        return np.concatenate((-g, u, 1.0 - u))
+        return np.concatenate((self.target - g, u, 1.0 - u))
 
     def solve(self, x0_unit=None) -> Solution:
         opt = self.rig.optimizer
@@ -114,7 +126,9 @@ class DigProblem:
         else:
             res = minimize(self.objective, u0, method="COBYLA",
                            constraints=[{"type": "ineq", "fun": self.ineq}],
-                           options={"maxiter": opt.max_evaluations, "catol": opt.constraint_tolerance,
+                           # catol on top of the target: together the tolerance a plan is judged by
+                           options={"maxiter": opt.max_evaluations,
+                                    "catol": opt.constraint_tolerance - self.target,
                                     "rhobeg": opt.rhobeg})
             u, message = np.clip(res.x, 0.0, 1.0), str(res.message)
         solve_time = time.perf_counter() - t0
@@ -149,8 +163,8 @@ class DigProblem:
             return J, g
 
         o.set_min_objective(lambda u, grad: track(u)[0])
-        o.add_inequality_mconstraint(lambda result, u, grad: result.__setitem__(slice(None), track(u)[1]),
-                                     np.full(len(self.limits), 0.5 * opt.constraint_tolerance))
+        o.add_inequality_mconstraint(lambda result, u, grad: result.__setitem__(slice(None), track(u)[1] - self.target),
+                                     np.full(len(self.limits), opt.constraint_tolerance - self.target))
         o.set_maxeval(opt.max_evaluations)
         o.set_initial_step(np.full(n, opt.rhobeg))
         o.set_xtol_abs(np.full(n, self.xtol_unit))
