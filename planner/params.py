@@ -167,6 +167,7 @@ class Optimizer(Section):
     screen_samples: Annotated[int, Field(ge=0, le=100000)] = 150
     polish: Annotated[int, Field(ge=1, le=256)] = 2
     screen_xtol: Annotated[float, Field(gt=0, le=0.5)] = 0.02
+    tvp_screen_xtol: Annotated[float, Field(gt=0, le=0.5)] = 0.005
 
 
 class Material(Section):

@@ -271,10 +271,14 @@ def plan_dig(surface_or_points, rig, method: str = "ptp", start_yz_m=None, k: in
         u = start_points(x0, n, rig.optimizer.seed)
     opt = rig.optimizer
     if opt.screen_samples and len(u) > 1:
-        # search every start on a coarser time grid, then polish the best few on the full one
+        # search every start on a coarser time grid, then polish the best few on the full one.
+        # TVP's trapezoids bend at the switching times (J and the speeds are not smooth in them):
+        # its screen has to end nearer the basin's bottom to rank the basins right
+        screen_xtol = opt.tvp_screen_xtol if method == "tvp" else opt.screen_xtol
+
         def coarse():
             return DigProblem(m, yz, geo, section, rig, samples=opt.screen_samples, ground=ground,
-                              xtol_unit=opt.screen_xtol)
+                              xtol_unit=screen_xtol)
 
         _, _, screened, screen_hist = solve_multistart(coarse, u, opt.workers)
         order = sorted(range(len(screened)), key=lambda i: ((0, screened[i].J, i) if screened[i].feasible
