@@ -8,10 +8,17 @@ dig. Reported against the targets: share of plannable piles planned feasibly, to
 p95 full plan time, median single-start time, J against the reference's best. A second pass
 over a few piles measures whether running the starts in 2 processes pays on this machine.
 
-Two corpora: the development corpus (seeds 0-31), on which the planner's multi-start was
-chosen, and a fresh one (seeds 100-131) that was not looked at while choosing it: a setting tuned
-to the first corpus's seeds would show here. On both, the trade-off of the number of starts
-against plan time and J (the same piles, fits and references; only rig optimizer.starts differs).
+Three corpora: the development corpus (seeds 0-31), on which the planner's multi-start was
+chosen; a fresh one (seeds 100-131) that was not looked at while choosing it; and a third one
+(seeds 200-231) that was not looked at while choosing COBYLA's constraint target
+(planner.optimize.TARGET_SHARE) and TVP's screen step, with the development and fresh corpora
+in view: a setting tuned to the seeds it was chosen on would show on the others. On each, the
+trade-off of the number of starts against plan time and J (the same piles, fits and references;
+only rig optimizer.starts differs).
+
+The reference runs the planner's own COBYLA (planner.optimize.DigProblem, the same constraint
+target and tolerance) from more starts over a wider box, so it differs from the planner in where
+it searches and how long, not in what it counts as a feasible dig.
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ import time
 import numpy as np
 
 PILES, PILES_QUICK = 32, 8
-CORPORA = (("development", 0), ("fresh", 100))  # (name, first seed)
+CORPORA = (("development", 0), ("fresh", 100), ("third", 200))  # (name, first seed)
 TRADE_STARTS = (1, 6, 16, 24)  # rig optimizer.starts in the trade-off table
 REF_STARTS, REF_STARTS_QUICK = 20, 8
 REF_BOX = {"c_y6": (-40.0, 0.0), "c_z6": (0.0, 40.0), "p_y_tf_m": (0.3, 2.5), "p_z_tf_m": (0.5, 2.2),
