@@ -11,8 +11,11 @@ tolerance, so COBYLA's constraints are C_i / scale_i <= TARGET_SHARE * tolerance
 point it happened to pass on the way within the tolerance: on piles where several constraints
 meet at the optimum (fill at 80 %, the reversal speeds C8 and C9, the reach) J falls steeply
 across that 1 % band (on a corpus pile from 2.14 at 0.71 % to 1.34 at 1.00 %), so J was the luck
-of the iterates, not a property of the dig. TARGET_SHARE keeps COBYLA's converged point (its
-constraint values land within about 1e-5 of the target) inside the tolerance.
+of the iterates, not a property of the dig. The margin below the tolerance, 1 - TARGET_SHARE of
+it, keeps COBYLA's converged point inside the tolerance where the constraints are smooth (PTP);
+where its linear models miss a bend (TVP's switching times) it can converge up to a few tenths
+of the tolerance beyond, and then runs again from there with a margin RETARGET_FACTOR times
+wider (at most RETARGETS times, within the same evaluation budget).
 """
 
 from __future__ import annotations
@@ -35,6 +38,9 @@ log = logging.getLogger(__name__)
 
 XTOL_UNIT = 1e-3  # stop when COBYLA's steps in the unit box fall below this (J then moves < 1e-3)
 TARGET_SHARE = 0.99  # [X] COBYLA aims at C_i / scale_i <= this share of the constraint tolerance
+RETARGETS = 3  # [X] when COBYLA ends beyond the tolerance, run it again this many times at most ...
+RETARGET_FACTOR = 4.0  # [X] ... each time with the margin below the tolerance this many times wider ...
+RETARGET_RHOBEG = 0.05  # [X] ... from where it ended, with this trust radius (it is near)
 
 
 @dataclass(frozen=True)
@@ -64,9 +70,11 @@ class DigProblem:
     """One dig: a method (its path family and box) on the shovel model and the pile section."""
 
     def __init__(self, method: Method, start_yz_m, geo: Geometry, section: Section | None, rig,
-                 samples: int | None = None, ground=None, xtol_unit: float = XTOL_UNIT):
+                 samples: int | None = None, ground=None, xtol_unit: float = XTOL_UNIT,
+                 retargets: int = RETARGETS):
         self.method = method
         self.xtol_unit = float(xtol_unit)
+        self.retargets = int(retargets)  # 0 for a screen: it stops short of converging anyway
         self.ground = ground  # (y_toe, z_toe, slope) of the ground line for C1, or None (z = 0)
         self.start = (float(start_yz_m[0]), float(start_yz_m[1]))
         self.geo = geo
@@ -163,18 +171,38 @@ class DigProblem:
             return J, g
 
         o.set_min_objective(lambda u, grad: track(u)[0])
-        o.add_inequality_mconstraint(lambda result, u, grad: result.__setitem__(slice(None), track(u)[1] - self.target),
-                                     np.full(len(self.limits), opt.constraint_tolerance - self.target))
-        o.set_maxeval(opt.max_evaluations)
-        o.set_initial_step(np.full(n, opt.rhobeg))
         o.set_xtol_abs(np.full(n, self.xtol_unit))
-        try:
-            o.optimize(np.clip(u0, 0.0, 1.0))
-            message = {nlopt.MAXEVAL_REACHED: "evaluation budget reached", nlopt.XTOL_REACHED:
-                       "step below xtol", nlopt.FTOL_REACHED: "objective change below ftol"}.get(
-                           o.last_optimize_result(), f"nlopt result {o.last_optimize_result()}")
-        except nlopt.RoundoffLimited:
-            message = "round-off limited"
+        tol = opt.constraint_tolerance
+        margin = tol - self.target
+        u_start, step, message, rounds = np.clip(u0, 0.0, 1.0), opt.rhobeg, "", 0
+        for rounds in range(1 + self.retargets):
+            target = tol - margin
+            o.remove_inequality_constraints()
+            o.add_inequality_mconstraint(
+                lambda result, u, grad, target=target: result.__setitem__(slice(None), track(u)[1] - target),
+                np.full(len(self.limits), margin))
+            left = opt.max_evaluations - len(self.history_J)
+            if left < 2 * n + 2:  # COBYLA's first simplex alone takes n + 1
+                break
+            o.set_maxeval(left)
+            o.set_initial_step(np.full(n, step))
+            try:
+                u_end = o.optimize(u_start)
+                message = {nlopt.MAXEVAL_REACHED: "evaluation budget reached", nlopt.XTOL_REACHED:
+                           "step below xtol", nlopt.FTOL_REACHED: "objective change below ftol"}.get(
+                               o.last_optimize_result(), f"nlopt result {o.last_optimize_result()}")
+            except nlopt.RoundoffLimited:
+                message = "round-off limited"
+                break
+            g_end = self._eval_unit(u_end)[1]
+            if not np.max(g_end) > tol or o.last_optimize_result() == nlopt.MAXEVAL_REACHED:
+                break
+            # COBYLA converged just beyond the tolerance (its linear models miss where the
+            # constraints bend, e.g. TVP's switching times): aim lower, from where it ended
+            margin *= RETARGET_FACTOR
+            u_start, step = np.clip(u_end, 0.0, 1.0), RETARGET_RHOBEG
+        if rounds:
+            message += f" (run again {rounds}x with a wider margin below the tolerance)"
         return best["u"], message
 
 

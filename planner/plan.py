@@ -278,7 +278,7 @@ def plan_dig(surface_or_points, rig, method: str = "ptp", start_yz_m=None, k: in
 
         def coarse():
             return DigProblem(m, yz, geo, section, rig, samples=opt.screen_samples, ground=ground,
-                              xtol_unit=screen_xtol)
+                              xtol_unit=screen_xtol, retargets=0)
 
         _, _, screened, screen_hist = solve_multistart(coarse, u, opt.workers)
         order = sorted(range(len(screened)), key=lambda i: ((0, screened[i].J, i) if screened[i].feasible
