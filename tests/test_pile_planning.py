@@ -151,3 +151,41 @@ def test_a_marginal_pile_is_planned_in_the_grown_box():
                      Geometry.from_structure(RIG.structure), RIG.limits, RIG.material.dipper_width_m,
                      pile.y_support_m, (pile.toe.y_m, pile.toe.z_m, pile.toe.ground_slope))
     assert plan.t_f_s > box.t_f_s[1] and plan.box.t_f_s[1] > box.t_f_s[1]
+
+
+def test_two_starts_in_one_basin_end_at_one_J(monkeypatch):
+    # fresh corpus pile 127: the plan and the 20-start reference's best once lay 0.03 apart in the
+    # unit box and 8 % apart in J. COBYLA aimed at C_i <= 0 and the plan was the best point it
+    # passed within the 1 % tolerance, where J falls steeply (fill at 80 %, reach, C8, C9 meet):
+    # J was the luck of the iterates. Aiming at the tolerance itself, both starts converge to one J.
+    import planner.optimize as optimize
+    from planner.geometry import Geometry
+    from planner.optimize import DigProblem
+    from planner.plan import reach_m
+    from planner.resistance import Section
+    from planner.search_box import SearchBox
+    from planner.start import start_pose
+    from planner.trajectory import make_method
+
+    geo = Geometry.from_structure(RIG.structure)
+    pile = prepare_pile(generate_scan(pile_spec(127)).points, RIG)
+    section = Section.of(pile.surface, RIG.dig.plane_x_m)
+    start = start_pose(section, geo, reach_m(RIG), None, RIG.dig.toe_tolerance_m, toe=pile.toe)
+    yz = (start.y_m, start.z_m)
+    ground = (pile.toe.y_m, pile.toe.z_m, pile.toe.ground_slope)
+    m = make_method("ptp", RIG.bounds, yz, geo.O,
+                    SearchBox((-40.0, 0.0), (0.0, 40.0), (0.3, 2.5), (0.5, 2.2), (8.0, 30.0), "test"))
+    starts = ([-10.037, 15.91, 1.147, 0.979, 12.41], [-9.164, 16.365, 1.159, 0.989, 11.6])
+
+    def optima():
+        sols = [DigProblem(m, yz, geo, section, RIG, ground=ground).solve(m.encode(np.array(x))) for x in starts]
+        assert all(s.feasible for s in sols)
+        tol = RIG.optimizer.constraint_tolerance
+        assert all(np.max(s.best.constraints.scaled) <= tol for s in sols)
+        return [s.best.objective.J for s in sols]
+
+    J = optima()
+    assert max(J) / min(J) - 1 < 0.005
+    monkeypatch.setattr(optimize, "TARGET_SHARE", 0.0)  # the failing case: COBYLA aims at 0
+    J0 = optima()
+    assert max(J0) / min(J0) - 1 > 0.02 and min(J0) > max(J)

@@ -267,3 +267,26 @@ def test_a_start_pose_or_constraint_value_that_is_not_a_number_is_never_accepted
     assert ConstraintSet(values, lim, scale).violated(0.01) == []
     values[9] = float("nan")  # a degenerate dig gives no hoist force
     assert ConstraintSet(values, lim, scale).violated(0.01) == ["C10"]
+
+
+def test_cobyla_runs_again_when_it_converges_beyond_the_tolerance(monkeypatch):
+    # TVP with Table 3's box on the sample pile: COBYLA's linear models miss where the trapezoids
+    # bend (the switching times) and it converges a few tenths of the tolerance beyond it; run
+    # once, the plan fell back to an early iterate. Run again with a wider margin, it ends inside.
+    import functools
+
+    import planner.plan
+    from planner.cloud import load_sample_pile
+    from planner.optimize import DigProblem
+
+    paper = RIG.model_copy(update={"bounds": RIG.bounds.model_copy(update={"preset": "paper"})})
+    pile_ = prepare_pile(load_sample_pile(), paper)
+    plan = plan_dig(pile_, paper, "tvp", check=False)
+    tol = paper.optimizer.constraint_tolerance
+    assert plan.feasible and "run again" in plan.solver_message
+    assert plan.evaluations <= paper.optimizer.max_evaluations  # the same budget
+    # the failing case: COBYLA once, ending beyond the tolerance
+    monkeypatch.setattr(planner.plan, "DigProblem", functools.partial(DigProblem, retargets=0))
+    once = plan_dig(pile_, paper, "tvp", check=False)
+    assert "run again" not in once.solver_message and once.history_violation[-1] > tol
+    assert plan.J < once.J - 0.02
