@@ -182,7 +182,7 @@ class DigProblem:
                 lambda result, u, grad, target=target: result.__setitem__(slice(None), track(u)[1] - target),
                 np.full(len(self.limits), margin))
             left = opt.max_evaluations - len(self.history_J)
-            if left < 2 * n + 2:  # COBYLA's first simplex alone takes n + 1
+            if rounds and left < 2 * n + 2:  # a run again needs its first simplex (n + 1) and some steps
                 break
             o.set_maxeval(left)
             o.set_initial_step(np.full(n, step))
