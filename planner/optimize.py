@@ -174,7 +174,7 @@ class DigProblem:
         o.set_xtol_abs(np.full(n, self.xtol_unit))
         tol = opt.constraint_tolerance
         margin = tol - self.target
-        u_start, step, message, rounds = np.clip(u0, 0.0, 1.0), opt.rhobeg, "", 0
+        u_start, step, message, again = np.clip(u0, 0.0, 1.0), opt.rhobeg, "", 0
         for rounds in range(1 + self.retargets):
             target = tol - margin
             o.remove_inequality_constraints()
@@ -184,6 +184,7 @@ class DigProblem:
             left = opt.max_evaluations - len(self.history_J)
             if rounds and left < 2 * n + 2:  # a run again needs its first simplex (n + 1) and some steps
                 break
+            again += bool(rounds)
             o.set_maxeval(left)
             o.set_initial_step(np.full(n, step))
             try:
@@ -201,8 +202,8 @@ class DigProblem:
             # constraints bend, e.g. TVP's switching times): aim lower, from where it ended
             margin *= RETARGET_FACTOR
             u_start, step = np.clip(u_end, 0.0, 1.0), RETARGET_RHOBEG
-        if rounds:
-            message += f" (run again {rounds}x with a wider margin below the tolerance)"
+        if again:
+            message += f" (run again {again}x with a wider margin below the tolerance)"
         return best["u"], message
 
 
