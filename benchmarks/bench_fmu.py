@@ -41,6 +41,7 @@ def run(quick: bool = False) -> str:
 
     from fmu.build import build_fmu
     from fmu.plant import ShovelPlant
+    from fmu.variables import INPUTS
     from hil.rig import load_rig
 
     reps = 5 if quick else 21
@@ -93,10 +94,12 @@ def run(quick: bool = False) -> str:
                 model_cpu.append(time.process_time() - c0)
                 assert rc == 0
 
-        signals = np.zeros(n, dtype=[("time", float), ("hoist_setpoint_mA", float), ("crowd_setpoint_mA", float),
-                                     ("enable", bool)])
+        # every input of the FMU (fmpy warns for each one missing): the disturbances at their start values
+        signals = np.zeros(n, dtype=[("time", float)] + [(name, bool if kind == "Boolean" else float)
+                                                         for name, kind, *_ in INPUTS])
+        for name, _kind, _unit, start, _doc in INPUTS:
+            signals[name] = start
         signals["time"], signals["hoist_setpoint_mA"], signals["crowd_setpoint_mA"] = t, hoist, crowd
-        signals["enable"] = True
         fmpy_times = []
         for _ in range(max(3, reps // 3)):
             t0 = time.perf_counter()
