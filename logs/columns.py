@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
 import tempfile
 import weakref
 from collections.abc import Callable, Iterator, Sequence
@@ -44,38 +43,51 @@ class BlockColumn:
 
 
 class SpillDir:
-    """A temporary folder for the spilled columns of one recording; removed by `close()` or when
-    it is garbage collected."""
+    """Where the spilled columns of one recording live: files with no name in the temporary
+    folder (TMPDIR, or `parent`). The kernel frees each one when its descriptor closes, so a
+    report that is killed (SIGKILL, out of memory) leaves nothing behind; `close()` (or garbage
+    collection) closes them all."""
 
     def __init__(self, parent: str | Path | None = None):
-        self.path = Path(tempfile.mkdtemp(prefix="hil-report-", dir=parent))
-        self._count = 0
-        self._cleanup = weakref.finalize(self, shutil.rmtree, str(self.path), True)
+        self.path = Path(parent if parent is not None else tempfile.gettempdir())
+        self._columns: weakref.WeakSet[SpillColumn] = weakref.WeakSet()
 
     def column(self, name: str) -> SpillColumn:
-        self._count += 1
-        return SpillColumn(self, self.path / f"{self._count:04d}.f64", name)
+        col = SpillColumn(self, name)
+        self._columns.add(col)
+        return col
 
     def close(self) -> None:
-        self._cleanup()
+        for col in list(self._columns):
+            col.discard()
+
+
+def _nameless_file(folder: Path) -> int:
+    """A descriptor of a new file in folder that has no name (O_TMPFILE where the system has it,
+    else created and unlinked at once, which tempfile.TemporaryFile does)."""
+    try:
+        with tempfile.TemporaryFile(dir=folder, prefix="hil-report-") as f:
+            return os.dup(f.fileno())
+    except OSError as exc:
+        raise OSError(exc.errno, f"{folder}: cannot create a spilled column ({exc.strerror}); set TMPDIR to "
+                      "a folder with room (a report spills about 250 bytes per cycle)") from None
 
 
 class SpillColumn(BlockColumn):
-    """One float64 column in a file: `put(start, values)` writes (the rows before `start` that
-    were never written read as NaN), `col[i0:i1]` and `col[i]` read back."""
+    """One float64 column in a nameless file: `put(start, values)` writes (the rows before `start`
+    that were never written read as NaN), `col[i0:i1]` and `col[i]` read back."""
 
-    def __init__(self, spill: SpillDir, path: Path, name: str = ""):
+    def __init__(self, spill: SpillDir, name: str = ""):
         self.spill = spill
         self.name = name
-        self.path = path
-        self._fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
+        self.path = spill.path  # the folder its file is in (the file itself has no name)
+        self._fd = _nameless_file(spill.path)
         self._close = weakref.finalize(self, os.close, self._fd)
         self.n = 0
 
     def discard(self) -> None:
-        """Remove the file now (a temporary column done with), not when the SpillDir goes."""
+        """Free the file now (a temporary column done with), not when the SpillDir goes."""
         self._close()
-        self.path.unlink(missing_ok=True)
 
     def __repr__(self) -> str:
         return f"SpillColumn({self.name!r}, {self.n} rows)"

@@ -44,7 +44,23 @@ def _differences(whole, streamed) -> list[str]:
     return out
 
 
-def test_streamed_report_equals_the_whole_columns_on_a_recorded_run(tmp_path, small_blocks):
+def _open_files_in(folder) -> int:
+    """Files this process holds open in folder (spilled columns have no name there)."""
+    import os
+
+    links = []
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            links.append(os.readlink(f"/proc/self/fd/{fd}"))
+        except OSError:  # the descriptor listdir itself used
+            pass
+    return sum(link.startswith(f"{folder}/") for link in links)
+
+
+def test_streamed_report_equals_the_whole_columns_on_a_recorded_run(tmp_path, small_blocks, monkeypatch):
+    spill = tmp_path / "spill"
+    spill.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(spill))
     profile = synthetic_profile(6.0, cycle_s=0.001)  # 6001 cycles: six blocks and a bit
     path = record_synthetic_run(tmp_path / "run.mcap", profile, Response(delay_cycles=3, late_cycles=(40, 997, 5000)),
                                 events=((2.0, "error", "watchdog", "PLC watchdog tripped"),))
@@ -64,9 +80,9 @@ def test_streamed_report_equals_the_whole_columns_on_a_recorded_run(tmp_path, sm
             for got, want in zip(interactive.envelope(rec.plan["t_s"], rec.plan[name], 1000),
                                  interactive.envelope(whole_rec.plan["t_s"], whole_rec.plan[name], 1000)):
                 np.testing.assert_array_equal(got, want)
-        spill = rec.spill.path
-        assert any(spill.iterdir())
-    assert not spill.exists()  # closing the recording removes its files
+        assert rec.spill.path == spill and _open_files_in(spill) >= 10
+        assert not any(spill.iterdir())  # nameless files: nothing to leave behind
+    assert _open_files_in(spill) == 0  # closing the recording frees them
     # Runs side by side (`hil compare`): the Table 5 columns and the RMSE against the first run.
     other = record_synthetic_run(tmp_path / "other.mcap", profile, Response(speed_gain=0.9, seed=5))
     want = compare.summarise_runs([whole_rec, read_recording(other)])
@@ -185,3 +201,47 @@ def test_a_full_temporary_disk_is_a_one_line_error_naming_the_file(tmp_path, mon
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "No space left on device" in err and "TMPDIR" in err and str(spills) in err
     assert not any(spills.iterdir())  # and leaves no temporary files behind
+
+
+def test_a_killed_report_leaves_no_spilled_files_behind(tmp_path):
+    """The spilled columns are files with no name: a report killed mid-way (SIGKILL, the
+    out-of-memory killer) leaves nothing in TMPDIR, where a named folder of files would stay."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    spills = tmp_path / "tmp"
+    spills.mkdir()
+    child = subprocess.Popen(
+        [sys.executable, "-c",
+         "import sys, time, numpy as np\n"
+         "from logs.columns import SpillDir\n"
+         "d = SpillDir()\n"
+         "cols = [d.column(f'c{i}') for i in range(3)]\n"
+         "for c in cols: c.extend(np.arange(1e5))\n"
+         "assert cols[2][99999] == 99999.0\n"
+         "print('spilled', flush=True)\n"
+         "time.sleep(60)\n"],
+        stdout=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(spills)})
+    try:
+        assert child.stdout.readline().strip() == "spilled"
+        # the child holds three open files of 800 kB in spills, and none of them has a name
+        fds = [os.readlink(f"/proc/{child.pid}/fd/{fd}") for fd in os.listdir(f"/proc/{child.pid}/fd")]
+        assert sum(str(spills) in f for f in fds) == 3
+        assert not any(spills.iterdir())
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+        child.stdout.close()
+    assert not any(spills.iterdir())
+
+
+def test_spilled_columns_are_freed_by_close(tmp_path):
+    spill = columns.SpillDir(tmp_path)
+    col = spill.column("speed")
+    col.extend(np.arange(10.0))
+    assert col[3] == 3.0 and col[2:5].tolist() == [2.0, 3.0, 4.0]
+    spill.close()
+    with pytest.raises(OSError):  # the descriptor is closed: the file is gone
+        col[0:1]
