@@ -127,9 +127,11 @@ class Plan:
         spread = ""
         ms = starts_summary(self.starts)
         if ms and ms["count"] > 1:
+            # the spread is the screening runs'; the best few are then polished (the plan's J)
             spread = (f"; {ms['feasible']}/{ms['count']} starts feasible"
-                      + (f", J {ms['J']['min']:.4f}-{ms['J']['max']:.4f}, fill "
-                         f"{ms['fill_factor']['min']:.1%}-{ms['fill_factor']['max']:.1%}" if ms["feasible"] else ""))
+                      + (f" (screened: J {ms['J']['min']:.4f}-{ms['J']['max']:.4f}, fill "
+                         f"{ms['fill_factor']['min']:.1%}-{ms['fill_factor']['max']:.1%})" if ms["feasible"] else "")
+                      + (f", {ms['polished']} polished" if ms["polished"] else ""))
         toe = self.start.toe
         toe_s = f", toe y = {toe.y_m:.3f} +- {toe.sigma_m:.3f} m from the {toe.source}" if toe is not None else ""
         return (f"{self.method}: {ok}, J = {self.J:.4f}, V = {self.V_m3:.4f} m^3 (fill {self.fill_factor:.1%}), "

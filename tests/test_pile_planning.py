@@ -50,6 +50,10 @@ def test_generated_pile_is_planned_feasibly_from_its_toe(planned, seed):
     assert ms["count"] == RIG.optimizer.starts and ms["feasible"] >= 1
     polished = [r["J"] for r in ms["runs"] if r["stage"] == "polish" and r["feasible"]]
     assert ms["polished"] == RIG.optimizer.polish and min(polished) == pytest.approx(plan.J)  # the best is the plan
+    # hil plan's line gives the screening runs' spread as such, beside the polished count
+    line = plan.summary_line()
+    assert f"{ms['feasible']}/{ms['count']} starts feasible (screened: J {ms['J']['min']:.4f}-" in line
+    assert f"{ms['polished']} polished" in line
     assert plan.box.preset == "machine"
 
 
