@@ -4,6 +4,18 @@ The search runs in the unit box (each variable mapped from its bounds) so one tr
 all variables; the box itself enters as 2n inequality constraints, as COBYLA knows no bounds of
 its own in Powell's formulation. Constraints are scaled by their limits (`constraints.py`), so
 the tolerance 0.01 of Section 5.2 means 1 %. scipy's `maxiter` counts function evaluations.
+
+COBYLA is given the problem a plan is judged by: a plan is feasible when no scaled C_i exceeds the
+tolerance, so COBYLA's constraints are C_i / scale_i <= TARGET_SHARE * tolerance, not <= 0. Given
+<= 0, COBYLA converges towards points that meet every limit exactly, and the plan was the best
+point it happened to pass on the way within the tolerance: on piles where several constraints
+meet at the optimum (fill at 80 %, the reversal speeds C8 and C9, the reach) J falls steeply
+across that 1 % band (on a corpus pile from 2.14 at 0.71 % to 1.34 at 1.00 %), so J was the luck
+of the iterates, not a property of the dig. The margin below the tolerance, 1 - TARGET_SHARE of
+it, keeps COBYLA's converged point inside the tolerance where the constraints are smooth (PTP);
+where its linear models miss a bend (TVP's switching times) it can converge up to a few tenths
+of the tolerance beyond, and then runs again from there with a margin RETARGET_FACTOR times
+wider (at most RETARGETS times, within the same evaluation budget).
 """
 
 from __future__ import annotations
@@ -25,6 +37,10 @@ from planner.trajectory import Method, TeethPath
 log = logging.getLogger(__name__)
 
 XTOL_UNIT = 1e-3  # stop when COBYLA's steps in the unit box fall below this (J then moves < 1e-3)
+TARGET_SHARE = 0.99  # [X] COBYLA aims at C_i / scale_i <= this share of the constraint tolerance
+RETARGETS = 3  # [X] when COBYLA ends beyond the tolerance, run it again this many times at most ...
+RETARGET_FACTOR = 4.0  # [X] ... each time with the margin below the tolerance this many times wider ...
+RETARGET_RHOBEG = 0.05  # [X] ... from where it ended, with this trust radius (it is near)
 
 
 @dataclass(frozen=True)
@@ -54,9 +70,11 @@ class DigProblem:
     """One dig: a method (its path family and box) on the shovel model and the pile section."""
 
     def __init__(self, method: Method, start_yz_m, geo: Geometry, section: Section | None, rig,
-                 samples: int | None = None, ground=None, xtol_unit: float = XTOL_UNIT):
+                 samples: int | None = None, ground=None, xtol_unit: float = XTOL_UNIT,
+                 retargets: int = RETARGETS):
         self.method = method
         self.xtol_unit = float(xtol_unit)
+        self.retargets = int(retargets)  # 0 for a screen: it stops short of converging anyway
         self.ground = ground  # (y_toe, z_toe, slope) of the ground line for C1, or None (z = 0)
         self.start = (float(start_yz_m[0]), float(start_yz_m[1]))
         self.geo = geo
@@ -68,6 +86,8 @@ class DigProblem:
         self.history_violation: list[float] = []
         self._last_u: bytes | None = None
         self._last: tuple[float, np.ndarray] | None = None
+        # the scaled constraint level COBYLA aims at: inside the tolerance a plan is judged by
+        self.target = TARGET_SHARE * float(rig.optimizer.constraint_tolerance)
 
     def evaluate_x(self, x, n: int | None = None, *, rope_length: bool = True) -> Evaluation:
         """The full model at decision vector x (not recorded in the history)."""
@@ -100,10 +120,10 @@ class DigProblem:
         return self._eval_unit(u)[0]
 
     def ineq(self, u) -> np.ndarray:
-        """COBYLA's c(u) >= 0 form: -C_i/scale_i, then the unit box u >= 0 and 1 - u >= 0."""
+        """COBYLA's c(u) >= 0 form: target - C_i/scale_i, then the unit box u >= 0 and 1 - u >= 0."""
         g = self._eval_unit(u)[1]
         u = np.asarray(u, dtype=float)
-        return np.concatenate((-g, u, 1.0 - u))
+        return np.concatenate((self.target - g, u, 1.0 - u))
 
     def solve(self, x0_unit=None) -> Solution:
         opt = self.rig.optimizer
@@ -114,7 +134,9 @@ class DigProblem:
         else:
             res = minimize(self.objective, u0, method="COBYLA",
                            constraints=[{"type": "ineq", "fun": self.ineq}],
-                           options={"maxiter": opt.max_evaluations, "catol": opt.constraint_tolerance,
+                           # catol on top of the target: together the tolerance a plan is judged by
+                           options={"maxiter": opt.max_evaluations,
+                                    "catol": opt.constraint_tolerance - self.target,
                                     "rhobeg": opt.rhobeg})
             u, message = np.clip(res.x, 0.0, 1.0), str(res.message)
         solve_time = time.perf_counter() - t0
@@ -149,18 +171,39 @@ class DigProblem:
             return J, g
 
         o.set_min_objective(lambda u, grad: track(u)[0])
-        o.add_inequality_mconstraint(lambda result, u, grad: result.__setitem__(slice(None), track(u)[1]),
-                                     np.full(len(self.limits), 0.5 * opt.constraint_tolerance))
-        o.set_maxeval(opt.max_evaluations)
-        o.set_initial_step(np.full(n, opt.rhobeg))
         o.set_xtol_abs(np.full(n, self.xtol_unit))
-        try:
-            o.optimize(np.clip(u0, 0.0, 1.0))
-            message = {nlopt.MAXEVAL_REACHED: "evaluation budget reached", nlopt.XTOL_REACHED:
-                       "step below xtol", nlopt.FTOL_REACHED: "objective change below ftol"}.get(
-                           o.last_optimize_result(), f"nlopt result {o.last_optimize_result()}")
-        except nlopt.RoundoffLimited:
-            message = "round-off limited"
+        tol = opt.constraint_tolerance
+        margin = tol - self.target
+        u_start, step, message, again = np.clip(u0, 0.0, 1.0), opt.rhobeg, "", 0
+        for rounds in range(1 + self.retargets):
+            target = tol - margin
+            o.remove_inequality_constraints()
+            o.add_inequality_mconstraint(
+                lambda result, u, grad, target=target: result.__setitem__(slice(None), track(u)[1] - target),
+                np.full(len(self.limits), margin))
+            left = opt.max_evaluations - len(self.history_J)
+            if rounds and left < 2 * n + 2:  # a run again needs its first simplex (n + 1) and some steps
+                break
+            again += bool(rounds)
+            o.set_maxeval(left)
+            o.set_initial_step(np.full(n, step))
+            try:
+                u_end = o.optimize(u_start)
+                message = {nlopt.MAXEVAL_REACHED: "evaluation budget reached", nlopt.XTOL_REACHED:
+                           "step below xtol", nlopt.FTOL_REACHED: "objective change below ftol"}.get(
+                               o.last_optimize_result(), f"nlopt result {o.last_optimize_result()}")
+            except nlopt.RoundoffLimited:
+                message = "round-off limited"
+                break
+            g_end = self._eval_unit(u_end)[1]
+            if not np.max(g_end) > tol or o.last_optimize_result() == nlopt.MAXEVAL_REACHED:
+                break
+            # COBYLA converged just beyond the tolerance (its linear models miss where the
+            # constraints bend, e.g. TVP's switching times): aim lower, from where it ended
+            margin *= RETARGET_FACTOR
+            u_start, step = np.clip(u_end, 0.0, 1.0), RETARGET_RHOBEG
+        if again:
+            message += f" (run again {again}x with a wider margin below the tolerance)"
         return best["u"], message
 
 

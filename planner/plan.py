@@ -127,9 +127,11 @@ class Plan:
         spread = ""
         ms = starts_summary(self.starts)
         if ms and ms["count"] > 1:
+            # the spread is the screening runs'; the best few are then polished (the plan's J)
             spread = (f"; {ms['feasible']}/{ms['count']} starts feasible"
-                      + (f", J {ms['J']['min']:.4f}-{ms['J']['max']:.4f}, fill "
-                         f"{ms['fill_factor']['min']:.1%}-{ms['fill_factor']['max']:.1%}" if ms["feasible"] else ""))
+                      + (f" (screened: J {ms['J']['min']:.4f}-{ms['J']['max']:.4f}, fill "
+                         f"{ms['fill_factor']['min']:.1%}-{ms['fill_factor']['max']:.1%})" if ms["feasible"] else "")
+                      + (f", {ms['polished']} polished" if ms["polished"] else ""))
         toe = self.start.toe
         toe_s = f", toe y = {toe.y_m:.3f} +- {toe.sigma_m:.3f} m from the {toe.source}" if toe is not None else ""
         return (f"{self.method}: {ok}, J = {self.J:.4f}, V = {self.V_m3:.4f} m^3 (fill {self.fill_factor:.1%}), "
@@ -271,10 +273,14 @@ def plan_dig(surface_or_points, rig, method: str = "ptp", start_yz_m=None, k: in
         u = start_points(x0, n, rig.optimizer.seed)
     opt = rig.optimizer
     if opt.screen_samples and len(u) > 1:
-        # search every start on a coarser time grid, then polish the best few on the full one
+        # search every start on a coarser time grid, then polish the best few on the full one.
+        # TVP's trapezoids bend at the switching times (J and the speeds are not smooth in them):
+        # its screen has to end nearer the basin's bottom to rank the basins right
+        screen_xtol = opt.tvp_screen_xtol if method == "tvp" else opt.screen_xtol
+
         def coarse():
             return DigProblem(m, yz, geo, section, rig, samples=opt.screen_samples, ground=ground,
-                              xtol_unit=opt.screen_xtol)
+                              xtol_unit=screen_xtol, retargets=0)
 
         _, _, screened, screen_hist = solve_multistart(coarse, u, opt.workers)
         order = sorted(range(len(screened)), key=lambda i: ((0, screened[i].J, i) if screened[i].feasible
