@@ -119,6 +119,10 @@ EQUIVALENT = [
          r'^raise AssertionError\("unreachable"\)', r"^raise AssertionError\((None|\"XXunreachableXX\"|\"UNREACHABLE\")\)",
          "The line after ModbusLink._request's two attempts cannot run (each attempt returns or raises; "
          "it is there for type checkers), so its message is never seen."),
+    Rule("modbus-client-socket-attr",
+         r'^port = getattr\(self\.client, "socket", None\)$', r'^port = getattr\(self\.client, "socket", \)$',
+         "ModbusLink._set_timeout: pymodbus's sync clients (ModbusTcpClient, ModbusSerialClient) always have a "
+         "`socket` attribute (None until connected), so getattr's default is never used."),
     Rule("rtu-parity-default-case",
          r'^parity_in = q\.pop\("parity", "N"\)$', r'^parity_in = q\.pop\("parity", "n"\)$',
          "The parity option is looked up lower-cased (PARITY[parity_in.lower()]): a default of \"n\" maps "
@@ -147,7 +151,7 @@ EQUIVALENT = [
          "planner.constraints.describe_violations: SENSE holds only +1 and -1 (never 0), so `> 0` and `>= 0` pick "
          "the same operator for every constraint."),
     Rule("supervisor-flag-none",
-         r"self\._(tracking_alarmed|seen_running|echo_seen|no_echo_said) = False", r"self\._\w+ = None",
+         r"self\._(tracking_alarmed|seen_running|echo_seen|no_echo_said|remote_seen) = False", r"self\._\w+ = None",
          "hil.supervision.Supervisor: these flags are only read in boolean context (`not flag`, `flag or x`), "
          "where None and False are the same."),
     Rule("supervisor-counter-since-initial",

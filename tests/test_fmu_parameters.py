@@ -385,3 +385,35 @@ def test_the_ideal_set_lays_its_limits_over_the_comparison_and_the_machine_set_k
     assert isinstance(got, Comparison)
     assert got.speed_rmse_pct_max == 0.5 and got.energy_error_pct_max == 2.0
     assert got.model_dump() == {**base.model_dump(), "speed_rmse_pct_max": 0.5, "energy_error_pct_max": 2.0}
+
+
+def test_a_scan_boulder_reaches_the_fmu_in_any_of_its_forms_with_its_radius():
+    from types import SimpleNamespace
+
+    from fmu.boulders import ScanBoulder
+
+    forms = [ScanBoulder(1.5, -0.25, 0.3, 0.1), {"y_m": 1.5, "z_m": -0.25, "radius_m": 0.3}, (1.5, -0.25, 0.3),
+             SimpleNamespace(y_m=1.5, z_m=-0.25, radius_m=0.3)]
+    assert [fv.scan_boulder_yzr(b) for b in forms] == [(1.5, -0.25, 0.3)] * 4
+    # no radius given: 0, which the FMU reads as the rig's boulder_radius_m
+    for b in ({"y_m": 1.5, "z_m": -0.25}, (1.5, -0.25), SimpleNamespace(y_m=1.5, z_m=-0.25)):
+        assert fv.scan_boulder_yzr(b) == (1.5, -0.25, 0.0)
+    vals = fv.parameter_values(RIG, boulders_yz=[ScanBoulder(2.0, 0.5, 0.4, 0.1), (3.0, 0.25)])
+    assert vals["scan_boulder_count"] == 2
+    assert [vals[f"scan_boulder_{i}_radius_m"] for i in range(fv.MAX_SCAN_BOULDERS)] == \
+        [0.4] + [0.0] * (fv.MAX_SCAN_BOULDERS - 1)  # the unused slots hold nothing
+
+
+def test_the_c_header_lists_each_boulder_coordinates_references_in_boulder_order():
+    TABLE = table()
+    text = fv.c_header(TABLE, "{abc}")
+    vr = {v.name: v.vr for v in TABLE if v.type == "Real"}
+    for arr, fmt, n in (("R_SCAN_BOULDER", "scan_boulder_{i}_{c}", fv.MAX_SCAN_BOULDERS),
+                        ("R_BOULDER", "boulder_{i}_{c}", fv.MAX_BOULDERS)):
+        for c, suffix in (("y_m", "Y"), ("z_m", "Z"), ("radius_m", "RADIUS")):
+            m = re.search(rf"^#define {arr}_{suffix}_VRS \{{(.*)\}}$", text, re.M)
+            assert m, (arr, suffix)
+            names = [fmt.format(i=i, c=c) for i in range(n)]
+            assert m.group(1).split(", ") == [f"R_{name}" for name in names]
+            for name in names:  # each element is the variable's value reference
+                assert re.search(rf"^#define R_{name} {vr[name]}$", text, re.M), name

@@ -783,3 +783,34 @@ def test_a_slow_first_answer_opens_and_a_slow_cycle_answer_times_out():
         link.close()
     finally:
         dev.close()
+
+
+def test_the_clients_time_out_as_the_url_says_and_a_serial_port_follows_each_change():
+    """Connecting waits the URL's timeout (the client is built with it); each later change of the
+    request timeout (the open's longer allowance, then the cycle's) reaches a serial port's own
+    read and write timeouts, and leaves a TCP socket's alone (the TCP client reads
+    comm_params per request)."""
+    tcp = open_link("modbus-tcp://127.0.0.1:1?timeout=0.07", RIG)
+    rtu = open_link("modbus-rtu:///dev/ttyUSB0?timeout=0.09", RIG)
+    assert tcp._make_client().comm_params.timeout_connect == 0.07
+    assert rtu._make_client().comm_params.timeout_connect == 0.09
+
+    class SerialPort:  # what pyserial's Serial offers the link: two timeouts of its own
+        timeout = write_timeout = 5.0
+
+    rtu.client = rtu._make_client()
+    rtu.client.socket = SerialPort()
+    rtu._set_timeout(1.0)
+    assert (rtu.client.socket.timeout, rtu.client.socket.write_timeout) == (1.0, 1.0)
+    assert rtu.client.comm_params.timeout_connect == 1.0
+    rtu._set_timeout(0.09)
+    assert (rtu.client.socket.timeout, rtu.client.socket.write_timeout) == (0.09, 0.09)
+    tcp.client = tcp._make_client()
+    with socket.socket() as sock:
+        sock.settimeout(2.0)
+        tcp.client.socket = sock
+        tcp._set_timeout(1.0)
+        assert sock.gettimeout() == 2.0 and tcp.client.comm_params.timeout_connect == 1.0
+    tcp.client.socket = None  # not connected: nothing to set
+    tcp._set_timeout(0.07)
+    assert tcp.client.comm_params.timeout_connect == 0.07

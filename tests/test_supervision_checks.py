@@ -11,7 +11,7 @@ import pytest
 from hil.rig import load_rig
 from hil.runner import EXIT_CODES
 from hil.supervision import DEVIATION, LATE, Alarm, Stop, Supervision, Supervisor
-from plc_interface.link import STATUS_READY, STATUS_RUNNING, STATUS_STOPPED, Feedback, Setpoints
+from plc_interface.link import STATUS_READY, STATUS_RUNNING, STATUS_STOPPED, Feedback, Setpoints, Status
 from plc_interface.regmap import RegisterCodec
 
 RUNNING = int(STATUS_READY | STATUS_RUNNING)
@@ -312,3 +312,35 @@ def test_the_first_stopping_check_wins_and_tracking_waits_for_a_clean_cycle():
     step(s, 0, fb(counter=0))
     stop, alarms = step(s, 1, fb(status=STATUS_READY, echo=0, counter=1, hoist_rpm=5000.0), sent=50)
     assert stop.kind == "plc_not_running" and [a.kind for a in alarms] == ["plc_not_running"]
+
+
+# -- the PLC's mode (status bit REMOTE) -------------------------------------------------------------
+REMOTE = int(Status.REMOTE)
+
+
+def test_a_plc_that_reported_remote_and_clears_it_stops_the_run_in_that_cycle():
+    s = sup()
+    for k in range(3):
+        assert step(s, k, fb(RUNNING | REMOTE)) == (None, [])
+    stop, _ = step(s, 3, fb(RUNNING), t_s=0.0312)
+    assert stop == Stop(DEVIATION, "plc_mode", "cycle 3: the PLC left remote mode at t = 0.031 s (status word 0x0003, "
+                        "REMOTE clear): it no longer accepts this bench's commands")
+    # remote reported only before the run (start_mode) counts as well: local at the first cycle stops
+    s = sup()
+    assert s.start_mode(fb(int(STATUS_STOPPED) | REMOTE)) is None
+    assert step(s, 0, fb(RUNNING))[0].kind == "plc_mode"
+
+
+def test_a_plc_that_never_reports_remote_is_not_checked_unless_the_rig_requires_it():
+    s = sup()
+    assert s.start_mode(fb(int(STATUS_STOPPED))) is None
+    assert all(step(s, k, fb(RUNNING)) == (None, []) for k in range(5))
+    s = sup(require_remote=True)
+    refused = s.start_mode(fb(int(STATUS_STOPPED)))
+    assert refused == Stop(DEVIATION, "plc_mode", "the PLC is not in remote mode (status word 0x0020, REMOTE clear): "
+                           "it does not accept this bench's commands (supervision.require_remote); "
+                           "this run writes nothing")
+    assert s.start_mode(fb(int(STATUS_STOPPED) | REMOTE)) is None
+    s = sup(require_remote=True)
+    assert step(s, 0, fb(RUNNING | REMOTE)) == (None, [])
+    assert step(s, 1, fb(RUNNING))[0].kind == "plc_mode"
