@@ -3,6 +3,7 @@ limit from its Table 2 key, each one's direction (<= or >=) and its boundary cou
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -60,6 +61,9 @@ def test_each_quantity_is_taken_from_the_dig_where_eq_19_to_25_put_it():
     assert (v["C10"], v["C11"]) == (30000.0, 15000.0)  # magnitudes: a braking force counts
     assert v["C12"] == pytest.approx(30000.0 * 0.21)
     assert v["C13"] == pytest.approx(15000.0 * 0.03)
+    # the crowd's magnitude too: a pull larger than the largest push counts
+    pull = dataclasses.replace(st, crowd_force_N=np.array([-18000.0, 4000.0, 15000.0, 2000.0]))
+    assert dict(zip(NAMES, constraint_values(pull, sec, 0.05, crowd=CROWD)))["C11"] == 18000.0
 
 
 def test_c9_without_a_crowd_drive_is_the_handle_speed_and_c2_without_a_pile_the_teeth_height():
