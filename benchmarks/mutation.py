@@ -184,6 +184,12 @@ EQUIVALENT = [
          r"^if den < 0:$", r"^if den (<= 0|< 1):$",
          "logs.compare._best_lag: den = y0 - 2·y1 + y2 is always negative there: np.argmax returns the first "
          "maximum, so score[i-1] < score[i] and score[i+1] <= score[i] (both finite, checked just before)."),
+    Rule("compare-curved-part-equality",
+         r"^if not num\[i\] \* num\[i\] / \(norm_p \* norm_p\) \* \(1\.0 - straight\) > resid\[i\]:$",
+         r"^if not num\[i\] \* num\[i\] / \(norm_p \* norm_p\) \* \(1\.0 - straight\) >= resid\[i\]:$",
+         "logs.compare._best_lag: the two sides are a product and a difference of sums over measured samples, "
+         "equal only by coincidence of rounding (never in a test or a run); tests/test_compare_signals.py puts "
+         "the straight share 1e-9 either side of the equality and finds each side's answer."),
     Rule("compare-peak-inside-window",
          r"^if 0 < i < len\(score\) - 1 and np\.isfinite\(score\[i - 1\]\) and np\.isfinite\(score\[i \+ 1\]\):$",
          r"^if 0 (<=|<) i (<=|<) len\(score\) (- 1|\+ 1) and np\.isfinite\(score\[i - 1\]\) and np\.isfinite\(score\[i \+ 1\]\):$",

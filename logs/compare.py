@@ -216,6 +216,11 @@ def r_squared(planned: np.ndarray, actual: np.ndarray) -> float:
 # Share of the actual's variance the best shifted plan must explain for its shift to count as
 # a lag (a correlation of 0.71); below it the lag is not measured (N/A), not guessed.
 MIN_LAG_FIT_R2 = 0.5
+def _straight_share(core_dot_index: float, m: int, norm_p: float) -> float:
+    """Share of the mean-free plan window's variance (norm_p²) explained by a straight line in
+    the sample index: (Σ core_i·i)² / (Σ(i - ī)² · Σ core_i²), with Σ(i - ī)² = m(m² - 1)/12
+    (Σ core_i = 0, so Σ core_i·i = Σ core_i·(i - ī))."""
+    return core_dot_index * core_dot_index / (m * (m * m - 1) / 12.0 * norm_p * norm_p)
 
 
 def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: float = 2.0) -> float:
@@ -228,8 +233,10 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     towards zero lag for signals that do not start and end at zero, such as forces); the
     correlation at each lag gives the residual of the best fit actual ≈ gain·planned + offset,
     and the lag with the smallest residual wins (robust to a gain error of the drive).
-    NaN (not measured) when the best lag lies on the window's edge or the shifted plan explains
-    less than MIN_LAG_FIT_R2 of the actual's variance."""
+    NaN (not measured) when the best lag lies on the window's edge, the shifted plan explains
+    less than MIN_LAG_FIT_R2 of the actual's variance, or the plan's departure from a straight
+    line over the window explains less of the actual than the fit leaves unexplained (a ramp:
+    its shift cannot be told from an offset)."""
     if len(t) < 8:
         return math.nan
     if is_spilled(t, planned, actual):
@@ -247,6 +254,7 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     norm_p = float(np.sqrt(np.dot(core, core)))
     if m < 4 or norm_p == 0.0:
         return math.nan
+    straight = _straight_share(float(np.dot(core, np.arange(m))), m, norm_p)
     # Σ a[j+i]·core[i] for j = 0..2k (lag j - k); the mean of a cancels because Σcore = 0.
     num = _sliding_dot(a, core)
     # Σ a and Σ a² over each window a[j : j+m], j = 0..2k: the first window's sum, then what
@@ -255,7 +263,7 @@ def lag_s(t: np.ndarray, planned: np.ndarray, actual: np.ndarray, max_lag_s: flo
     enter, leave = a[m : m + lags - 1], a[: lags - 1]
     s1 = np.concatenate([[a[:m].sum()], enter - leave]).cumsum()
     s2 = np.concatenate([[np.dot(a[:m], a[:m])], enter * enter - leave * leave]).cumsum()
-    return _best_lag(num, s1, s2, norm_p, m, k, dt)
+    return _best_lag(num, s1, s2, norm_p, m, k, dt, straight)
 
 
 def _lag_s_spilled(t, planned, actual, max_lag_s: float) -> float:
@@ -283,17 +291,20 @@ def _lag_s_spilled(t, planned, actual, max_lag_s: float) -> float:
     norm_p = float(np.sqrt(cols.dot(core, core)))
     if norm_p == 0.0:
         return math.nan
+    core_dot_index = sum(float(np.dot(core[i0:i1], np.arange(i0, i1))) for i0, i1 in cols.blocks(m))
+    straight = _straight_share(core_dot_index, m, norm_p)
     num = _sliding_dot(a, core)
     lags = 2 * k + 1
     head = cols.Rows(a, 0, m)
     enter, leave = a[m : m + lags - 1], a[: lags - 1]
     s1 = np.concatenate([[cols.total(head)], enter - leave]).cumsum()
     s2 = np.concatenate([[cols.dot(head, head)], enter * enter - leave * leave]).cumsum()
-    return _best_lag(num, s1, s2, norm_p, m, k, dt)
+    return _best_lag(num, s1, s2, norm_p, m, k, dt, straight)
 
 
-def _best_lag(num, s1, s2, norm_p: float, m: int, k: int, dt: float) -> float:
-    """The lag of the smallest residual of the fit actual ≈ g·planned + b (see `lag_s`)."""
+def _best_lag(num, s1, s2, norm_p: float, m: int, k: int, dt: float, straight: float) -> float:
+    """The lag of the smallest residual of the fit actual ≈ g·planned + b (see `lag_s`);
+    straight: the share of the plan window's variance a straight line explains (`_straight_share`)."""
     # Residual of the best affine fit a ≈ g·core + b over each window, with g > 0. Its noise
     # part is the same at every lag; maximising the Pearson r instead would favour windows
     # that hold more signal variance.
@@ -308,6 +319,12 @@ def _best_lag(num, s1, s2, norm_p: float, m: int, k: int, dt: float) -> float:
     if not ss_tot > 0 or num[i] * num[i] / (norm_p * norm_p * ss_tot) < MIN_LAG_FIT_R2:
         # The shifted plan explains too little of the actual (noise around a still signal):
         # the peak is the noise's, not a delay.
+        return math.nan
+    if not num[i] * num[i] / (norm_p * norm_p) * (1.0 - straight) > resid[i]:
+        # Only the plan's departure from a straight line tells one lag from another: shifted, a
+        # line is the line plus an offset, which the fit absorbs. When that curved part carries
+        # less of the actual than the fit leaves unexplained (a ramp with noise), every lag
+        # fits alike and the best one is the noise's (-1.92 s for a ramp delayed by 0.1 s).
         return math.nan
     frac = 0.0
     if 0 < i < len(score) - 1 and np.isfinite(score[i - 1]) and np.isfinite(score[i + 1]):
@@ -658,7 +675,7 @@ def compare_run(rec: Recording, limits: Comparison, max_lag_s: float = 2.0) -> R
             # lag_s searches at most a quarter of the run each way
             window_s = min(max_lag_s, st.samples * cyc / 4) if cyc else max_lag_s
             lag_note = (f"no correlation peak within ±{window_s:.3g} s "
-                        "(the signal barely moves, or the delay is beyond the window)") if st.samples else ""
+                        "(the signal barely moves or is a straight line, or the delay is beyond the window)") if st.samples else ""
         metrics.append(_check(f"{sig}.lag_s", st.lag_s, "s", limits.speed_lag_s_max if speed else None, lag_note, absolute=True))
         metrics.append(_check(f"{sig}.r2", st.r2, "", None))
 

@@ -179,7 +179,7 @@ def test_rows_of_what_a_recording_lacks_say_what_is_missing():
     plan = {"t_s": T, "hoist_speed_rpm": shape(T), "crowd_speed_rpm": shape(T), "hoist_force_N": shape(T)}
     fb = {"t_s": T, "hoist_speed_rpm": np.full(N, np.nan), "crowd_speed_rpm": np.full(N, 7.0)}
     comp = compare_run(rec(plan, fb, metadata={"cycle_s": "0.01"}), LIMITS)
-    peak = "no correlation peak within ±0.3 s (the signal barely moves, or the delay is beyond the window)"
+    peak = "no correlation peak within ±0.3 s (the signal barely moves or is a straight line, or the delay is beyond the window)"
     assert rows(comp) == [
         ("hoist_speed.rmse", "rpm", None, "0 samples"),  # recorded, but never a finite value
         ("hoist_speed.rmse_pct", "%", 5.0, PCT),

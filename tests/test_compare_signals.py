@@ -166,11 +166,11 @@ def test_a_shifted_plan_must_explain_half_the_actual_variance(monkeypatch):
     seen = {}
     best = compare._best_lag
 
-    def spy(num, s1, s2, norm_p, m, k, dt):
+    def spy(num, s1, s2, norm_p, m, k, dt, straight):
         i = int(np.argmax(np.where(num > 0, -((s2 - s1 * s1 / m) - num * num / (norm_p * norm_p)), -np.inf)))
         ss_tot = s2[i] - s1[i] * s1[i] / m
         seen["r2"] = num[i] * num[i] / (norm_p * norm_p * ss_tot)
-        return best(num, s1, s2, norm_p, m, k, dt)
+        return best(num, s1, s2, norm_p, m, k, dt, straight)
 
     monkeypatch.setattr(compare, "_best_lag", spy)
     found = lag_s(t, p, a)
@@ -416,3 +416,59 @@ def test_energy_integrals_of_a_spilled_clock_or_power(small_blocks):
         for args in ((st, power), (t, sp), (st, sp)):
             got = compare._integral_J(*args, t_end)
             assert got[0] == pytest.approx(want[0]) and got[1] == pytest.approx(want[1], rel=1e-12)
+
+
+# -- a straight plan: a shift is an offset ------------------------------------------------------
+def test_the_lag_of_a_straight_plan_is_not_measured(small_blocks):
+    """A ramp shifted is the same ramp with an offset, which the fit absorbs: every lag fits it
+    alike and the best one is the noise's (-1.92 s here for a 0.1 s delay). Not a measurement:
+    N/A in memory and spilled. A little curvature makes it measurable again (the failing case
+    of a check that refused too much)."""
+    t = np.arange(0.0, 10.0, DT)
+    rng = np.random.default_rng(1)
+    ramp = 10.0 * t
+    actual = delayed(t, ramp, 0.1) + rng.normal(0.0, 0.5, len(t))
+    assert math.isnan(lag_s(t, ramp, actual))
+    assert math.isnan(lag_s(*spilled(small_blocks, t, ramp, actual)))
+    bowed = ramp + 2.0 * np.sin(np.pi * t / 5.0) ** 2 * 10.0  # 8 % of the variance off the line
+    actual = delayed(t, bowed, 0.1) + rng.normal(0.0, 0.5, len(t))
+    assert lag_s(t, bowed, actual) == pytest.approx(0.1, abs=DT)
+    assert same(lag_s(*spilled(small_blocks, t, bowed, actual)), lag_s(t, bowed, actual))
+
+
+def test_straight_share_is_the_line_s_share_of_the_window_variance():
+    m = 101
+    i = np.arange(m, dtype=float)
+    line = i - i.mean()
+    w = line * line - np.mean(line * line)  # mean-free and orthogonal to the line
+    for a, b in ((1.0, 0.0), (3.0, 0.01), (0.5, 0.02), (0.0, 1.0)):
+        core = a * line + b * w
+        want = a * a * float(line @ line) / float(core @ core)
+        got = compare._straight_share(float(core @ i), m, math.sqrt(float(core @ core)))
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-15)
+
+
+def test_the_curved_part_must_carry_more_than_the_fit_leaves(monkeypatch):
+    """The boundary: a lag is measured while the plan's departure from a line, scaled by the fit,
+    explains more of the actual than the residual; a straight share a hair above the one where
+    the two are equal refuses it, a hair below measures it."""
+    t = np.arange(0.0, 10.0, DT)
+    p = 10.0 * t + 2.0 * np.sin(np.pi * t / 5.0) ** 2 * 10.0
+    a = delayed(t, p, 0.1) + np.random.default_rng(2).normal(0.0, 0.5, len(t))
+    seen = {}
+    best = compare._best_lag
+
+    def spy(num, s1, s2, norm_p, m, k, dt, straight):
+        resid = (s2 - s1 * s1 / m) - num * num / (norm_p * norm_p)
+        i = int(np.argmin(np.where(num > 0, resid, np.inf)))
+        seen.update(explained=num[i] * num[i] / (norm_p * norm_p), resid=resid[i], straight=straight)
+        return best(num, s1, s2, norm_p, m, k, dt, straight)
+
+    monkeypatch.setattr(compare, "_best_lag", spy)
+    found = lag_s(t, p, a)
+    assert found == pytest.approx(0.1, abs=DT) and 0.5 < seen["straight"] < 0.99
+    edge = 1.0 - seen["resid"] / seen["explained"]  # the share at which curved part = residual
+    assert seen["straight"] < edge < 1.0
+    for share, measured in ((edge - 1e-9, True), (edge + 1e-9, False)):
+        monkeypatch.setattr(compare, "_straight_share", lambda *args, s=share: s)
+        assert math.isfinite(lag_s(t, p, a)) is measured, share
