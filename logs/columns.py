@@ -7,7 +7,8 @@ blocks of `BLOCK` samples (`col[i0:i1]`, like an array slice). `Derived` is an e
 function of other columns, computed block by block (a power F·v from a force and a speed column).
 
 The helpers below take an array or a column and give the same result for both (the array is
-simply one block): `pieces` (columns side by side, a block at a time), `finite_count`,
+simply one block): `pieces` (columns side by side, a block at a time), `finite_pieces` (the
+same, cut to the rows where all are finite), `finite_count`,
 `last_finite`, `first_last_finite`, `nan_extrema`, `total`, `dot`, `percentile` and `median`
 (exact, numpy's linear method, by narrowing a histogram over a few passes and then selecting
 among the few values left), `interp_at` (np.interp at one point) and `cumulative_at` (∫y dt by
@@ -80,7 +81,6 @@ class SpillColumn(BlockColumn):
     def __init__(self, spill: SpillDir, name: str = ""):
         self.spill = spill
         self.name = name
-        self.path = spill.path  # the folder its file is in (the file itself has no name)
         self._fd = _nameless_file(spill.path)
         self._close = weakref.finalize(self, os.close, self._fd)
         self.n = 0
@@ -97,10 +97,10 @@ class SpillColumn(BlockColumn):
         try:
             written = os.pwrite(self._fd, data, start * 8)
         except OSError as exc:
-            raise OSError(exc.errno, f"{self.path}: cannot write a spilled column ({exc.strerror}); set TMPDIR to "
+            raise OSError(exc.errno, f"{self.spill.path}: cannot write a spilled column ({exc.strerror}); set TMPDIR to "
                           "a folder with room (a report spills about 250 bytes per cycle)") from None
         if written != len(data):
-            raise OSError(f"{self.path}: short write of a spilled column (disk full?)")
+            raise OSError(f"{self.spill.path}: short write of a spilled column (disk full?)")
 
     def _fill_nan(self, start: int, end: int) -> None:
         for i0 in range(start, end, BLOCK):
@@ -177,6 +177,15 @@ def pieces(*cols, size: int | None = None) -> Iterator[tuple[np.ndarray, ...]]:
         return
     for i0, i1 in blocks(n, size):
         yield tuple(np.asarray(c[i0:i1]) for c in cols)
+
+
+def finite_pieces(*cols) -> Iterator[tuple[np.ndarray, ...]]:
+    """The blocks of cols side by side, each cut to the rows where every column is finite;
+    blocks left with no row are skipped."""
+    for p in pieces(*cols):
+        ok = _finite(p)
+        if ok.any():
+            yield tuple(x[ok] for x in p)
 
 
 def finite_count(*cols) -> int:
@@ -280,11 +289,7 @@ def interp_at(t, y, x: float) -> float | None:
     with fewer than two of them."""
     prev = None  # the last finite sample (t, y) before the current block
     count = 0
-    for tb, yb in pieces(t, y):
-        ok = np.isfinite(tb) & np.isfinite(yb)
-        tb, yb = tb[ok], yb[ok]
-        if not len(tb):
-            continue
+    for tb, yb in finite_pieces(t, y):
         count += len(tb)
         j = int(np.searchsorted(tb, x, side="right"))  # tb[:j] <= x < tb[j:]
         if j < len(tb):
@@ -305,11 +310,7 @@ def cumulative_at(t, y, x: float | None = None) -> tuple[float, float] | None:
     carry = 0.0
     prev = None  # (t, y, integral) of the last finite sample
     count = 0
-    for tb, yb in pieces(t, y):
-        ok = np.isfinite(tb) & np.isfinite(yb)
-        tb, yb = tb[ok], yb[ok]
-        if not len(tb):
-            continue
+    for tb, yb in finite_pieces(t, y):
         if prev is not None:
             tb, yb = np.concatenate([[prev[0]], tb]), np.concatenate([[prev[1]], yb])
         inc = 0.5 * (yb[1:] + yb[:-1]) * np.diff(tb)

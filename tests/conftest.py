@@ -1,5 +1,6 @@
 """Shared fixtures. `fmu_path`: the ShovelDrive FMU, built once per test session into a temporary
-directory by the same function `hil fmu build` uses (fmu.build.build_fmu)."""
+directory by the same function `hil fmu build` uses (fmu.build.build_fmu). `block_spill`: a
+SpillDir whose columns are read back 16 samples at a time and refuse to be read whole."""
 
 from __future__ import annotations
 
@@ -45,3 +46,20 @@ def core_plc(core_plc_exe):
     for proc in procs:
         proc.kill()
         proc.wait(5)
+
+
+@pytest.fixture
+def block_spill(monkeypatch):
+    """Spilled columns read back in blocks of 16 samples, and a block column that refuses to be
+    read whole (np.asarray of it raises): the streamed path must read a block at a time."""
+    from logs import columns
+
+    monkeypatch.setattr(columns, "BLOCK", 16)
+
+    def refuse(self, *args, **kwargs):
+        raise AssertionError(f"{self!r} read whole into memory")
+
+    monkeypatch.setattr(columns.BlockColumn, "__array__", refuse, raising=False)
+    spill = columns.SpillDir()
+    yield spill
+    spill.close()

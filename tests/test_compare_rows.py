@@ -61,17 +61,9 @@ def spill_recording(r: Recording, spill: columns.SpillDir) -> Recording:
 
 
 @pytest.fixture
-def small_blocks(monkeypatch):
-    monkeypatch.setattr(columns, "BLOCK", 16)
+def small_blocks(monkeypatch, block_spill):
     monkeypatch.setattr(columns, "SELECT_MAX", 20)
-
-    def refuse(self, *args, **kwargs):
-        raise AssertionError(f"{self!r} read whole into memory")
-
-    monkeypatch.setattr(columns.BlockColumn, "__array__", refuse, raising=False)
-    spill = columns.SpillDir()
-    yield spill
-    spill.close()
+    return block_spill
 
 
 def full_run(**kw) -> Recording:

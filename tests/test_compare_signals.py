@@ -24,19 +24,11 @@ BLOCK = 16  # samples per block read back in the spilled tests: every case below
 
 
 @pytest.fixture
-def small_blocks(monkeypatch):
-    """Blocks of 16 samples, FFT blocks of 8, and a block column that refuses to be read whole
-    (np.asarray of it raises): the streamed path must read a block at a time."""
+def small_blocks(monkeypatch, block_spill):
+    """block_spill (a column read whole raises), blocks of BLOCK samples and FFT blocks of 8."""
     monkeypatch.setattr(columns, "BLOCK", BLOCK)
     monkeypatch.setattr(compare, "CORRELATE_BLOCK", 8)
-
-    def refuse(self, *args, **kwargs):
-        raise AssertionError(f"{self!r} read whole into memory")
-
-    monkeypatch.setattr(columns.BlockColumn, "__array__", refuse, raising=False)
-    spill = columns.SpillDir()
-    yield spill
-    spill.close()
+    return block_spill
 
 
 def spilled(spill, *arrays):
