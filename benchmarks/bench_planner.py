@@ -79,7 +79,7 @@ def run(quick: bool = False) -> str:
     # full plan: PRS fit of the sample pile at k = 6 + PTP optimisation (+ profile at the PLC cycle)
     reps = 3 if quick else 12
     rows = []
-    for label, r in (("default rig (machine box, 6 starts)", rig), ("paper preset (Table 3, one start)", rig_db)):
+    for label, r in ((f"default rig (machine box, {rig.optimizer.starts} starts)", rig), ("paper preset (Table 3, one start)", rig_db)):
         fit_t, solve_t, total_t, evals = [], [], [], []
         for _ in range(reps):
             t0 = time.perf_counter()
