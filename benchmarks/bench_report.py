@@ -172,7 +172,7 @@ rec = stage('read', lambda: read_recording(path, fields=R.REPORT_FIELDS, spill=s
 limits, _ = R.limits_for(rec, None)
 comp = stage('metrics', lambda: compare_run(rec, limits))
 if rec.spill is not None:
-    print('DISK_MB', sum(f.stat().st_size for f in rec.spill.path.iterdir()) / 1e6, flush=True)
+    print('DISK_MB', rec.spill.bytes_on_disk() / 1e6, flush=True)
 stage('figures', lambda: (plots.fig14_speeds(rec, out / 'f14.png'), plots.fig15_forces(rec, out / 'f15.png'),
                           plots.timing_histogram(rec, out / 't.png', cycle_s(rec))))
 stage('interactive', lambda: write_interactive(rec, out / 'i.html'))
@@ -250,7 +250,7 @@ def run(quick: bool = False) -> str:
         f"{ratio:.0f}× the cycles, {long[4] - short[4]:+.0f} MB of peak ({long[4] / short[4]:.2f}×): the peak does not "
         f"grow with the run. Spilled columns on disk during the report of the {durations[0] / 60:g} min run: "
         f"{disk_MB:.0f} MB, about {disk_MB * 1e6 / short[1]:.0f} bytes per cycle (in the system's temporary folder, "
-        "`TMPDIR`; removed at the end)." if disk_MB is not None else "",
+        "`TMPDIR`, as files with no name, freed when the report closes them)." if disk_MB is not None else "",
         "",
         "Where the memory goes, stage by stage (peak RSS during the stage, MB, each stage's peak reset before it; s):",
         "",

@@ -58,6 +58,10 @@ class SpillDir:
         self._columns.add(col)
         return col
 
+    def bytes_on_disk(self) -> int:
+        """What the open spilled columns take on disk (their files have no name to list)."""
+        return sum(col.bytes_on_disk() for col in list(self._columns))
+
     def close(self) -> None:
         for col in list(self._columns):
             col.discard()
@@ -88,6 +92,9 @@ class SpillColumn(BlockColumn):
     def discard(self) -> None:
         """Free the file now (a temporary column done with), not when the SpillDir goes."""
         self._close()
+
+    def bytes_on_disk(self) -> int:
+        return os.fstat(self._fd).st_size if self._close.alive else 0
 
     def __repr__(self) -> str:
         return f"SpillColumn({self.name!r}, {self.n} rows)"

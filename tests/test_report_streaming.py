@@ -242,6 +242,8 @@ def test_spilled_columns_are_freed_by_close(tmp_path):
     col = spill.column("speed")
     col.extend(np.arange(10.0))
     assert col[3] == 3.0 and col[2:5].tolist() == [2.0, 3.0, 4.0]
+    assert spill.bytes_on_disk() == 80  # ten float64 values, though the folder lists no file
     spill.close()
+    assert spill.bytes_on_disk() == 0
     with pytest.raises(OSError):  # the descriptor is closed: the file is gone
         col[0:1]
